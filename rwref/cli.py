@@ -1,0 +1,59 @@
+"""The ``rwref`` command.
+
+Each sub-package that has commands provides a module ``rwref.<pkg>.cli`` with
+``register(subparsers)``; it adds its sub-commands with ``set_defaults(func=...)``.
+This file only discovers those modules, so components never edit it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# Order is the order of `rwref --help`.
+COMMAND_MODULES = [
+    "rwref.pipeline_cli",
+    "rwref.data.cli",
+    "rwref.img2occ.cli",
+    "rwref.amvae.cli",
+    "rwref.world.cli",
+    "rwref.eval.cli",
+    "rwref.viz.cli",
+    "rwref.reference.cli",
+    "rwref.bench.cli",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rwref",
+        description="RenderWorld reference implementation (NumPy + Numba, hand-derived gradients).")
+    from . import __version__
+    parser.add_argument("--version", action="version", version=f"rwref {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        if importlib.util.find_spec(name) is None:
+            continue
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        rc = args.func(args)
+    except KeyboardInterrupt:
+        print("interrupted; re-run the same command to resume from the last checkpoint",
+              file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

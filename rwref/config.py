@@ -1,0 +1,154 @@
+"""Size presets (DESIGN.md §7): one module, one frozen dataclass per concern.
+
+    from rwref.config import get_preset
+    cfg = get_preset("tiny")
+    cfg.grid.shape      # (100, 100, 8)
+    cfg.images.hw       # (96, 176)
+
+``smoke`` is for tests and CI (whole pipeline < 2 min), ``tiny`` for the README
+and notebooks (<= 20 min), ``paper`` has the paper's sizes (runs; slow).
+Each component owns its own section (``vae``, ``world``, ``img2occ``); shared
+geometry (grid, images, rig) lives in ``grid`` and ``images``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+__all__ = ["GridConfig", "ImageConfig", "DataConfig", "Img2OccConfig", "VAEConfig",
+           "WorldConfig", "Preset", "PRESETS", "get_preset", "OCC3D_GRID"]
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """An Occ3D-style ego-frame voxel grid, indexed [x, y, z] (x fwd, y left, z up).
+
+    Voxel centre i along an axis is ``range_min + (i + 0.5) * voxel_size``.
+    """
+    range_min: tuple = (-40.0, -40.0, -1.0)
+    range_max: tuple = (40.0, 40.0, 5.4)
+    voxel_size: float = 0.4
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(int(round((hi - lo) / self.voxel_size))
+                     for lo, hi in zip(self.range_min, self.range_max))
+
+    @property
+    def num_voxels(self) -> int:
+        x, y, z = self.shape
+        return x * y * z
+
+    @property
+    def factor_from_occ3d(self) -> int:
+        """Down-sampling factor from the 0.4 m Occ3D grid (majority pooling)."""
+        return int(round(self.voxel_size / 0.4))
+
+
+OCC3D_GRID = GridConfig()  # 200 x 200 x 16 at 0.4 m: 640,000 voxels
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    """Camera image size; intrinsics are nuScenes' scaled to this size."""
+    height: int = 96
+    width: int = 176
+
+    @property
+    def hw(self) -> tuple:
+        return (self.height, self.width)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """The synthetic world and the sequence windows."""
+    num_scenes: int = 10
+    keyframes_per_scene: int = 40
+    val_scenes: int = 2
+    history: int = 5          # frames of history, the current one included (2 s at 2 Hz)
+    future: int = 6           # frames to forecast (3 s at 2 Hz)
+    lidar_beams: int = 32
+    lidar_azimuth_steps: int = 1024
+
+
+@dataclass(frozen=True)
+class Img2OccConfig:
+    feat_channels: int = 16   # image-encoder output channels
+    vox_channels: int = 16    # 3D head channels
+    mlp_hidden: int = 16      # anchor -> Gaussian attribute MLP
+    steps: int = 300
+    lr: float = 3e-3
+    batch_samples: int = 1
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    embed_dim: int = 8        # class-embedding channels per height slice
+    channels: tuple = (32, 64)  # encoder widths per resolution level
+    downsample: int = 4       # occupancy grid -> latent grid factor
+    code_dim: int = 16        # D, per codebook group
+    codebook_size: int = 128  # K
+    groups: int = 2           # G code indices per latent cell
+    beta: float = 1.0         # commitment weight (Eq. 16)
+    lambda_lovasz: float = 1.0  # lambda1 (Eq. 19)
+    steps: int = 400
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    dim: int = 64             # token channels at scale 0
+    heads: int = 4
+    blocks_per_scale: int = 2
+    num_scales: int = 2       # K + 1
+    lambda_ego: float = 1.0   # lambda2 (Eq. 20)
+    steps: int = 400
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    grid: GridConfig
+    images: ImageConfig
+    data: DataConfig = field(default_factory=DataConfig)
+    img2occ: Img2OccConfig = field(default_factory=Img2OccConfig)
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    num_cameras: int = 6
+
+
+PRESETS: dict[str, Preset] = {
+    "smoke": Preset(
+        name="smoke",
+        grid=GridConfig(voxel_size=1.6),            # 50 x 50 x 4
+        images=ImageConfig(height=36, width=64),
+        data=DataConfig(num_scenes=2, keyframes_per_scene=14, val_scenes=1,
+                        lidar_beams=16, lidar_azimuth_steps=256),
+        img2occ=Img2OccConfig(feat_channels=8, vox_channels=8, mlp_hidden=8, steps=20),
+        vae=VAEConfig(embed_dim=4, channels=(16, 16), downsample=2, code_dim=8,
+                      codebook_size=32, steps=20),
+        world=WorldConfig(dim=16, heads=2, blocks_per_scale=1, num_scales=2, steps=20),
+    ),
+    "tiny": Preset(
+        name="tiny",
+        grid=GridConfig(voxel_size=0.8),            # 100 x 100 x 8
+        images=ImageConfig(height=96, width=176),
+    ),
+    "paper": Preset(
+        name="paper",
+        grid=GridConfig(voxel_size=0.4),            # 200 x 200 x 16
+        images=ImageConfig(height=256, width=704),
+        vae=VAEConfig(embed_dim=8, channels=(64, 128), downsample=4, code_dim=64,
+                      codebook_size=512, steps=2000),
+        world=WorldConfig(dim=128, heads=8, blocks_per_scale=2, num_scales=3, steps=2000),
+    ),
+}
+
+
+def get_preset(name: str, **overrides) -> Preset:
+    """Return the named preset; ``overrides`` replace top-level fields."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    preset = PRESETS[name]
+    return replace(preset, **overrides) if overrides else preset
