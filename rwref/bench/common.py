@@ -1,0 +1,93 @@
+"""Shared benchmark helpers: wall-clock timing, peak memory, the matmul yardstick.
+
+Every benchmark prints a ratio against a baseline measured *in the same run*
+(the NumPy twin, or the machine's float32 matmul rate), so numbers from
+different machines stay comparable.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import resource
+import time
+import tracemalloc
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Timing", "time_call", "peak_traced_mb", "peak_rss_mb", "matmul_gflops",
+           "set_numba_threads", "format_row"]
+
+
+@dataclass
+class Timing:
+    best_s: float
+    mean_s: float
+    repeats: int
+
+
+def time_call(fn, repeats: int = 3, warmup: int = 1) -> Timing:
+    """Best and mean wall time of ``fn()`` over ``repeats`` runs after ``warmup``."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        gc.collect()
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return Timing(min(times), sum(times) / len(times), repeats)
+
+
+def peak_traced_mb(fn) -> float:
+    """Peak Python+NumPy heap allocated during ``fn()`` (tracemalloc), in MB.
+
+    NumPy reports its array buffers to tracemalloc, so this is the peak of the
+    arrays a call allocates; Numba's own allocations inside kernels are
+    included when they go through NumPy's allocator (np.empty in njit does).
+    """
+    gc.collect()
+    tracemalloc.start()
+    try:
+        fn()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 1e6
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, in MB (Linux: KiB units)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 3) -> float:
+    """The machine's float32 n x n matmul rate (GFLOP/s), measured now."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((n, n), dtype=np.float32)
+    b = rng.standard_normal((n, n), dtype=np.float32)
+    t = time_call(lambda: a @ b, repeats=repeats, warmup=1)
+    return 2.0 * n ** 3 / t.best_s / 1e9
+
+
+def set_numba_threads(n: int) -> int:
+    """Set numba's thread count (bounded by NUMBA_NUM_THREADS); returns the old one."""
+    import numba
+    old = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    return old
+
+
+def format_row(name: str, **fields) -> str:
+    parts = [f"{name:<36}"]
+    for k, v in fields.items():
+        if isinstance(v, float):
+            parts.append(f"{k}={v:.4g}")
+        else:
+            parts.append(f"{k}={v}")
+    return "  ".join(parts)
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

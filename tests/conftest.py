@@ -1,0 +1,32 @@
+"""Shared pytest configuration.
+
+* ``RWREF_PRESET`` (default ``smoke``) selects the size preset tests use.
+* Tests marked ``slow`` are skipped when ``NUMBA_DISABLE_JIT=1``: the suite must
+  pass in that mode, but JIT-free kernels are too slow for the heavy cases.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") == "1"
+
+
+def pytest_collection_modifyitems(config, items):
+    if not JIT_DISABLED:
+        return
+    skip = pytest.mark.skip(reason="slow test skipped with NUMBA_DISABLE_JIT=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def preset_name():
+    return os.environ.get("RWREF_PRESET", "smoke")
