@@ -58,7 +58,7 @@ def check_finite(name: str, arr) -> None:
         bad = ~np.isfinite(arr)
         if bad.any():
             idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(f"{name}: non-finite value {arr[idx]!r} at index {idx}")
+            raise ValueError(f"{name}: non-finite value {arr[idx].item()!r} at index {idx}")
 
 
 def check_in_range(name: str, arr, lo: float, hi: float) -> None:
@@ -67,7 +67,7 @@ def check_in_range(name: str, arr, lo: float, hi: float) -> None:
     bad = (arr < lo) | (arr > hi)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name}: value {arr[idx]!r} at index {idx} is outside [{lo}, {hi}]")
+        raise ValueError(f"{name}: value {arr[idx].item()!r} at index {idx} is outside [{lo}, {hi}]")
 
 
 def check_dtype_float(name: str, arr) -> None:

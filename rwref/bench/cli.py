@@ -1,0 +1,29 @@
+"""``rwref bench NAME``: every module ``rwref/bench/<name>.py`` that defines
+``add_arguments(parser)`` and ``run(args)`` becomes a sub-command."""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+
+def _bench_modules() -> dict:
+    from rwref import bench
+    found = {}
+    for info in pkgutil.iter_modules(bench.__path__):
+        if info.name in ("cli", "common") or info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"rwref.bench.{info.name}")
+        if hasattr(module, "run") and hasattr(module, "add_arguments"):
+            found[info.name] = module
+    return found
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="benchmarks (each prints a ratio against a same-run baseline)")
+    sp = p.add_subparsers(dest="bench_name", metavar="NAME")
+    for name, module in sorted(_bench_modules().items()):
+        q = sp.add_parser(name, help=(module.__doc__ or "").strip().split("\n")[0])
+        module.add_arguments(q)
+        q.set_defaults(func=module.run)
+    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
