@@ -1,0 +1,138 @@
+"""Occupancy metrics in the two conventions the literature uses (DESIGN.md §4).
+
+**Occ3D mIoU** (Table 1, the Img2Occ and tokenizer evaluations). One 18 x 18
+confusion matrix accumulated over *all* samples, restricted to ``mask_camera``:
+
+    IoU_c = TP_c / (TP_c + FP_c + FN_c),   mIoU = nanmean_{c = 0..16} IoU_c
+
+A class that appears neither in the ground truth nor in the prediction has
+0 / 0 = NaN and is left out of the mean; free (17) is never averaged.
+
+**OccWorld forecasting mIoU / IoU** (Table 2). Per future step t, dataset-level
+counts over every voxel, no mask:
+
+    seen_c = #(gt == c), positive_c = #(pred == c), correct_c = #(gt == c and pred == c)
+    IoU_c  = correct_c / (seen_c + positive_c - correct_c), and 1 if seen_c == 0
+    mIoU_t = mean_{c = 1..16} IoU_c        (OccWorld averages the 16 semantic classes)
+    IoU_t  = the same for the binary occupied (class != 17) / free split
+
+The "1s / 2s / 3s" columns are the single future frames at those times (steps 2,
+4, 6 at 2 Hz); "Avg." is their mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rwref.data.classes import FREE, NUM_OCC3D_CLASSES
+
+__all__ = ["ConfusionMatrix", "iou_from_confusion", "occ3d_miou", "ForecastCounter",
+           "check_occupancy"]
+
+
+def check_occupancy(name: str, occ: np.ndarray, shape: tuple | None = None) -> None:
+    """Class grids are integer arrays with values in 0..17."""
+    if not isinstance(occ, np.ndarray):
+        raise TypeError(f"{name}: expected a numpy array, got {type(occ).__name__}")
+    if occ.dtype.kind not in "iu":
+        raise TypeError(f"{name}: expected an integer class grid, got dtype {occ.dtype}")
+    if shape is not None and occ.shape != tuple(shape):
+        raise ValueError(f"{name}: shape {occ.shape} != {tuple(shape)}")
+    if occ.size and (occ.min() < 0 or occ.max() >= NUM_OCC3D_CLASSES):
+        bad = np.argwhere((occ < 0) | (occ >= NUM_OCC3D_CLASSES))[0]
+        raise ValueError(f"{name}: label {occ[tuple(bad)]} at {tuple(int(i) for i in bad)} "
+                         f"outside 0..{NUM_OCC3D_CLASSES - 1}")
+
+
+@dataclass
+class ConfusionMatrix:
+    """conf[g, p] counts voxels with ground truth g predicted as p."""
+    num_classes: int = NUM_OCC3D_CLASSES
+    conf: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        if self.conf is None:
+            self.conf = np.zeros((self.num_classes, self.num_classes), dtype=np.int64)
+
+    def update(self, gt: np.ndarray, pred: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Add one sample. ``mask`` (same shape, bool/0-1) selects the voxels that count."""
+        check_occupancy("gt", gt)
+        check_occupancy("pred", pred, gt.shape)
+        if mask is not None:
+            if mask.shape != gt.shape:
+                raise ValueError(f"mask: shape {mask.shape} != gt shape {gt.shape}")
+            keep = mask.astype(bool)
+            gt, pred = gt[keep], pred[keep]
+        idx = gt.astype(np.int64).ravel() * self.num_classes + pred.astype(np.int64).ravel()
+        self.conf += np.bincount(idx, minlength=self.num_classes ** 2).reshape(
+            self.num_classes, self.num_classes)
+
+
+def iou_from_confusion(conf: np.ndarray) -> np.ndarray:
+    """Per-class IoU = TP / (TP + FP + FN); NaN where the denominator is 0."""
+    tp = np.diag(conf).astype(np.float64)
+    denom = conf.sum(0) + conf.sum(1) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(denom > 0, tp / np.maximum(denom, 1), np.nan)
+
+
+def occ3d_miou(conf: np.ndarray) -> tuple[float, np.ndarray]:
+    """(mIoU over classes 0..16 with nanmean, per-class IoU of all 18 classes)."""
+    ious = iou_from_confusion(conf)
+    valid = ious[:FREE]
+    miou = float(np.nanmean(valid)) if np.isfinite(valid).any() else float("nan")
+    return miou, ious
+
+
+class ForecastCounter:
+    """OccWorld-style dataset-level counts, one set per future step."""
+
+    SEMANTIC_CLASSES = tuple(range(1, 17))
+
+    def __init__(self, steps: int):
+        self.steps = steps
+        n = len(self.SEMANTIC_CLASSES)
+        self.seen = np.zeros((steps, n), np.int64)
+        self.positive = np.zeros((steps, n), np.int64)
+        self.correct = np.zeros((steps, n), np.int64)
+        self.bin_seen = np.zeros(steps, np.int64)
+        self.bin_positive = np.zeros(steps, np.int64)
+        self.bin_correct = np.zeros(steps, np.int64)
+
+    def update(self, step: int, gt: np.ndarray, pred: np.ndarray) -> None:
+        if not 0 <= step < self.steps:
+            raise ValueError(f"step {step} outside 0..{self.steps - 1}")
+        check_occupancy("gt", gt)
+        check_occupancy("pred", pred, gt.shape)
+        g, p = gt.ravel().astype(np.int64), pred.ravel().astype(np.int64)
+        seen = np.bincount(g, minlength=NUM_OCC3D_CLASSES)
+        positive = np.bincount(p, minlength=NUM_OCC3D_CLASSES)
+        correct = np.bincount(g[g == p], minlength=NUM_OCC3D_CLASSES)
+        cls = list(self.SEMANTIC_CLASSES)
+        self.seen[step] += seen[cls]
+        self.positive[step] += positive[cls]
+        self.correct[step] += correct[cls]
+        go, po = g != FREE, p != FREE
+        self.bin_seen[step] += int(go.sum())
+        self.bin_positive[step] += int(po.sum())
+        self.bin_correct[step] += int((go & po).sum())
+
+    @staticmethod
+    def _iou(seen, positive, correct):
+        denom = seen + positive - correct
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(seen == 0, 1.0, correct / np.maximum(denom, 1))
+
+    def per_class_iou(self) -> np.ndarray:
+        """(steps, 16) IoU of classes 1..16; an absent class scores 1 (OccWorld)."""
+        return self._iou(self.seen, self.positive, self.correct)
+
+    def miou(self) -> np.ndarray:
+        """(steps,) semantic mIoU per future step."""
+        return self.per_class_iou().mean(axis=1)
+
+    def iou(self) -> np.ndarray:
+        """(steps,) binary occupied/free IoU per future step."""
+        return self._iou(self.bin_seen, self.bin_positive, self.bin_correct)

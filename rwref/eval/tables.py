@@ -1,0 +1,68 @@
+"""Markdown tables in the layout of the paper's Tables 1, 2, 3 and 6."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rwref.data.classes import OCC3D_CLASSES
+
+__all__ = ["occupancy_table", "forecasting_table", "planning_table", "ablation_table", "fmt"]
+
+_SHORT = ["Others", "barrier", "bicycle", "bus", "car", "cons. veh", "motorcycle", "pedestrian",
+          "traffic cone", "trailer", "truck", "dri. sur", "other flat", "sidewalk", "terrain",
+          "manmade", "vegetation"]
+
+
+def fmt(value: float, scale: float = 100.0) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value * scale:.2f}"
+
+
+def occupancy_table(rows: list[dict]) -> str:
+    """Table 1: rows of {'method', 'gt', 'miou', 'ious' (18,)} -> markdown (values in %)."""
+    assert len(_SHORT) == len(OCC3D_CLASSES) - 1
+    head = "| Method | GT | mIoU | " + " | ".join(_SHORT) + " |"
+    sep = "|" + "---|" * (3 + len(_SHORT))
+    lines = [head, sep]
+    for r in rows:
+        cells = [fmt(v) for v in np.asarray(r["ious"])[:17]]
+        lines.append(f"| {r['method']} | {r['gt']} | {fmt(r['miou'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def forecasting_table(rows: list[dict]) -> str:
+    """Table 2: rows of {'method', 'input', 'aux', 'miou': {1: .., 2: .., 3: ..}, 'iou': {...}}."""
+    lines = ["| Method | Input | Aux. Sup. | mIoU 1s | 2s | 3s | Avg. | IoU 1s | 2s | 3s | Avg. |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        m = [r["miou"][s] for s in (1, 2, 3)]
+        i = [r["iou"][s] for s in (1, 2, 3)]
+        lines.append(f"| {r['method']} | {r['input']} | {r.get('aux', 'None')} | "
+                     + " | ".join(fmt(v) for v in m) + f" | {fmt(np.mean(m))} | "
+                     + " | ".join(fmt(v) for v in i) + f" | {fmt(np.mean(i))} |")
+    return "\n".join(lines)
+
+
+def planning_table(rows: list[dict], convention: str = "single") -> str:
+    """Table 3: rows of {'method', 'input', 'aux', 'l2': {1,2,3}, 'collision': {1,2,3}}.
+
+    L2 in metres, collision rate in %. ``convention`` only labels the header.
+    """
+    lines = [f"| Method | Input | Aux. Sup. | L2 (m) 1s | 2s | 3s | Avg. | Collision (%) 1s | 2s | 3s "
+             f"| Avg. |  ({convention})",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        l2 = [r["l2"][s] for s in (1, 2, 3)]
+        co = [r["collision"][s] for s in (1, 2, 3)]
+        lines.append(f"| {r['method']} | {r['input']} | {r.get('aux', 'None')} | "
+                     + " | ".join(fmt(v, 1) for v in l2) + f" | {fmt(np.mean(l2), 1)} | "
+                     + " | ".join(fmt(v) for v in co) + f" | {fmt(np.mean(co))} |")
+    return "\n".join(lines)
+
+
+def ablation_table(rows: list[dict]) -> str:
+    """Table 6: rows of {'air_mask': bool, 'separate': bool, 'miou': float}."""
+    lines = ["| Air-Mask | Separate VAE | mIoU |", "|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {'yes' if r['air_mask'] else '-'} | {'yes' if r['separate'] else '-'} | "
+                     f"{fmt(r['miou'])} |")
+    return "\n".join(lines)

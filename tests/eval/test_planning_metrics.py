@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+
+from rwref.eval.baselines import constant_velocity, copy_paste
+from rwref.eval.planning_metrics import (collision_metrics, collisions, ego_box_cells, l2_metrics,
+                                         rasterize_boxes)
+
+
+def test_l2_single_and_stp3():
+    gt = np.zeros((1, 6, 2))
+    pred = gt.copy()
+    pred[0, :, 0] = np.arange(1, 7)     # errors 1..6
+    m = l2_metrics(pred, gt)
+    assert m["single"] == {2: 2.0, 4: 4.0, 6: 6.0}
+    assert m["stp3"] == {2: 1.5, 4: 2.5, 6: 3.5}
+    pred2 = gt + np.array([3.0, 4.0])
+    assert l2_metrics(pred2, gt)["single"][4] == pytest.approx(5.0)
+
+
+def test_box_rasterisation_area():
+    occ = rasterize_boxes(np.array([[10.0, 5.0, 2.0, 4.0, 0.3]]))
+    assert occ.sum() * 0.25 == pytest.approx(8.0, rel=0.15)
+    ego = ego_box_cells(0.0, 0.0, 0.0)
+    assert ego.sum() * 0.25 == pytest.approx(4.084 * 1.85, rel=0.2)
+    # the ego box is shifted 0.5 m forward: it reaches further ahead than behind
+    xs = np.nonzero(ego.any(axis=1))[0]
+    centre = 100
+    assert (xs.max() - centre) > (centre - xs.min())
+
+
+def test_collision_counts_only_where_gt_is_clear():
+    T = 3
+    straight = np.stack([np.array([[4.0 * k, 0.0] for k in range(1, T + 1)])])
+    swerve = np.stack([np.array([[4.0 * k, 6.0 * k] for k in range(1, T + 1)])])
+    car_ahead = np.array([[8.0, 0.0, 1.9, 4.5, 0.0]])
+    boxes = [[np.zeros((0, 5)), car_ahead, np.zeros((0, 5))]]
+    hit = collisions(straight, swerve, boxes)
+    assert hit.tolist() == [[False, True, False]]
+    assert not collisions(straight, straight, boxes).any()   # GT hits too: not charged
+    m = collision_metrics(straight, swerve, boxes, steps=(1, 2, 3))
+    assert m["single"] == {1: 0.0, 2: 1.0, 3: 0.0}
+    assert m["stp3"][3] == pytest.approx(1 / 3)
+
+
+def test_baselines():
+    occ = np.arange(8, dtype=np.uint8).reshape(2, 2, 2)
+    cp = copy_paste(occ, 3)
+    assert cp.shape == (3, 2, 2, 2) and (cp == occ).all()
+    cv = constant_velocity(np.array([[2.5, 0.1]]), 6)
+    assert cv[0, 5].tolist() == pytest.approx([15.0, 0.6])
+
+
+def test_bad_trajectories():
+    with pytest.raises(ValueError, match=r"\(S, T, 2\)"):
+        l2_metrics(np.zeros((6, 2)), np.zeros((6, 2)))
+    with pytest.raises(ValueError, match="non-finite"):
+        l2_metrics(np.full((1, 6, 2), np.nan), np.zeros((1, 6, 2)))
