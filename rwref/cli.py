@@ -1,8 +1,11 @@
 """The ``rwref`` command.
 
 Each sub-package that has commands provides a module ``rwref.<pkg>.cli`` with
-``register(subparsers)``; it adds its sub-commands with ``set_defaults(func=...)``.
-This file only discovers those modules, so components never edit it.
+``register(subparsers, groups)``; it adds its sub-commands with
+``set_defaults(func=...)``. ``groups`` maps the shared verbs ("train", "eval")
+to their sub-parser objects, so ``rwref train vae`` and ``rwref train world`` can
+live in different packages. (A module's ``register`` may also take only
+``subparsers``.) This file only discovers those modules; components never edit it.
 """
 
 from __future__ import annotations
@@ -10,7 +13,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import inspect
 import sys
+
+# Shared verbs whose targets come from several packages.
+GROUPS = {"train": "train a model (img2occ, vae, world)",
+          "eval": "evaluate and write paper-style tables"}
 
 # Order is the order of `rwref --help`.
 COMMAND_MODULES = [
@@ -33,10 +41,19 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     parser.add_argument("--version", action="version", version=f"rwref {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    groups = {}
+    for verb, text in GROUPS.items():
+        g = sub.add_parser(verb, help=text)
+        g.set_defaults(func=lambda args, g=g: (g.print_help(), 0)[1])
+        groups[verb] = g.add_subparsers(dest=f"{verb}_target", metavar="WHAT")
     for name in COMMAND_MODULES:
         if importlib.util.find_spec(name) is None:
             continue
-        importlib.import_module(name).register(sub)
+        register = importlib.import_module(name).register
+        if len(inspect.signature(register).parameters) >= 2:
+            register(sub, groups)
+        else:
+            register(sub)
     return parser
 
 
