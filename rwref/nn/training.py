@@ -1,0 +1,131 @@
+"""The one training loop every model uses: progress, checkpoints, exact resume.
+
+    def step_fn(step, rng) -> (loss, grads, logs):   # one optimiser step's maths
+        ...
+    loop = TrainLoop(params, optimizer, schedule, ckpt_path, total_steps,
+                     checkpoint_every=50, meta={"model": "vae", ...})
+    history = loop.run(step_fn, rng)
+
+Resume is *exact*: the checkpoint stores the parameters, the AdamW state, the
+step counter, the loss history and the ``np.random.Generator`` state (as JSON in
+the checkpoint's meta), so an interrupted run that is started again produces
+the same losses as an uninterrupted one with the same seed. Ctrl-C saves a
+checkpoint at the current step before exiting. A checkpoint is only written
+when every parameter is finite, so training never replaces the last good
+checkpoint with a broken one.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .optim import AdamW, clip_grad_norm
+
+__all__ = ["TrainLoop", "rng_state", "set_rng_state"]
+
+
+def rng_state(rng: np.random.Generator) -> dict:
+    """A JSON-serialisable snapshot of a Generator (its bit generator's state)."""
+    state = rng.bit_generator.state
+    return _jsonable(state)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return {"__array__": obj.tolist(), "dtype": str(obj.dtype)}
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj
+
+
+def _unjson(obj):
+    if isinstance(obj, dict):
+        if "__array__" in obj:
+            return np.array(obj["__array__"], dtype=obj["dtype"])
+        return {k: _unjson(v) for k, v in obj.items()}
+    return obj
+
+
+def set_rng_state(rng: np.random.Generator, state: dict) -> None:
+    rng.bit_generator.state = _unjson(state)
+
+
+@dataclass
+class TrainLoop:
+    params: dict
+    optimizer: AdamW
+    lr_at: Callable[[int], float]
+    checkpoint_path: str | None
+    total_steps: int
+    checkpoint_every: int = 50
+    clip_norm: float | None = 1.0
+    meta: dict = field(default_factory=dict)
+    progress: bool = True
+    history: list = field(default_factory=list)
+    step: int = 0
+
+    def save(self, rng: np.random.Generator) -> None:
+        if self.checkpoint_path is None:
+            return
+        for name, value in self.params.items():
+            if not np.isfinite(value).all():
+                raise FloatingPointError(
+                    f"parameter {name} is not finite at step {self.step}; the last good "
+                    f"checkpoint {self.checkpoint_path} is kept")
+        meta = dict(self.meta, step=self.step, history=self.history, rng=rng_state(rng))
+        save_checkpoint(self.checkpoint_path, dict(self.params), self.optimizer.state_dict(), meta)
+
+    def try_resume(self, rng: np.random.Generator) -> bool:
+        """Load the checkpoint if one exists (and matches the model). True if resumed."""
+        if self.checkpoint_path is None or not os.path.exists(self.checkpoint_path):
+            return False
+        params, optim_state, meta = load_checkpoint(self.checkpoint_path, dict(self.params))
+        for key in ("model", "variant", "preset"):
+            if key in self.meta and meta.get(key) != self.meta[key]:
+                raise ValueError(f"checkpoint {self.checkpoint_path} was made for {key}="
+                                 f"{meta.get(key)!r}, this run has {key}={self.meta[key]!r}")
+        for name, value in params.items():
+            self.params[name][...] = value       # in place: module views stay valid
+        self.optimizer.load_state_dict(optim_state)
+        self.step = int(meta["step"])
+        self.history = list(meta.get("history", []))
+        set_rng_state(rng, meta["rng"])
+        return True
+
+    def run(self, step_fn: Callable, rng: np.random.Generator,
+            stop_after: int | None = None) -> list:
+        """Run until ``total_steps`` (or ``stop_after`` more steps, for tests)."""
+        from tqdm import tqdm
+
+        self.try_resume(rng)
+        end = self.total_steps if stop_after is None else min(self.total_steps,
+                                                               self.step + stop_after)
+        bar = tqdm(total=self.total_steps, initial=self.step, disable=not self.progress,
+                   desc=self.meta.get("model", "train"), dynamic_ncols=True)
+        try:
+            while self.step < end:
+                loss, grads, logs = step_fn(self.step, rng)
+                if not np.isfinite(loss):
+                    raise FloatingPointError(f"loss is {loss} at step {self.step}")
+                if self.clip_norm is not None:
+                    clip_grad_norm(grads, self.clip_norm)
+                self.optimizer.step(grads, lr=self.lr_at(self.step))
+                self.step += 1
+                self.history.append(float(loss))
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{v:.3g}" for k, v in logs.items()})
+                if self.step % self.checkpoint_every == 0 or self.step == end:
+                    self.save(rng)
+        except KeyboardInterrupt:
+            self.save(rng)
+            bar.close()
+            raise
+        bar.close()
+        return self.history

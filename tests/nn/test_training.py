@@ -1,0 +1,56 @@
+"""The shared training loop: exact resume and never overwriting a good checkpoint."""
+
+import numpy as np
+import pytest
+
+from rwref.nn.optim import AdamW
+from rwref.nn.training import TrainLoop
+
+
+def _setup(tmp_path, rng_seed=0):
+    params = {"w": np.zeros(3)}
+    target = np.array([1.0, -2.0, 0.5])
+
+    def step_fn(step, rng):
+        x = rng.standard_normal((8, 3))              # the data stream uses the rng
+        err = x @ (params["w"] - target)
+        loss = float(np.mean(err ** 2))
+        return loss, {"w": 2 * x.T @ err / len(err)}, {}
+
+    loop = TrainLoop(params, AdamW(params, lr=0.05), lambda s: 0.05,
+                     str(tmp_path / "ck.npz"), total_steps=20, checkpoint_every=5,
+                     meta={"model": "toy"}, progress=False)
+    return loop, step_fn, np.random.default_rng(rng_seed)
+
+
+def test_resume_gives_identical_losses(tmp_path):
+    a, fa, ra = _setup(tmp_path / "a")
+    (tmp_path / "a").mkdir()
+    full = a.run(fa, ra)
+    (tmp_path / "b").mkdir()
+    b, fb, rb = _setup(tmp_path / "b")
+    b.run(fb, rb, stop_after=7)           # "interrupted" after 7 steps (checkpoint at 7)
+    c, fc, rc = _setup(tmp_path / "b", rng_seed=999)   # a fresh process, other seed
+    resumed = c.run(fc, rc)
+    assert c.step == 20
+    assert resumed == full                # bitwise-identical loss trajectory
+    assert np.mean(full[-5:]) < np.mean(full[:5])   # it is actually training
+
+
+def test_non_finite_parameters_keep_the_last_good_checkpoint(tmp_path):
+    loop, step_fn, rng = _setup(tmp_path)
+    loop.run(step_fn, rng, stop_after=5)
+    before = (tmp_path / "ck.npz").read_bytes()
+    loop.params["w"][0] = np.nan
+    with pytest.raises(FloatingPointError, match="not finite"):
+        loop.save(rng)
+    assert (tmp_path / "ck.npz").read_bytes() == before
+
+
+def test_checkpoint_from_another_model_is_rejected(tmp_path):
+    loop, step_fn, rng = _setup(tmp_path)
+    loop.run(step_fn, rng, stop_after=5)
+    other, f2, r2 = _setup(tmp_path)
+    other.meta = {"model": "other"}
+    with pytest.raises(ValueError, match="model='toy'"):
+        other.run(f2, r2)
