@@ -116,7 +116,10 @@ def attention_forward(q: np.ndarray, k: np.ndarray, v: np.ndarray, causal: bool 
         _check_mask(mask, (B, Hd, Tq, Tk))
     allowed = allowed_keys(Tq, Tk, causal, mask)
     scale = 1.0 / math.sqrt(d)
-    S = (q @ k.swapaxes(-1, -2)) * scale             # (B, Hd, Tq, Tk)
+    # In-place updates below keep the (B, Hd, Tq, Tk) temporaries few: at the
+    # world model's sizes each one is ~20 MB.
+    S = q @ k.swapaxes(-1, -2)                       # (B, Hd, Tq, Tk)
+    S *= scale
     if allowed is not None:
         full = np.broadcast_to(allowed, S.shape)
         empty = ~full.any(axis=-1)
@@ -124,7 +127,7 @@ def attention_forward(q: np.ndarray, k: np.ndarray, v: np.ndarray, causal: bool 
             where = tuple(int(i) for i in np.argwhere(empty)[0])
             raise ValueError(f"attention: query (b, head, i) = {where} has no allowed key; "
                              "its softmax is undefined")
-        S = np.where(full, S, -np.inf)
+        np.copyto(S, -np.inf, where=~full)
     P = stable_softmax(S, axis=-1)                   # exactly 0 where masked
     out = P @ v
     return out, AttentionCache(q, k, v, P, scale)
@@ -136,7 +139,11 @@ def attention_backward(dout: np.ndarray, cache: AttentionCache) -> AttentionGrad
     check_array("dout", dout, q.shape, finite=False)
     dv = P.swapaxes(-1, -2) @ dout                   # (B, Hd, Tk, d)
     dP = dout @ v.swapaxes(-1, -2)                   # (B, Hd, Tq, Tk)
-    dS = P * (dP - np.sum(dP * P, axis=-1, keepdims=True))
+    # dS = P * (dP - rowsum(dP * P)), computed in place in dP's buffer.
+    row = np.einsum("...ij,...ij->...i", dP, P)      # rowsum(dP * P) without a temporary
+    dS = dP
+    dS -= row[..., None]
+    dS *= P
     dq = (dS @ k) * scale
     dk = (dS.swapaxes(-1, -2) @ q) * scale
     return AttentionGrads(dq, dk, dv)

@@ -18,22 +18,31 @@ all four neighbours exist (no padding mode is needed). On the right/bottom
 border (x = W - 1) we take j0 = W - 2, a = 1 so j1 stays in range; the value is
 the same. Invalid samples are 0 and get zero gradient (to features and coords).
 
-Backward (docs/derivations/bilinear.md), ds = dL/ds (B, N, C):
+Matrix form (how it is computed). Flatten the maps to Ff (B*H*W, C) and the
+samples to (B*N, C). Then samples = A Ff, where the sparse interpolation
+matrix A (B*N, B*H*W) has the 4 corner weights in row n. Its derivatives
+A_u = dA/du and A_v = dA/dv have the same sparsity (weights -(1-b), (1-b), -b, b
+and -(1-a), -a, (1-a), a). Backward (docs/derivations/bilinear.md), ds (B*N, C):
 
-    dF[c, i0, j0] += (1-a)(1-b) ds[c]   (and likewise for the other 3 corners; scatter-add)
-    du = sum_c ds[c] [(1-b)(F[c,i0,j1] - F[c,i0,j0]) + b (F[c,i1,j1] - F[c,i1,j0])]
-    dv = sum_c ds[c] [(1-a)(F[c,i1,j0] - F[c,i0,j0]) + a (F[c,i1,j1] - F[c,i0,j1])]
+    dFf = A^T ds                      (the scatter-add: pixels shared by samples sum up)
+    du[n] = sum_c ds[n, c] (A_u Ff)[n, c],     dv[n] = sum_c ds[n, c] (A_v Ff)[n, c]
+
+Sparse products are several times faster here than NumPy fancy-index gathers
+and ``np.add.at`` at lifting sizes (480k samples x 64 channels), and they make
+"the backward of a gather is a scatter-add" literally a transpose.
 
 Non-differentiable points (the gradient w.r.t. coords jumps there; the
 function is continuous at the first, discontinuous at the second):
   * u - 0.5 or v - 0.5 an integer (crossing a pixel-centre line changes the
-    interpolation cell; the one-sided derivatives differ);
+    interpolation cell; the one-sided derivatives differ). At such points we
+    return the derivative of the cell to the right/below (left/above on the
+    last centre line);
   * the validity border u in {0.5, W - 0.5}, v in {0.5, H - 0.5}, where the
     sample jumps to 0.
 The gradient w.r.t. features is linear and exact everywhere.
 
 Shapes: features (B, C, H, W), coords (B, N, 2) as (u, v) pixels
--> samples (B, N, C), valid (B, N) bool. Fully vectorised over N.
+-> samples (B, N, C), valid (B, N) bool. Vectorised over B and N (no loops).
 """
 
 from __future__ import annotations
@@ -41,6 +50,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse
 
 from .checks import check_array
 
@@ -49,14 +59,12 @@ __all__ = ["bilinear_sample_forward", "bilinear_sample_backward", "BilinearSampl
 
 
 class BilinearSampleCache(NamedTuple):
-    features_hwc: np.ndarray   # (B, H, W, C) channels-last copy, for row gathers
-    i0: np.ndarray             # (B, N) int, top row (0 for invalid samples)
-    j0: np.ndarray             # (B, N) int, left column
-    i1: np.ndarray             # (B, N) int, bottom row
-    j1: np.ndarray             # (B, N) int, right column
-    a: np.ndarray              # (B, N) horizontal weight x - j0 (0 for invalid)
-    b: np.ndarray              # (B, N) vertical weight y - i0
+    features_flat: np.ndarray  # (B*H*W, C) channels-last copy of the features
+    corners: np.ndarray        # (B*N, 4) flat pixel index of (i0,j0), (i0,j1), (i1,j0), (i1,j1)
+    a: np.ndarray              # (B*N,) horizontal weight x - j0 (0 for invalid samples)
+    b: np.ndarray              # (B*N,) vertical weight y - i0
     valid: np.ndarray          # (B, N) bool
+    shape: tuple               # (B, C, H, W)
 
 
 class BilinearSampleGrads(NamedTuple):
@@ -71,14 +79,27 @@ def valid_coords(coords: np.ndarray, H: int, W: int) -> np.ndarray:
 
 
 def _cell(t: np.ndarray, size: int):
-    """Left index and weight of index-space coordinate t in [0, size - 1].
+    """Left index, right index and weight of index-space coordinate t in [0, size - 1].
 
     floor(t), except that the last centre t = size - 1 uses the cell to its left
     (weight 1) so the right neighbour stays inside the map.
     """
     lo = np.clip(np.floor(t), 0, max(size - 2, 0)).astype(np.intp)
-    hi = np.minimum(lo + 1, size - 1)          # size == 1: hi == lo, weight is 0 anyway
+    hi = np.minimum(lo + 1, size - 1)          # size == 1: hi == lo, the weight is 0 anyway
     return lo, hi, (t - lo).astype(t.dtype, copy=False)
+
+
+def _interpolation_matrix(corners: np.ndarray, weights: np.ndarray, num_pixels: int):
+    """CSR matrix (B*N, B*H*W) with row n = the 4 ``weights`` (B*N, 4) at ``corners``.
+
+    Built directly in CSR form (every row has exactly 4 stored entries), which
+    avoids the sort of a COO -> CSR conversion. A repeated corner (H or W = 1)
+    is a duplicate entry, which the sparse products simply sum.
+    """
+    n = corners.shape[0]
+    indptr = np.arange(0, 4 * n + 1, 4)
+    return scipy.sparse.csr_matrix((weights.reshape(-1), corners.reshape(-1), indptr),
+                                   shape=(n, num_pixels))
 
 
 def bilinear_sample_forward(features: np.ndarray, coords: np.ndarray):
@@ -90,56 +111,56 @@ def bilinear_sample_forward(features: np.ndarray, coords: np.ndarray):
     dims = check_array("features", features, ("B", "C", "H", "W"))
     check_array("coords", coords, ("B", "N", 2), dims)
     B, C, H, W = features.shape
+    N = coords.shape[1]
     if H == 0 or W == 0:
         raise ValueError(f"features: empty feature map of shape {features.shape}")
     valid = valid_coords(coords, H, W)
-    # Invalid samples are moved to (0, 0) with zero weights, so the gathers below
+    # Invalid samples are moved to (0, 0) with all-zero weights, so the indices
     # stay in range and the result is exactly 0 without any branching.
-    x = np.where(valid, coords[..., 0] - 0.5, 0)
-    y = np.where(valid, coords[..., 1] - 0.5, 0)
+    x = np.where(valid, coords[..., 0] - 0.5, 0).reshape(-1)
+    y = np.where(valid, coords[..., 1] - 0.5, 0).reshape(-1)
     j0, j1, a = _cell(x, W)
     i0, i1, b = _cell(y, H)
-    keep = valid.astype(coords.dtype)
+    keep = valid.reshape(-1)
     a, b = a * keep, b * keep
-    fhwc = np.ascontiguousarray(features.transpose(0, 2, 3, 1))   # (B, H, W, C)
-    bidx = np.arange(B)[:, None]                                   # (B, 1) broadcasts over N
-    w = lambda t: t[..., None]                                     # (B, N) -> (B, N, 1)
-    samples = (w((1 - a) * (1 - b)) * fhwc[bidx, i0, j0] + w(a * (1 - b)) * fhwc[bidx, i0, j1]
-               + w((1 - a) * b) * fhwc[bidx, i1, j0] + w(a * b) * fhwc[bidx, i1, j1])
-    samples = samples * w(keep)
-    return (samples, valid), BilinearSampleCache(fhwc, i0, j0, i1, j1, a, b, valid)
+    base = np.repeat(np.arange(B) * (H * W), N)                   # first pixel of each map
+    corners = np.stack([i0 * W + j0, i0 * W + j1, i1 * W + j0, i1 * W + j1], axis=1)
+    corners += base[:, None]                                      # (B*N, 4) flat pixel index
+    weights = np.stack([(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b], axis=1)
+    weights *= keep[:, None]                                      # invalid rows: all 0
+    features_flat = np.ascontiguousarray(features.transpose(0, 2, 3, 1)).reshape(-1, C)
+    A = _interpolation_matrix(corners, weights, B * H * W)
+    samples = np.asarray(A @ features_flat).reshape(B, N, C)
+    cache = BilinearSampleCache(features_flat, corners, a, b, valid, features.shape)
+    return (samples, valid), cache
 
 
 def bilinear_sample_backward(dsamples: np.ndarray, cache: BilinearSampleCache
                              ) -> BilinearSampleGrads:
-    """dfeatures by scatter-add of the 4 corner weights; dcoords from the cell slopes.
+    """dfeatures = A^T ds (scatter-add); du, dv = rowsum(ds * (A_u F)), rowsum(ds * (A_v F)).
 
     ``dsamples`` (B, N, C) is the cotangent of ``samples`` only (``valid`` is
     boolean and not differentiable).
     """
-    fhwc, i0, j0, i1, j1, a, b, valid = cache
-    B, H, W, C = fhwc.shape
-    check_array("dsamples", dsamples, i0.shape + (C,), finite=False)
-    ds = dsamples * valid[..., None]                              # invalid: no gradient
-    w = lambda t: t[..., None]
+    features_flat, corners, a, b, valid, (B, C, H, W) = cache
+    N = valid.shape[1]
+    check_array("dsamples", dsamples, (B, N, C), finite=False)
+    ds = (dsamples * valid[..., None]).reshape(-1, C)             # invalid: no gradient
+    keep = valid.reshape(-1)
+    num_pixels = B * H * W
 
-    # dfeatures: each sample adds weight * ds to its 4 neighbours. np.add.at
-    # accumulates when several samples share a pixel (a plain += would not).
-    flat = lambda i, j: ((np.arange(B)[:, None] * H + i) * W + j).reshape(-1)
-    rows = np.concatenate([flat(i0, j0), flat(i0, j1), flat(i1, j0), flat(i1, j1)])
-    vals = np.concatenate([(w((1 - a) * (1 - b)) * ds).reshape(-1, C),
-                           (w(a * (1 - b)) * ds).reshape(-1, C),
-                           (w((1 - a) * b) * ds).reshape(-1, C),
-                           (w(a * b) * ds).reshape(-1, C)])
-    dF = np.zeros((B * H * W, C), dtype=np.result_type(fhwc.dtype, dsamples.dtype))
-    np.add.at(dF, rows, vals)
-    dfeatures = dF.reshape(B, H, W, C).transpose(0, 3, 1, 2)
+    weights = np.stack([(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b], axis=1)
+    weights *= keep[:, None]
+    A = _interpolation_matrix(corners, weights, num_pixels)
+    dF = np.asarray(A.T @ ds)                                     # (B*H*W, C)
+    dfeatures = np.ascontiguousarray(dF.reshape(B, H, W, C).transpose(0, 3, 1, 2))
 
-    # dcoords: d/du = d/dx (x = u - 0.5), the slope of the interpolant inside its cell.
-    bidx = np.arange(B)[:, None]
-    f00, f01 = fhwc[bidx, i0, j0], fhwc[bidx, i0, j1]
-    f10, f11 = fhwc[bidx, i1, j0], fhwc[bidx, i1, j1]
-    du = np.sum(ds * (w(1 - b) * (f01 - f00) + w(b) * (f11 - f10)), axis=-1)
-    dv = np.sum(ds * (w(1 - a) * (f10 - f00) + w(a) * (f11 - f01)), axis=-1)
-    dcoords = np.stack([du, dv], axis=-1)
-    return BilinearSampleGrads(np.ascontiguousarray(dfeatures), dcoords)
+    # d(weights)/du and /dv; the corner order is (i0,j0), (i0,j1), (i1,j0), (i1,j1).
+    wu = np.stack([-(1 - b), 1 - b, -b, b], axis=1) * keep[:, None]
+    wv = np.stack([-(1 - a), -a, 1 - a, a], axis=1) * keep[:, None]
+    ds_du = np.asarray(_interpolation_matrix(corners, wu, num_pixels) @ features_flat)
+    ds_dv = np.asarray(_interpolation_matrix(corners, wv, num_pixels) @ features_flat)
+    du = np.einsum("nc,nc->n", ds, ds_du)
+    dv = np.einsum("nc,nc->n", ds, ds_dv)
+    dcoords = np.stack([du, dv], axis=-1).reshape(B, N, 2)
+    return BilinearSampleGrads(dfeatures, dcoords)

@@ -47,9 +47,10 @@ def stable_softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
     This is the plain numerical kernel (no checks) shared with attention, where
     masked scores are -inf. Every slice along ``axis`` needs one finite entry.
     """
-    m = np.max(x, axis=axis, keepdims=True)
-    e = np.exp(x - m)                  # exp(-inf - m) = 0: masked entries vanish
-    return e / np.sum(e, axis=axis, keepdims=True)
+    e = x - np.max(x, axis=axis, keepdims=True)
+    np.exp(e, out=e)                   # in place; exp(-inf - m) = 0: masked entries vanish
+    e /= np.sum(e, axis=axis, keepdims=True)
+    return e
 
 
 # -------------------------------------------------------------------------- softmax

@@ -17,7 +17,7 @@ them with the decorator below; they are discovered automatically.
     @register("conv2d", eqs=[], seed=1)
     def conv2d_case(rng):
         ...
-        return {"input.x": x, "output.y": y, "grad.dx": dx, ...}
+        return {"input.x": x, "output.y": y, "grad.x": dx, ...}
 """
 
 from __future__ import annotations

@@ -1,0 +1,221 @@
+"""``rwref bench splat``: the Gaussian rasterizer (tile binning + Eq. 4-5 compositing).
+
+Two scenes:
+
+(a) ``random``: 20k random Gaussians in front of one 352 x 192 camera.
+(b) ``voxels``: Occ3D geometry, 200 x 200 x 16 anchors of 0.4 m over
+    [-40, -40, -1, 40, 40, 5.4] m, occupied ~5-10 % (a ground layer plus random
+    boxes). Opacity comes from occupancy (0.9 occupied, 0 free); a free anchor
+    can never pass the 1/255 alpha test, so only occupied anchors are passed to
+    render(). Six cameras in a nuScenes-like ring (yaws 0, +-55, +-110, 180
+    degrees, fx = 0.55 W, 1.5 m above the ego origin), 352 x 192 each.
+
+For each scene it prints the forward and backward time of render() and of the
+compositor alone, the Gaussian-pixel pairs evaluated, ns per pair, peak RSS
+and traced MB, the 1-thread vs 2-thread scaling of the Numba kernels, and the
+ratio NumPy-reference time / Numba time measured in the same run on a cropped
+window of scene (a) (the reference is too slow for the full images).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .common import format_row, peak_rss_mb, peak_traced_mb, set_numba_threads, time_call
+
+__all__ = ["add_arguments", "run", "ring_rig", "random_scene", "voxel_scene"]
+
+NUSCENES_YAWS_DEG = (0.0, -55.0, 55.0, 180.0, -110.0, 110.0)   # FRONT, F_RIGHT, F_LEFT, BACK, ...
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--quick", action="store_true", help="fewer repeats, smaller crop (< 40 s)")
+    parser.add_argument("--scene", choices=["all", "random", "voxels"], default="all")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    parser.add_argument("--channels", type=int, default=18, help="semantic channels C")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def ring_rig(width: int, height: int, yaws_deg=NUSCENES_YAWS_DEG, fx_frac: float = 0.55,
+             cam_height: float = 1.5):
+    """viewmats (V, 4, 4) world->camera (OpenCV) and Ks (V, 3, 3) for a ring of cameras.
+
+    The world is the ego frame (x forward, y left, z up). A camera with yaw psi
+    looks along (cos psi, sin psi, 0); its x axis (right) is (sin psi, -cos psi, 0)
+    and its y axis (down) is (0, 0, -1).
+    """
+    V = len(yaws_deg)
+    viewmats = np.zeros((V, 4, 4))
+    eye = np.array([0.0, 0.0, cam_height])
+    for v, yaw in enumerate(np.deg2rad(np.asarray(yaws_deg, float))):
+        R = np.array([[np.sin(yaw), -np.cos(yaw), 0.0],
+                      [0.0, 0.0, -1.0],
+                      [np.cos(yaw), np.sin(yaw), 0.0]])
+        viewmats[v, :3, :3] = R
+        viewmats[v, :3, 3] = -R @ eye
+        viewmats[v, 3, 3] = 1.0
+    f = fx_frac * width
+    K = np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+    return viewmats, np.repeat(K[None], V, axis=0)
+
+
+def _random_quats(rng, n):
+    q = rng.standard_normal((n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _one_hot_colors(rng, n, channels, labels=None):
+    labels = rng.integers(0, channels, n) if labels is None else labels
+    colors = np.zeros((n, channels))
+    colors[np.arange(n), labels] = 1.0
+    return colors
+
+
+def random_scene(rng, n: int = 20_000, channels: int = 18, dtype=np.float32):
+    """n Gaussians in a camera frustum 2-40 m ahead (camera 0 of ring_rig looks along +x)."""
+    depth = rng.uniform(2.0, 40.0, n)
+    means = np.stack([depth, rng.uniform(-0.9, 0.9, n) * depth, 1.5 + rng.uniform(-0.5, 0.5, n)
+                      * depth], axis=1)
+    scales = np.exp(rng.uniform(np.log(0.05), np.log(0.6), (n, 3)))
+    arrays = (means, _random_quats(rng, n), scales, rng.uniform(0.05, 0.95, n),
+              _one_hot_colors(rng, n, channels))
+    return tuple(a.astype(dtype) for a in arrays)
+
+
+def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 120):
+    """Occupied anchors of an Occ3D grid: the ground layer (k = 1) plus random boxes."""
+    lo, size, shape = np.array([-40.0, -40.0, -1.0]), 0.4, (200, 200, 16)
+    occ = np.zeros(shape, np.int64)                       # class + 1, 0 = free
+    occ[:, :, 1] = 11                                     # driveable surface
+    for _ in range(n_boxes):
+        c = rng.integers(0, 200, 2)
+        if np.abs(c - 100).max() < 8:                     # keep the ego's own cell free
+            continue
+        half = rng.integers(3, 14, 2)
+        top = rng.integers(4, 14)
+        occ[max(c[0] - half[0], 0):c[0] + half[0], max(c[1] - half[1], 0):c[1] + half[1],
+            2:top] = rng.integers(1, channels - 1)
+    ijk = np.argwhere(occ > 0)
+    means = lo + (ijk + 0.5) * size
+    n = ijk.shape[0]
+    labels = occ[tuple(ijk.T)] - 1
+    arrays = (means, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full((n, 3), 0.5 * size),
+              np.full(n, 0.9), _one_hot_colors(rng, n, channels, labels))
+    return tuple(a.astype(dtype) for a in arrays), occ.size
+
+
+def _composite_inputs(gaussians, viewmats, Ks, width, height):
+    """Project once per camera: the compositor's inputs, one tuple per camera."""
+    from rwref.splat.projection import project_forward
+    means, quats, scales, opac, colors = gaussians
+    dt = means.dtype
+    inputs = []
+    for v in range(viewmats.shape[0]):
+        p, _ = project_forward(means, quats, scales, viewmats[v], Ks[v], width, height)
+        inputs.append((p.means2d.astype(dt), p.conics.astype(dt),
+                       opac if opac.ndim == 1 else opac[v],
+                       colors if colors.ndim == 2 else colors[v], p.depths.astype(dt), p.radii))
+    return inputs
+
+
+def _composite_all(backend, inputs, width, height, background):
+    return [backend.composite_forward(*x, width, height, background) for x in inputs]
+
+
+def _composite_all_backward(backend, results):
+    return [backend.composite_backward(np.ones_like(o.image), np.ones_like(o.depth),
+                                       np.ones_like(o.alpha), c) for o, c in results]
+
+
+def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads):
+    from rwref.splat import composite_numba
+    from rwref.splat.render import render, render_backward
+
+    def fwd():
+        return render(*gaussians, viewmats, Ks, width, height, background)
+    out, cache = fwd()
+    cot = [np.ones_like(x) for x in out]
+    inputs = _composite_inputs(gaussians, viewmats, Ks, width, height)
+    results = _composite_all(composite_numba, inputs, width, height, background)
+    pairs_f = sum(int(c.n_visited.sum()) for _, c in results)
+    pairs_b = sum(int(c.last_count.sum()) for _, c in results)
+    isects = sum(int(c.bins.flatten_ids.size) for _, c in results)
+    print(format_row(f"{label}: scene", gaussians=gaussians[0].shape[0], cameras=viewmats.shape[0],
+                     image=f"{width}x{height}", channels=gaussians[4].shape[-1],
+                     intersections=isects, pairs_fwd=pairs_f, pairs_bwd=pairs_b))
+    times = {}
+    for t in threads:
+        set_numba_threads(t)
+        rf = time_call(fwd, repeats=repeats)
+        rb = time_call(lambda: render_backward(*cot, cache), repeats=repeats)
+        cf = time_call(lambda: _composite_all(composite_numba, inputs, width, height, background),
+                       repeats=repeats)
+        cb = time_call(lambda: _composite_all_backward(composite_numba, results), repeats=repeats)
+        times[t] = (rf.best_s, rb.best_s, cf.best_s, cb.best_s)
+        print(format_row(f"{label}: render numba {t} thr", fwd_s=rf.best_s, bwd_s=rb.best_s,
+                         fwd_bwd_s=rf.best_s + rb.best_s, rss_mb=peak_rss_mb()))
+        print(format_row(f"{label}: composite numba {t} thr", fwd_s=cf.best_s, bwd_s=cb.best_s,
+                         ns_per_pair_fwd=cf.best_s / max(pairs_f, 1) * 1e9,
+                         ns_per_pair_bwd=cb.best_s / max(pairs_b, 1) * 1e9))
+    if len(threads) > 1:
+        a, b = times[threads[0]], times[threads[-1]]
+        print(format_row(f"{label}: scaling {threads[0]}->{threads[-1]} thr",
+                         render_fwd=a[0] / b[0], render_bwd=a[1] / b[1], composite_fwd=a[2] / b[2],
+                         composite_bwd=a[3] / b[3]))
+    traced = peak_traced_mb(lambda: render_backward(*cot, fwd()[1]))
+    print(format_row(f"{label}: memory", traced_fwd_bwd_mb=traced, peak_rss_mb=peak_rss_mb()))
+
+
+def _bench_ratio(gaussians, viewmats, Ks, crop, background, repeats):
+    """NumPy reference vs Numba compositor on a crop of scene (a), same run."""
+    from rwref.splat import composite_numba, composite_numpy
+    wc, hc = crop
+    K = Ks[:1].copy()
+    K[0, 0, 2] -= (352 - wc) / 2.0          # centre the window on the full image's centre
+    K[0, 1, 2] -= (192 - hc) / 2.0
+    inputs = _composite_inputs(gaussians, viewmats[:1], K, wc, hc)
+    res = {}
+    for name, backend in (("numpy", composite_numpy), ("numba", composite_numba)):
+        results = _composite_all(backend, inputs, wc, hc, background)
+        reps = 1 if name == "numpy" else repeats
+        f = time_call(lambda: _composite_all(backend, inputs, wc, hc, background), repeats=reps,
+                      warmup=0 if name == "numpy" else 1)
+        b = time_call(lambda: _composite_all_backward(backend, results), repeats=reps,
+                      warmup=0 if name == "numpy" else 1)
+        res[name] = (f.best_s, b.best_s)
+        pairs = sum(int(c.n_visited.sum()) for _, c in results)
+        print(format_row(f"ratio crop {wc}x{hc}: {name}", fwd_s=f.best_s, bwd_s=b.best_s,
+                         pairs_fwd=pairs))
+    (nf, nb), (kf, kb) = res["numpy"], res["numba"]
+    print(format_row(f"ratio crop {wc}x{hc}: numpy/numba", fwd=nf / kf, bwd=nb / kb,
+                     fwd_bwd=(nf + nb) / (kf + kb)))
+
+
+def run(args) -> int:
+    import numba
+    rng = np.random.default_rng(args.seed)
+    dtype = np.dtype(args.dtype)
+    repeats = 2 if args.quick else 5
+    max_threads = numba.config.NUMBA_NUM_THREADS
+    threads = sorted({1, min(2, max_threads)})
+    old = numba.get_num_threads()
+    print(f"# rwref bench splat: numba {numba.__version__}, {max_threads} threads available, "
+          f"dtype {dtype}, C={args.channels}; note: timings on a shared machine are noisy")
+    bg = np.zeros(args.channels, dtype)
+    bg[-1] = 1.0                             # the "free/sky" channel
+    W, H = 352, 192
+    viewmats, Ks = ring_rig(W, H)
+    try:
+        if args.scene in ("all", "random"):
+            scene = random_scene(rng, 20_000, args.channels, dtype)
+            _bench_scene("(a) random", scene, viewmats[:1], Ks[:1], W, H, bg, repeats, threads)
+            set_numba_threads(max(threads))
+            _bench_ratio(scene, viewmats, Ks, (96, 64) if args.quick else (176, 96), bg, repeats)
+        if args.scene in ("all", "voxels"):
+            scene, anchors = voxel_scene(rng, args.channels, dtype)
+            print(format_row("(b) voxels: occupancy", anchors=anchors, occupied=scene[0].shape[0],
+                             fraction=scene[0].shape[0] / anchors))
+            _bench_scene("(b) voxels", scene, viewmats, Ks, W, H, bg, repeats, threads)
+    finally:
+        numba.set_num_threads(old)
+    return 0

@@ -1,0 +1,178 @@
+"""``rwref data ...``: make, convert and inspect data sets.
+
+    rwref data synth --preset tiny --out tiny_data/generated/tiny --seed 0 [--scenes N]
+    rwref data convert --nuscenes DIR --occ3d DIR --out DIR [--preset tiny] [--mode symlink]
+    rwref data labels2d DIR [--preset tiny]        (precompute the 2D-label cache)
+    rwref data info DIR
+
+Every command that writes builds its output in a temporary folder and renames it into
+place at the end, so an interrupted run leaves nothing half-written (re-run it).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from ..config import PRESETS, get_preset
+
+__all__ = ["register", "synth_split"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("data", help="make, convert and inspect nuScenes/Occ3D-style data sets")
+    sp = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+
+    s = sp.add_parser("synth", help="generate the synthetic world and write it as nuScenes + Occ3D")
+    s.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    s.add_argument("--out", required=True, help="output folder (must not exist unless --overwrite)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--scenes", type=int, default=None, help="number of scenes (default: preset's)")
+    s.add_argument("--version", default="v1.0-mini")
+    s.add_argument("--overwrite", action="store_true")
+    s.set_defaults(func=cmd_synth)
+
+    c = sp.add_parser("convert", help="real nuScenes + Occ3D folders -> rwref's layout")
+    c.add_argument("--nuscenes", required=True, help="nuScenes root (with <version>/, samples/, lidarseg/)")
+    c.add_argument("--occ3d", required=True, help="Occ3D folder with gts/ and annotations.json")
+    c.add_argument("--out", required=True)
+    c.add_argument("--version", default="v1.0-mini")
+    c.add_argument("--preset", default="tiny", choices=sorted(PRESETS),
+                   help="image size of the precomputed 2D labels")
+    c.add_argument("--mode", default="symlink", choices=("symlink", "hardlink", "copy"))
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_convert)
+
+    lab = sp.add_parser("labels2d", help="precompute the 2D LiDAR labels at a preset's image size")
+    lab.add_argument("dir")
+    lab.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    lab.add_argument("--aggregate", type=int, default=0,
+                     help="add static points of this many keyframes before/after")
+    lab.set_defaults(func=cmd_labels2d)
+
+    i = sp.add_parser("info", help="counts of scenes and samples, class histogram")
+    i.add_argument("dir")
+    i.set_defaults(func=cmd_info)
+    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
+
+
+def synth_split(names: list, val_scenes: int) -> dict:
+    """The last ``val_scenes`` scenes are validation (at least one scene stays train)."""
+    n_val = min(max(val_scenes, 0), max(len(names) - 1, 0))
+    return {"train": names[:len(names) - n_val], "val": names[len(names) - n_val:]}
+
+
+def cmd_synth(args) -> int:
+    from tqdm import tqdm
+    from .writers import write_dataset
+    try:
+        from .world.generate import generate_scene
+    except ImportError as e:
+        print(f"rwref data synth: the synthetic world is not available ({e})", file=sys.stderr)
+        return 2
+    preset = get_preset(args.preset)
+    n = preset.data.num_scenes if args.scenes is None else args.scenes
+    if n < 1:
+        print("rwref data synth: --scenes must be >= 1", file=sys.stderr)
+        return 2
+    bar = tqdm(total=n, desc="scenes", unit="scene")
+
+    def recordings():
+        for k in range(n):
+            yield generate_scene(preset, args.seed, k)
+            bar.update(1)
+
+    # The split needs the scene names, known only once generated: pass a function of them.
+    def split(all_names):
+        return synth_split(all_names, preset.data.val_scenes)
+
+    try:
+        out = write_dataset(recordings(), args.out, version=args.version, split=split,
+                            labels2d_hw=[preset.images.hw],
+                            source={"kind": "synthetic", "preset": preset.name, "seed": args.seed,
+                                    "scenes": n},
+                            overwrite=args.overwrite, progress=bar.set_postfix_str)
+    except FileExistsError as e:
+        print(f"rwref data synth: {e}", file=sys.stderr)
+        return 2
+    finally:
+        bar.close()
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_convert(args) -> int:
+    from .convert import convert_dataset
+    try:
+        out = convert_dataset(args.nuscenes, args.occ3d, args.out, get_preset(args.preset),
+                              version=args.version, mode=args.mode, overwrite=args.overwrite,
+                              progress=lambda m: print(m, file=sys.stderr))
+    except (FileExistsError, FileNotFoundError, ValueError) as e:
+        print(f"rwref data convert: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_labels2d(args) -> int:
+    from tqdm import tqdm
+    from .dataset import detect_version
+    from .labels2d import precompute_labels2d
+    from .nuscenes_tables import NuScenesDB
+    preset = get_preset(args.preset)
+    version = detect_version(args.dir)
+    db = NuScenesDB(args.dir, version)
+    total = sum(s.nbr_samples for s in db.scenes)
+    with tqdm(total=total, desc="labels2d", unit="sample") as bar:
+        n = precompute_labels2d(args.dir, version, preset.images.hw, aggregate=args.aggregate,
+                                db=db, progress=lambda: bar.update(1))
+    print(f"wrote {n} label files at {preset.images.hw[0]}x{preset.images.hw[1]}")
+    return 0
+
+
+def dataset_summary(root) -> dict:
+    """Counts and the Occ3D class histogram (all voxels, and inside mask_camera)."""
+    from .classes import NUM_OCC3D_CLASSES
+    from .dataset import detect_version
+    from .nuscenes_tables import NuScenesDB
+    from .occ3d import read_annotations, read_labels_npz
+    version = detect_version(root)
+    db = NuScenesDB(root, version)
+    ann = read_annotations(os.path.join(root, "annotations.json"))
+    hist = np.zeros(NUM_OCC3D_CLASSES, np.int64)
+    hist_cam = np.zeros(NUM_OCC3D_CLASSES, np.int64)
+    per_split = {}
+    for split in ("train_split", "val_split"):
+        samples = 0
+        for name in ann[split]:
+            for tok, info in ann["scene_infos"][name].items():
+                lab = read_labels_npz(os.path.join(root, info["gt_path"]))
+                hist += np.bincount(lab.semantics.ravel(), minlength=NUM_OCC3D_CLASSES)
+                hist_cam += np.bincount(lab.semantics[lab.mask_camera != 0],
+                                        minlength=NUM_OCC3D_CLASSES)
+                samples += 1
+        per_split[split[:-6]] = {"scenes": len(ann[split]), "samples": samples}
+    return {"version": version, "scenes": len(db.scenes), "samples": len(db.tables["sample"]),
+            "annotations": len(db.tables["sample_annotation"]), "split": per_split,
+            "hist": hist, "hist_camera": hist_cam}
+
+
+def cmd_info(args) -> int:
+    from .classes import OCC3D_CLASSES
+    try:
+        info = dataset_summary(args.dir)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"rwref data info: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.dir}: {info['version']}, {info['scenes']} scenes, {info['samples']} samples, "
+          f"{info['annotations']} boxes")
+    for split, c in info["split"].items():
+        print(f"  {split}: {c['scenes']} scenes, {c['samples']} samples")
+    tot, tot_cam = max(info["hist"].sum(), 1), max(info["hist_camera"].sum(), 1)
+    print(f"  {'class':<22}{'voxels':>12}{'%':>8}{'in mask_camera %':>18}")
+    for c, name in enumerate(OCC3D_CLASSES):
+        print(f"  {c:>2} {name:<19}{info['hist'][c]:>12}{100 * info['hist'][c] / tot:>8.3f}"
+              f"{100 * info['hist_camera'][c] / tot_cam:>18.3f}")
+    return 0
