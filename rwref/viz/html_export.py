@@ -35,7 +35,7 @@ from .commands import pack_command
 __all__ = ["export_html", "static_html", "meshcat_bundle_path"]
 
 # No network of any kind: scripts and styles only inline, images and fetches only data:/blob:.
-_CSP = ("default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval'; "
+_CSP = ("default-src 'none'; script-src 'unsafe-inline'; "
         "style-src 'unsafe-inline'; img-src data: blob:; connect-src data: blob:; "
         "worker-src blob:")
 

@@ -230,7 +230,7 @@ class OccupancyScene:
         length = self.grid.range_max[0] - self.grid.range_min[0]
         width = (self.grid.range_max[1] - self.grid.range_min[1]) * max(1, len(self.panels)) \
             + self.margin * max(0, len(self.panels) - 1)
-        reach = max(length, 0.7 * width)
+        reach = max(length, 0.8 * width)
         xc = (self.grid.range_min[0] + self.grid.range_max[0]) / 2
         return np.array([xc - 0.7 * reach, 0.0, 0.6 * reach])
 
@@ -238,11 +238,25 @@ class OccupancyScene:
     def _frame_caption(self, label: str, k: int, t_frames: int) -> str:
         if t_frames == 1:
             return label
-        t = self.frame_time(k)
-        phase = "forecast" if self.history is not None and t > 0 else "history"
         if self.history is None:
-            phase = "frame"
-        return f"{label}  {phase} t={t:+.1f}s"
+            return f"{label}  frame {k}"
+        t = self.frame_time(k)
+        return f"{label}  {'forecast' if t > 0 else 'history'} t={t:+.1f}s"
+
+    def _caption_matrix(self) -> np.ndarray:
+        """Pose of a caption: flat on the ground, just behind the grid, readable from behind.
+
+        The text square's local x (text right) goes to ego -y and local y (text up) to ego +x.
+        """
+        g = self.grid
+        size = self._caption_size()
+        m = np.array([[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+        m[:3, 3] = (g.range_min[0] - 0.12 * size, (g.range_min[1] + g.range_max[1]) / 2,
+                    g.range_min[2] - 0.05)
+        return m
+
+    def _caption_size(self) -> float:
+        return 0.5 * (self.grid.range_max[1] - self.grid.range_min[1])
 
     def commands(self, camera_position=None) -> list:
         """The full list of meshcat command dicts (viewer setup first, animation last)."""
@@ -260,6 +274,8 @@ class OccupancyScene:
         ]
         pos = self.default_camera_position() if camera_position is None \
             else np.asarray(camera_position, dtype=np.float64)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"camera_position: expected 3 finite numbers, got {pos!r}")
         # The camera node is rotated +90 deg about x (three.js is y-up): world (x, y, z) is
         # (x, z, -y) in its local frame.
         cmds.append(mc.set_property(CAMERA_PATH, "position", [float(pos[0]), float(pos[2]),
@@ -277,13 +293,9 @@ class OccupancyScene:
                 cmds.append(mc.set_object(f"{node}/voxels", occupancy_object(
                     frames[k], g, mask, self.palette, name=f"{name}/{k}/voxels", fill=self.fill)))
                 if self.show_captions:
-                    text_size = 0.5 * (g.range_max[1] - g.range_min[1])
-                    rot = np.array([[0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-                    rot[:3, 3] = (g.range_min[0] - 0.12 * text_size, (g.range_min[1] + g.range_max[1]) / 2,
-                                  g.range_min[2] - 0.05)
                     cmds.append(mc.set_object(f"{node}/caption", _text_object(
-                        self._frame_caption(label, k, frames.shape[0]), text_size, rot,
-                        name=f"{name}/{k}/caption")))
+                        self._frame_caption(label, k, frames.shape[0]), self._caption_size(),
+                        self._caption_matrix(), name=f"{name}/{k}/caption")))
                 if frames.shape[0] > 1:
                     if k > 0:
                         hidden.append(mc.set_property(node, "visible", False))

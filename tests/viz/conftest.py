@@ -56,7 +56,8 @@ def _screenshot(html_path, png_path, tmp_path):
     import cv2
     cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'chromium-profile'}",
            f"--screenshot={png_path}", "--window-size=800,600", "--virtual-time-budget=5000",
-           "file://" + os.path.abspath(html_path)]
+           str(html_path) if str(html_path).startswith("http://127.0.0.1:")
+           else "file://" + os.path.abspath(html_path)]
     subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=90, check=True)
     bgr = cv2.imread(str(png_path), cv2.IMREAD_COLOR)
     assert bgr is not None, f"chromium wrote no screenshot at {png_path}"

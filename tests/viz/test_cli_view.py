@@ -158,3 +158,43 @@ def test_live_viewer_serves_on_loopback_and_stops(tmp_path, rng, capsys):
     with socket.socket() as s:                               # the server is gone afterwards
         s.settimeout(1.0)
         assert s.connect_ex(("127.0.0.1", int(m.group(1)))) != 0
+
+
+def test_dataset_folder_with_annotations_draws_the_cameras(tmp_path, rng, decode_page):
+    occ3d = pytest.importorskip("rwref.data.occ3d")
+    if not hasattr(occ3d, "read_annotations"):
+        pytest.skip("rwref.data.occ3d has no read_annotations")
+    root = tmp_path / "ds"
+    sample = root / "gts" / "scene-0001" / "tokA"
+    sample.mkdir(parents=True)
+    _write_labels(sample / "labels.npz", rng)
+    pose = {"translation": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]}
+    # camera -> ego for a forward camera: (w, x, y, z) = (0.5, -0.5, 0.5, -0.5)
+    cam = {"img_path": "CAM_FRONT/x.jpg", "intrinsics": [[50.0, 0, 32.0], [0, 50.0, 18.0], [0, 0, 1]],
+           "extrinsic": {"translation": [1.5, 0.0, 1.6], "rotation": [0.5, -0.5, 0.5, -0.5]},
+           "ego_pose": pose}
+    info = {"timestamp": "1", "camera_sensor": {"CAM_FRONT": cam}, "ego_pose": pose,
+            "gt_path": "gts/scene-0001/tokA/labels.npz", "prev": "", "next": ""}
+    import json
+    (root / "annotations.json").write_text(json.dumps(
+        {"train_split": ["scene-0001"], "val_split": [], "scene_infos": {"scene-0001": {"tokA": info}}}))
+    out = tmp_path / "a.html"
+    assert main(["view", "occ", str(root), "--token", "tokA", "--html", str(out)]) == 0
+    cmds = decode_page(out.read_text(encoding="utf-8"))
+    (frustum,) = [c for c in cmds if c["path"].endswith("/cameras/cam_0")]
+    pts = frustum["object"]["geometries"][0]["data"]["attributes"]["position"]["array"].reshape(16, 3)
+    assert np.allclose(pts[0], [1.5, 0.0, 1.6])                 # apex at the camera centre
+    assert np.allclose(pts[1:8:2, 0], 1.5 + 4.0)                 # looking forward (+x), depth 4 m
+    assert main(["view", "occ", str(root), "--token", "nope", "--html", str(out)]) == 2
+
+
+def test_sequence_file_plays_as_an_animation(tmp_path, rng, decode_page):
+    frames = np.stack([_labels(rng)[0] for _ in range(3)])
+    seq = tmp_path / "seq.npz"
+    np.savez(seq, semantics=frames)
+    out = tmp_path / "seq.html"
+    assert main(["view", "occ", str(seq), "--history", "2", "--html", str(out)]) == 0
+    cmds = decode_page(out.read_text(encoding="utf-8"))
+    assert cmds[-1]["type"] == "set_animation" and len(cmds[-1]["animations"]) == 3
+    counts = [c["object"]["object"]["count"] for c in cmds if c["path"].endswith("/voxels")]
+    assert counts == [int((f != FREE).sum()) for f in frames]

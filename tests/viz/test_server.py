@@ -57,9 +57,12 @@ def _gone(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return True
-    # still in the table: a zombie counts as gone only if it is not ours to reap
-    with open(f"/proc/{pid}/stat") as f:
-        return f.read().split(")")[-1].split()[0] == "Z"
+    # still in the table: a zombie (dead, waiting for a reaper that is not us) is gone
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
 
 
 LOOPBACK_HEX = "0100007F"       # 127.0.0.1 as /proc/net/tcp prints it (little-endian)
@@ -131,3 +134,30 @@ def test_server_dies_with_its_owner_even_on_sigkill(tmp_path):
 def test_bad_port_is_refused():
     with pytest.raises(ValueError, match="port"):
         MeshcatServer(port=70000)
+
+
+def test_browser_gets_the_scene_over_the_loopback_websocket(tmp_path, synthetic_world, screenshot):
+    """End to end: commands -> ZMQ -> server -> websocket -> meshcat page in Chromium."""
+    import numpy as np
+
+    from rwref.config import get_preset
+    from rwref.viz.scene import OccupancyScene
+
+    grid = get_preset("tiny").grid
+    scene = OccupancyScene(grid)
+    scene.add_panel("ground truth", synthetic_world(grid))
+    with MeshcatServer() as server:
+        server.send_all(scene.commands())
+        img = screenshot(server.web_url, tmp_path / "live.png")
+    x = img.astype(int)
+    magenta = (x[..., 0] > 150) & (x[..., 2] > 150) & (x[..., 1] < 60)   # driveable surface
+    assert magenta.sum() > 0.15 * magenta.size
+
+
+def test_port_in_use_fails_with_the_server_log():
+    with MeshcatServer() as first:
+        port = int(first.web_url.rsplit(":", 1)[1].split("/")[0])
+        second = MeshcatServer(port=port)
+        with pytest.raises(RuntimeError, match="(?s)exited with code.*Address already in use"):
+            second.start()
+        assert not second.running and first.running
