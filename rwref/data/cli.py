@@ -3,6 +3,7 @@
     rwref data synth --preset tiny --out tiny_data/generated/tiny --seed 0 [--scenes N]
     rwref data convert --nuscenes DIR --occ3d DIR --out DIR [--preset tiny] [--mode symlink]
     rwref data labels2d DIR [--preset tiny]        (precompute the 2D-label cache)
+    rwref data checksum DIR [--write FILE | --check FILE]
     rwref data info DIR
 
 Every command that writes builds its output in a temporary folder and renames it into
@@ -43,6 +44,8 @@ def register(subparsers) -> None:
                    help="image size of the precomputed 2D labels")
     c.add_argument("--mode", default="symlink", choices=("symlink", "hardlink", "copy"))
     c.add_argument("--overwrite", action="store_true")
+    c.add_argument("--skip-missing-scenes", action="store_true",
+                   help="drop scenes that annotations.json lists but the tables lack")
     c.set_defaults(func=cmd_convert)
 
     lab = sp.add_parser("labels2d", help="precompute the 2D LiDAR labels at a preset's image size")
@@ -51,6 +54,13 @@ def register(subparsers) -> None:
     lab.add_argument("--aggregate", type=int, default=0,
                      help="add static points of this many keyframes before/after")
     lab.set_defaults(func=cmd_labels2d)
+
+    k = sp.add_parser("checksum", help="sha256 of every file (write or check a checksum file)")
+    k.add_argument("dir")
+    g = k.add_mutually_exclusive_group()
+    g.add_argument("--write", metavar="FILE", help="write the checksums to FILE")
+    g.add_argument("--check", metavar="FILE", help="compare with FILE; exit 1 on a difference")
+    k.set_defaults(func=cmd_checksum)
 
     i = sp.add_parser("info", help="counts of scenes and samples, class histogram")
     i.add_argument("dir")
@@ -108,7 +118,7 @@ def cmd_convert(args) -> int:
     try:
         out = convert_dataset(args.nuscenes, args.occ3d, args.out, get_preset(args.preset),
                               version=args.version, mode=args.mode, overwrite=args.overwrite,
-                              progress=lambda m: print(m, file=sys.stderr))
+                              skip_missing_scenes=args.skip_missing_scenes, progress=lambda m: print(m, file=sys.stderr))
     except (FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"rwref data convert: {e}", file=sys.stderr)
         return 2
@@ -129,6 +139,31 @@ def cmd_labels2d(args) -> int:
         n = precompute_labels2d(args.dir, version, preset.images.hw, aggregate=args.aggregate,
                                 db=db, progress=lambda: bar.update(1))
     print(f"wrote {n} label files at {preset.images.hw[0]}x{preset.images.hw[1]}")
+    return 0
+
+
+def cmd_checksum(args) -> int:
+    from ..nn.atomic import atomic_write_text
+    from .checksums import compare_checksums, dataset_checksums, format_checksums, parse_checksums
+    try:
+        sums = dataset_checksums(args.dir)
+    except FileNotFoundError as e:
+        print(f"rwref data checksum: {e}", file=sys.stderr)
+        return 2
+    if args.write:
+        atomic_write_text(args.write, format_checksums(sums))
+        print(f"wrote {len(sums)} checksums to {args.write}")
+    elif args.check:
+        with open(args.check) as f:
+            diffs = compare_checksums(parse_checksums(f.read(), args.check), sums)
+        for d in diffs[:20]:
+            print(d)
+        if diffs:
+            print(f"{len(diffs)} difference(s) against {args.check}", file=sys.stderr)
+            return 1
+        print(f"all {len(sums)} files match {args.check}")
+    else:
+        sys.stdout.write(format_checksums(sums))
     return 0
 
 

@@ -19,6 +19,7 @@ Sweeps are not linked: the tables still list them, but rwref reads keyframes onl
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -53,8 +54,13 @@ def _need_file(path: str, what: str) -> str:
 
 def convert_dataset(nuscenes_root, occ3d_root, out_dir, preset: Preset,
                     version: str = "v1.0-mini", mode: str = "symlink", overwrite: bool = False,
-                    progress=None) -> str:
-    """Validate and assemble; returns the absolute output path. See the module docstring."""
+                    skip_missing_scenes: bool = False, progress=None) -> str:
+    """Validate and assemble; returns the absolute output path. See the module docstring.
+
+    ``skip_missing_scenes``: drop scenes that annotations.json lists but the nuScenes
+    tables lack (e.g. a trainval annotations.json used with nuScenes-mini) instead of
+    failing; the copied annotations.json then lists only the kept scenes.
+    """
     if mode not in LINK_MODES:
         raise ValueError(f"mode must be one of {LINK_MODES}, got {mode!r}")
     nuscenes_root, occ3d_root = os.fspath(nuscenes_root), os.fspath(occ3d_root)
@@ -70,9 +76,18 @@ def convert_dataset(nuscenes_root, occ3d_root, out_dir, preset: Preset,
     db.merge_lut()
     ann_path = os.path.join(occ3d_root, "annotations.json")
     ann = read_annotations(ann_path)
+    known = {sc.name for sc in db.scenes}
+    if skip_missing_scenes:
+        dropped = [n for n in ann["train_split"] + ann["val_split"] if n not in known]
+        if dropped:
+            say(f"skipping {len(dropped)} scenes not in {db.table_root}: {dropped[:5]}...")
+        ann = {**ann, "train_split": [n for n in ann["train_split"] if n in known],
+               "val_split": [n for n in ann["val_split"] if n in known]}
+        ann["scene_infos"] = {n: ann["scene_infos"][n]
+                              for n in ann["train_split"] + ann["val_split"]}
     scenes = list(ann["train_split"]) + list(ann["val_split"])
     if not scenes:
-        raise ValueError(f"{ann_path}: train_split and val_split are both empty")
+        raise ValueError(f"{ann_path}: no scenes in train_split/val_split (that the tables know)")
 
     files = []  # (source path, path relative to the output root)
     num_samples = 0
@@ -115,7 +130,11 @@ def convert_dataset(nuscenes_root, occ3d_root, out_dir, preset: Preset,
         for fn in sorted(os.listdir(db.table_root)):
             if fn.endswith(".json"):
                 shutil.copyfile(os.path.join(db.table_root, fn), os.path.join(tmp, version, fn))
-        shutil.copyfile(ann_path, os.path.join(tmp, "annotations.json"))
+        if skip_missing_scenes:
+            with open(os.path.join(tmp, "annotations.json"), "w") as f:
+                json.dump(ann, f, indent=1)
+        else:
+            shutil.copyfile(ann_path, os.path.join(tmp, "annotations.json"))
         for src, rel in files:
             _place(src, os.path.join(tmp, rel), mode)
         link_imgs(tmp)

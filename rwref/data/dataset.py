@@ -141,7 +141,8 @@ class TinyDataset:
             img = read_image(self.db.path(sd), (sd.height, sd.width))
             K = self.db.camera_intrinsic(sd)
             if img.shape[:2] != self.hw:
-                interp = cv2.INTER_AREA if img.shape[0] > self.hw[0] else cv2.INTER_LINEAR
+                shrink = img.shape[0] >= self.hw[0] and img.shape[1] >= self.hw[1]
+                interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR  # area-average to shrink
                 K = scale_intrinsics(K, img.shape[:2], self.hw)
                 img = cv2.resize(img, (self.hw[1], self.hw[0]), interpolation=interp)
             imgs.append(img)

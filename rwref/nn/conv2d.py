@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import check_array
-from .im2col import (as_ntuple, channels_to_rows, col2im, conv_output_size, im2col,
+from .im2col import (as_ntuple, channels_to_rows, col2im_of_product, conv_output_size, im2col,
                      rows_to_channels)
 from .module import Module, init_uniform_fan_in
 
@@ -95,11 +95,12 @@ def conv2d_input_grad(dy: np.ndarray, W: np.ndarray, x_shape: tuple, stride: tup
 
     dy (B, C_out, H', W'), W (C_out, C, kh, kw) -> dx with shape x_shape (B, C, H, W).
     stride and padding are already (h, w) tuples. Also the forward of ConvTranspose2d.
+    The product dx_col = W_mat^T @ dy_mat (C kh kw, B H' W') is formed in blocks
+    of output rows that go straight into col2im (``col2im_of_product``), so the
+    x_col-sized dx_col never has to travel through RAM.
     """
-    C_out = W.shape[0]
-    dy_mat = channels_to_rows(dy)                                     # (C_out, B H' W')
-    dx_col = np.ascontiguousarray(W.reshape(C_out, -1).T) @ dy_mat    # (C kh kw, B H' W')
-    return col2im(dx_col, x_shape, tuple(W.shape[2:]), stride, padding)
+    W_t = np.ascontiguousarray(W.reshape(W.shape[0], -1).T)          # (C kh kw, C_out)
+    return col2im_of_product(W_t, dy, x_shape, tuple(W.shape[2:]), stride, padding)
 
 
 def conv2d_backward(dy: np.ndarray, cache: Conv2dCache) -> Conv2dGrads:

@@ -3,7 +3,8 @@
 Exactly the 2D recipe of ``rwref.nn.conv2d`` with one more spatial axis (the
 derivation is in docs/derivations/conv.md). With xp the zero-padded input:
 
-    y[b, o, x, y, z] = b[o] + sum_{c, i, j, l} W[o, c, i, j, l] xp[b, c, sx x + i, sy y + j, sz z + l]
+    y[b, o, x, y, z] = b[o]
+                     + sum_{c, i, j, l} W[o, c, i, j, l] xp[b, c, sx x + i, sy y + j, sz z + l]
 
     x_col = im2col(x)                         (C kx ky kz, B X' Y' Z')
     y_mat = W.reshape(C_out, -1) @ x_col      (C_out, B X' Y' Z')   <- the one GEMM
@@ -25,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import check_array
-from .im2col import (as_ntuple, channels_to_rows, col2im, conv_output_size, im2col,
+from .im2col import (as_ntuple, channels_to_rows, col2im_of_product, conv_output_size, im2col,
                      rows_to_channels)
 from .module import Module, init_uniform_fan_in
 
@@ -82,8 +83,10 @@ def conv3d_backward(dy: np.ndarray, cache: Conv3dCache) -> Conv3dGrads:
     C_out = W.shape[0]
     dy_mat = channels_to_rows(dy)                                     # (C_out, B X'Y'Z')
     dW = (dy_mat @ x_col.T).reshape(W.shape)
-    dx_col = np.ascontiguousarray(W.reshape(C_out, -1).T) @ dy_mat    # (C kx ky kz, B X'Y'Z')
-    dx = col2im(dx_col, x_shape, kernel, stride, padding)
+    # dx = col2im(W_mat^T @ dy_mat), the product taken in cache-sized blocks of
+    # X' slices (see rwref.nn.im2col.col2im_of_product).
+    W_t = np.ascontiguousarray(W.reshape(C_out, -1).T)                # (C kx ky kz, C_out)
+    dx = col2im_of_product(W_t, dy, x_shape, kernel, stride, padding)
     db = dy.sum(axis=(0, 2, 3, 4)) if has_bias else None
     return Conv3dGrads(dx, dW, db)
 

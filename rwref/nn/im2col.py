@@ -28,6 +28,10 @@ a vectorised NumPy add over all channels and positions, never a Python loop
 over pixels. Padding positions are dropped at the end (they are constants, so
 no gradient flows to them).
 
+``col2im_of_product(W_t, dy, ...)`` computes ``col2im(W_t @ dy_mat)`` (the
+conv input gradient) block by block, so that the x_col-sized product never
+travels through RAM; its value is the same sum in a different order.
+
 These functions are linear and piecewise-free: no non-differentiable points.
 The n-d versions serve 2D (x (B, C, H, W)) and 3D (x (B, C, X, Y, Z)) alike;
 ``im2col_2d`` / ``im2col_3d`` and ``col2im_2d`` / ``col2im_3d`` are the checked
@@ -43,8 +47,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .checks import check_array
 
-__all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im",
-           "channels_to_rows", "rows_to_channels", "im2col_2d", "col2im_2d", "im2col_3d", "col2im_3d"]
+__all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im", "col2im_add",
+           "col2im_of_product", "BLOCK_BYTES", "channels_to_rows", "rows_to_channels",
+           "im2col_2d", "col2im_2d", "im2col_3d", "col2im_3d"]
 
 
 def as_ntuple(name: str, value, n: int, minimum: int) -> tuple:
@@ -89,7 +94,8 @@ def pad_input(x: np.ndarray, padding: tuple) -> np.ndarray:
         return x
     B, C = x.shape[:2]
     xp = np.zeros((B, C) + tuple(S + 2 * p for S, p in zip(x.shape[2:], padding)), x.dtype)
-    xp[(slice(None), slice(None)) + tuple(slice(p, p + S) for p, S in zip(padding, x.shape[2:]))] = x
+    interior = tuple(slice(p, p + S) for p, S in zip(padding, x.shape[2:]))
+    xp[(slice(None), slice(None)) + interior] = x
     return xp
 
 
@@ -121,17 +127,74 @@ def col2im(cols: np.ndarray, x_shape: tuple, kernel: tuple, stride: tuple,
     slice-add are laid out like ``cols`` (contiguous reads), then crops the
     padding and moves the batch axis back in front.
     """
-    n = len(x_shape) - 2
     B, C = x_shape[:2]
-    spatial = tuple(x_shape[2:])
-    out = conv_output_size("x", spatial, kernel, stride, padding)
-    cols = cols.reshape((C,) + tuple(kernel) + (B,) + out)
-    acc = np.zeros((C, B) + tuple(S + 2 * p for S, p in zip(spatial, padding)), cols.dtype)
+    out = conv_output_size("x", x_shape[2:], kernel, stride, padding)
+    acc = _padded_zeros(x_shape, padding, cols.dtype)
+    col2im_add(cols, acc, kernel, stride, out)
+    return _crop_to_batch_first(acc, x_shape, padding)
+
+
+def col2im_add(cols: np.ndarray, acc: np.ndarray, kernel: tuple, stride: tuple,
+               out: tuple) -> None:
+    """acc += col2im(cols), in place, on a padded channel-first buffer.
+
+    cols (C * prod(k), B' * prod(out)); acc (C, B', *Sp) is the padded input
+    region that these output positions read (a view is fine). One strided
+    slice-add per kernel offset: entries for offset i went to s*o + i.
+    """
+    C, B = acc.shape[:2]
+    cols = cols.reshape((C,) + tuple(kernel) + (B,) + tuple(out))
     for offset in np.ndindex(*kernel):
-        # Column entries for kernel offset i went to padded positions s*o + i.
         target = tuple(slice(i, i + s * (m - 1) + 1, s) for i, s, m in zip(offset, stride, out))
         acc[(slice(None), slice(None)) + target] += cols[(slice(None),) + offset]
-    crop = tuple(slice(p, p + S) for p, S in zip(padding, spatial))
+
+
+# Size of one block of W_mat^T @ dy_mat in col2im_of_product: small enough to
+# stay in the L2/L3 cache between the GEMM that writes it and col2im that reads it.
+BLOCK_BYTES = 4 << 20
+
+
+def col2im_of_product(W_t: np.ndarray, dy: np.ndarray, x_shape: tuple, kernel: tuple,
+                      stride: tuple, padding: tuple, block_bytes: int | None = None) -> np.ndarray:
+    """col2im(W_t @ channels_to_rows(dy)) without materialising the whole product.
+
+    W_t (C * prod(k), C_out), dy (B, C_out, *out) -> (B, C, *S) = x_shape.
+    The value is exactly ``col2im(W_t @ dy_mat, ...)``; only the order of work
+    differs. The full product has the size of x_col (184 MB for a 128-channel
+    200 x 200 map) and would be written to RAM and read back; instead we take
+    it in blocks of output rows (first spatial axis) of one sample, so each
+    block goes from the GEMM to col2im through the cache. Each block is one
+    BLAS GEMM on a strided view of dy (no copy). ``block_bytes`` defaults to
+    the module constant ``BLOCK_BYTES`` (read at call time, so tests can shrink it).
+    """
+    block_bytes = BLOCK_BYTES if block_bytes is None else block_bytes
+    B, C = x_shape[:2]
+    out = conv_output_size("x", x_shape[2:], kernel, stride, padding)
+    acc = _padded_zeros(x_shape, padding, W_t.dtype)
+    per_row = W_t.shape[0] * prod(out[1:]) * W_t.itemsize      # bytes of one output row
+    rows = max(1, min(out[0], block_bytes // max(per_row, 1)))
+    s0, k0 = stride[0], kernel[0]
+    for b in range(B):
+        for r0 in range(0, out[0], rows):
+            r1 = min(out[0], r0 + rows)
+            dy_block = dy[b, :, r0:r1].reshape(dy.shape[1], -1)      # (C_out, rows * ...)
+            cols = W_t @ dy_block                                    # (C prod(k), rows * ...)
+            # Output rows r0..r1-1 read padded input rows s0*r0 .. s0*(r1-1)+k0-1.
+            region = acc[:, b:b + 1, s0 * r0:s0 * (r1 - 1) + k0]
+            col2im_add(cols, region, kernel, stride, (r1 - r0,) + tuple(out[1:]))
+    return _crop_to_batch_first(acc, x_shape, padding)
+
+
+def _padded_zeros(x_shape: tuple, padding: tuple, dtype) -> np.ndarray:
+    """A zero (C, B, *padded spatial) accumulator."""
+    B, C = x_shape[:2]
+    return np.zeros((C, B) + tuple(S + 2 * p for S, p in zip(x_shape[2:], padding)), dtype)
+
+
+def _crop_to_batch_first(acc: np.ndarray, x_shape: tuple, padding: tuple) -> np.ndarray:
+    """Drop the padding of a (C, B, *Sp) buffer and return it as (B, C, *S), contiguous."""
+    n = len(x_shape) - 2
+    crop = tuple(slice(p, p + S) for p, S in zip(padding, x_shape[2:]))
     dx = acc[(slice(None), slice(None)) + crop]
     return np.ascontiguousarray(dx.transpose((1, 0) + tuple(range(2, 2 + n))))
 

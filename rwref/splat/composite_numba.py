@@ -3,25 +3,32 @@
 Same contract as :mod:`rwref.splat.composite_numpy` (the reference a reader
 studies; its docstring has the maths and the non-differentiable points): the
 same signature, the same ``CompositeCache`` (a cache from either backend feeds
-either backward) and the same numbers up to the order of floating-point sums.
+either backward) and the same numbers up to the order of floating-point sums
+(the discrete decisions agree exactly, see ``exp_neg``).
 
-Parallel layout
----------------
-* ``prange`` over tiles. Each tile is independent in the forward. Tiles are
-  visited in an interleaved order (even tiles, then odd tiles, ...) because
-  Numba splits a ``prange`` into equal contiguous chunks, one per thread:
-  without the interleaving, the thread that gets the lower half of the image
-  (the ground, where most Gaussians are) would do most of the work.
-* Each tile first gathers its Gaussians' parameters into a small contiguous
-  array (one row per tile-list entry), then loops pixel by pixel, front to
-  back (forward) or back to front from ``last_count`` (backward).
-* Backward race-freedom: the gradient of tile-list entry m is accumulated in
-  row m of a per-intersection array ``rows`` (M, 7 + C). Every row belongs to
-  exactly one tile, hence to one thread. A serial pass then adds the rows into
-  the per-Gaussian gradients (in tile order, like the reference).
-* A cheap exact test skips most far-away pairs without an ``exp``:
-  alpha < 1/255 for sure when sigma > log(255 o) + 1e-3 (the 1e-3 margin is far
-  above rounding), so the result is unchanged.
+Layout (what makes it fast, none of it changes a result)
+--------------------------------------------------------
+* ``prange`` over tiles; a tile is one task. Tiles are visited in an
+  interleaved order (0, k, 2k, ..., 1, k+1, ...; k threads) because Numba
+  splits a ``prange`` into equal contiguous chunks, one per thread: without it
+  the thread that gets the lower half of the image (the ground, where most
+  Gaussians are) would do most of the work.
+* Within a tile, like the reference: Gaussian outer (front to back, or back to
+  front in the backward), pixel inner, with per-pixel state (T, S, D, done).
+  Each tile first gathers its Gaussians' parameters into small contiguous
+  arrays.
+* A Gaussian only visits the pixels of a box around its mean outside of which
+  alpha < 1/255 for sure (``_cut_and_box``), and among those only the pixels
+  still active (not stopped in the forward; last_count > m in the backward),
+  kept per pixel row in a compact list. The pixels with sigma <= cut are
+  collected first; their G = exp(-sigma) are then evaluated in one
+  branch-free batch (``_exp_neg`` is a long chain of multiply-adds, and a
+  batch keeps many of them in flight), and only then composited.
+* Backward race-freedom: tile-list entry m owns row m of a per-intersection
+  array ``rows`` (M, 7 + C): [dmean_x, dmean_y, da, db, dc, dopacity, ddepth,
+  dcolors...]. Every row belongs to exactly one tile, hence to one thread. A
+  serial pass then adds the rows into the per-Gaussian gradients in tile
+  order, so the result does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -30,16 +37,19 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads,
-                              CompositeOutputs, check_composite_cotangents, prepare_composite)
+from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
+                              T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
+                              check_composite_cotangents, prepare_composite)
 from .tiles import TILE_SIZE
 
-__all__ = ["composite_forward", "composite_backward"]
+__all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
 
 _CUT_MARGIN = 1e-3
+_BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
+_MAX_ANISOTROPY = 1e4    # above this, float rounding of sigma is too large for the box test
 # Columns of the gathered per-entry parameters.
-_MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH = range(8)
-_NPARAM = 8
+_MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH, _HX, _HY = range(10)
+_NPARAM = 10
 
 
 def _interleaved_tile_order(num_tiles: int) -> np.ndarray:
@@ -48,160 +58,372 @@ def _interleaved_tile_order(num_tiles: int) -> np.ndarray:
     return np.concatenate([np.arange(w, num_tiles, k) for w in range(k)]).astype(np.int64)
 
 
-def _sigma_cut(opacities: np.ndarray) -> np.ndarray:
-    """Per-Gaussian sigma beyond which alpha < 1/255 surely (float64, -inf if o = 0)."""
-    with np.errstate(divide="ignore"):
-        return np.log(255.0 * opacities.astype(np.float64)) + _CUT_MARGIN
+def _cut_and_box(conics: np.ndarray, opacities: np.ndarray):
+    """Per Gaussian: the sigma cut and the half-sizes (px) of the box outside of which
+    every pixel has sigma > cut. float64, shape (N,) each.
+
+    cut = log(255 o) + 1e-3: sigma > cut implies o exp(-sigma) < 1/255 (exactly,
+    whatever the rounding of sigma). The set {d : 1/2 d^T Q d <= s} of a positive
+    definite Q has the bounding box |dx| <= sqrt(2 s (Q^-1)_00), |dy| <= sqrt(2 s
+    (Q^-1)_11). We use s = 1.01 cut and widen the box by one pixel, which leaves a
+    margin far above the rounding of sigma as long as Q is not too anisotropic;
+    for very anisotropic or indefinite Q the box is the whole tile (inf). A
+    negative cut (o < 1/255) gives an empty box (-1).
+    """
+    a, b, c = (conics[:, k].astype(np.float64) for k in range(3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cut = np.log(255.0 * opacities.astype(np.float64)) + _CUT_MARGIN
+        det = a * c - b * b
+        ok = (det > 0) & (a > 0) & (c > 0) & ((a + c) ** 2 <= 4.0 * _MAX_ANISOTROPY * det)
+        s = _BOX_INFLATE * np.maximum(cut, 0.0)
+        hx = np.where(ok, np.sqrt(2.0 * s * c / np.where(ok, det, 1.0)), np.inf)
+        hy = np.where(ok, np.sqrt(2.0 * s * a / np.where(ok, det, 1.0)), np.inf)
+    hx[cut < 0] = -1.0
+    hy[cut < 0] = -1.0
+    return cut, hx, hy
+
+
+_C = EXP_COEFS
 
 
 @njit(cache=True, inline="always")
-def _gather(params_out, ids, start, end, means2d, conics, opacities, cut, depths):
+def _exp_neg(s):
+    """Scalar twin of composite_numpy.exp_neg: the same operations in the same order
+    (Numba does not contract a * b + c into an FMA, so the results are bitwise equal)."""
+    k = np.floor(s * _INV_LN2 + 0.5)
+    r = (k * _LN2_HI - s) + k * _LN2_LO
+    p = _C[13]
+    p = p * r + _C[12]
+    p = p * r + _C[11]
+    p = p * r + _C[10]
+    p = p * r + _C[9]
+    p = p * r + _C[8]
+    p = p * r + _C[7]
+    p = p * r + _C[6]
+    p = p * r + _C[5]
+    p = p * r + _C[4]
+    p = p * r + _C[3]
+    p = p * r + _C[2]
+    p = p * r + _C[1]
+    p = p * r + _C[0]
+    scale = 1.0
+    if k >= 8.0:
+        scale = scale * 2.0 ** -8
+        k = k - 8.0
+    if k >= 4.0:
+        scale = scale * 2.0 ** -4
+        k = k - 4.0
+    if k >= 2.0:
+        scale = scale * 2.0 ** -2
+        k = k - 2.0
+    if k >= 1.0:
+        scale = scale * 2.0 ** -1
+    return p * scale
+
+
+@njit(cache=True)
+def exp_neg_numba(s):
+    """exp_neg over a float64 array (for the parity test of the twin)."""
+    out = np.empty_like(s)
+    for i in range(s.shape[0]):
+        out[i] = _exp_neg(s[i])
+    return out
+
+
+@njit(cache=True, inline="always")
+def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors):
     for m in range(end - start):
         g = ids[start + m]
-        params_out[m, _MX] = means2d[g, 0]
-        params_out[m, _MY] = means2d[g, 1]
-        params_out[m, _CA] = conics[g, 0]
-        params_out[m, _CB] = conics[g, 1]
-        params_out[m, _CC] = conics[g, 2]
-        params_out[m, _OP] = opacities[g]
-        params_out[m, _CUT] = cut[g]
-        params_out[m, _DEPTH] = depths[g]
+        par[m, _MX] = means2d[g, 0]
+        par[m, _MY] = means2d[g, 1]
+        par[m, _CA] = conics[g, 0]
+        par[m, _CB] = conics[g, 1]
+        par[m, _CC] = conics[g, 2]
+        par[m, _OP] = opacities[g]
+        par[m, _CUT] = cut[g]
+        par[m, _DEPTH] = depths[g]
+        par[m, _HX] = hx[g]
+        par[m, _HY] = hy[g]
+        for ch in range(colors.shape[1]):
+            col[m, ch] = colors[g, ch]
 
 
-@njit(parallel=True, cache=True)
-def _forward_kernel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                    opacities, cut, colors, depths, background, consts,
-                    image, depth_img, T_final, last_count, n_visited):
+@njit(cache=True, inline="always")
+def _pixel_range(centre, half, lo, hi):
+    """Pixels i in [lo, hi) whose centre i + 0.5 may lie within centre +- half (widened 1 px)."""
+    if half < 0.0:
+        return lo, lo
+    if not (half < 1e30):
+        return lo, hi
+    a = min(max(centre - half - 0.5, lo - 2.0), hi + 2.0)
+    b = min(max(centre + half - 0.5, lo - 2.0), hi + 2.0)
+    return max(lo, int(np.floor(a)) - 1), min(hi, int(np.floor(b)) + 2)
+
+
+@njit(cache=True, inline="always")
+def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_s):
+    """Pixels of rows ra..rb-1 (tile-local), listed in act_x[r, :n_act[r]], with x in
+    [xa, xb) and 0 <= sigma <= cut: their index and sigma. Returns how many."""
+    dt = cand_s.dtype.type
+    mx, my = par[m, _MX], par[m, _MY]
+    a, b, c, cut_m = par[m, _CA], par[m, _CB], par[m, _CC], par[m, _CUT]
+    nc = 0
+    for r in range(ra, rb):
+        dy = dt(y0 + r + 0.5) - my
+        for j in range(n_act[r]):
+            x = act_x[r, j]
+            if x < xa or x >= xb:
+                continue
+            dx = dt(x0 + x + 0.5) - mx
+            sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
+            if not (sigma >= 0.0) or sigma > cut_m:
+                continue
+            cand_p[nc] = r * tw + x
+            cand_s[nc] = sigma
+            nc += 1
+    return nc
+
+
+@njit(cache=True, inline="always")
+def _exp_batch(cand_s, cand_g, nc):
+    """G = exp(-sigma) for a batch: branch-free, so many exps are in flight at once."""
+    dt = cand_g.dtype.type
+    for j in range(nc):
+        cand_g[j] = dt(_exp_neg(np.float64(cand_s[j])))   # sigma <= cut < 6: no clip needed
+
+
+@njit(cache=True)
+def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
+                  opacities, cut, hx, hy, colors, depths, background, consts,
+                  image, depth_img, T_final, last_count, n_visited):
     half, one, alpha_max, alpha_min, t_min = consts[0], consts[1], consts[2], consts[3], consts[4]
+    C = colors.shape[1]
+    ty = t // tiles_x
+    tx = t - ty * tiles_x
+    start, end = offsets[t], offsets[t + 1]
+    L = end - start
+    par = np.empty((L, _NPARAM), means2d.dtype)
+    col = np.empty((L, C), means2d.dtype)
+    _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
+    x0, y0 = tx * tile_size, ty * tile_size
+    tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
+    P = tw * th
+    # Per-pixel state of the front-to-back loop (Gaussian outer, pixel inner).
+    T = np.ones(P, means2d.dtype)
+    S = np.zeros((P, C), means2d.dtype)
+    D = np.zeros(P, means2d.dtype)
+    last = np.zeros(P, np.int32)
+    stop = np.full(P, L, np.int32)        # entries visited: L unless the pixel stopped
+    done = np.zeros(P, np.bool_)
+    n_done = 0
+    # Per row, the x offsets of the pixels that have not stopped (compacted lazily).
+    act_x = np.empty((th, tw), np.int64)
+    n_act = np.full(th, tw, np.int64)
+    dirty = np.zeros(th, np.bool_)
+    for r in range(th):
+        for x in range(tw):
+            act_x[r, x] = x
+    cand_p = np.empty(P, np.int64)
+    cand_s = np.empty(P, means2d.dtype)
+    cand_g = np.empty(P, means2d.dtype)
+    for m in range(L):
+        if n_done == P:
+            break
+        xa, xb = _pixel_range(np.float64(par[m, _MX]), np.float64(par[m, _HX]), x0, x0 + tw)
+        ya, yb = _pixel_range(np.float64(par[m, _MY]), np.float64(par[m, _HY]), y0, y0 + th)
+        for r in range(ya - y0, yb - y0):
+            if dirty[r]:
+                n = 0
+                for j in range(n_act[r]):
+                  if not done[r * tw + act_x[r, j]]:
+                      act_x[r, n] = act_x[r, j]
+                      n += 1
+                n_act[r] = n
+                dirty[r] = False
+        nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
+                       tw, half, cand_p, cand_s)
+        _exp_batch(cand_s, cand_g, nc)
+        o_m, d_m = par[m, _OP], par[m, _DEPTH]
+        for j in range(nc):
+            p = cand_p[j]
+            alpha = o_m * cand_g[j]
+            if alpha > alpha_max:
+                alpha = alpha_max
+            if not (alpha >= alpha_min):
+                continue
+            next_T = T[p] * (one - alpha)
+            if next_T <= t_min:            # stop *before* this Gaussian
+                done[p] = True
+                stop[p] = m + 1
+                n_done += 1
+                dirty[p // tw] = True
+                continue
+            vis = alpha * T[p]
+            for ch in range(C):
+                S[p, ch] += vis * col[m, ch]
+            D[p] += vis * d_m
+            T[p] = next_T
+            last[p] = m + 1
+    for r in range(th):
+        for x in range(tw):
+            p = r * tw + x
+            for ch in range(C):
+                image[y0 + r, x0 + x, ch] = S[p, ch] + T[p] * background[ch]
+            depth_img[y0 + r, x0 + x] = D[p]
+            T_final[y0 + r, x0 + x] = T[p]
+            last_count[y0 + r, x0 + x] = last[p]
+            n_visited[y0 + r, x0 + x] = stop[p]
+
+
+# Two drivers per kernel: a prange over tiles, and a plain loop for tiny workloads, where
+# waking the thread pool costs more than the work (and, on a busy machine, much more).
+@njit(parallel=True, cache=True)
+def _forward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
+                             conics, opacities, cut, hx, hy, colors, depths, background, consts,
+                             image, depth_img, T_final, last_count, n_visited):
+    for k in prange(tile_order.shape[0]):
+        _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
+                      conics, opacities, cut, hx, hy, colors, depths, background, consts, image,
+                      depth_img, T_final, last_count, n_visited)
+
+
+@njit(cache=True)
+def _forward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
+                           conics, opacities, cut, hx, hy, colors, depths, background, consts,
+                           image, depth_img, T_final, last_count, n_visited):
+    for k in range(tile_order.shape[0]):
+        _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
+                      conics, opacities, cut, hx, hy, colors, depths, background, consts, image,
+                      depth_img, T_final, last_count, n_visited)
+
+
+@njit(cache=True)
+def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
+                   opacities, cut, hx, hy, colors, depths, background, consts, T_final,
+                   last_count, dimage, ddepth, dalpha, rows):
+    half, one, alpha_max = consts[0], consts[1], consts[2]
+    alpha_min = consts[3]
     dt = means2d.dtype.type
     C = colors.shape[1]
-    for k in prange(tile_order.shape[0]):
-        t = tile_order[k]
-        ty = t // tiles_x
-        tx = t - ty * tiles_x
-        start, end = offsets[t], offsets[t + 1]
-        L = end - start
-        par = np.empty((L, _NPARAM), means2d.dtype)
-        _gather(par, ids, start, end, means2d, conics, opacities, cut, depths)
-        col = np.empty((L, C), means2d.dtype)
-        for m in range(L):
+    ty = t // tiles_x
+    tx = t - ty * tiles_x
+    start, end = offsets[t], offsets[t + 1]
+    L = end - start
+    par = np.empty((L, _NPARAM), means2d.dtype)
+    col = np.empty((L, C), means2d.dtype)
+    _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
+    x0, y0 = tx * tile_size, ty * tile_size
+    tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
+    P = tw * th
+    # Per-pixel state of the back-to-front loop: T (recovered), B (loss behind).
+    T = np.empty(P, means2d.dtype)
+    B = np.empty(P, means2d.dtype)
+    last = np.empty(P, np.int32)
+    n_max = 0
+    for r in range(th):
+        for x in range(tw):
+            p = r * tw + x
+            T[p] = T_final[y0 + r, x0 + x]
+            last[p] = last_count[y0 + r, x0 + x]
+            n_max = max(n_max, last[p])
+            dot_bg = dt(0.0)
             for ch in range(C):
-                col[m, ch] = colors[ids[start + m], ch]
-        S = np.empty(C, means2d.dtype)
-        y1 = min(ty * tile_size + tile_size, height)
-        x1 = min(tx * tile_size + tile_size, width)
-        for py in range(ty * tile_size, y1):
-            pyc = dt(py + 0.5)
-            for px in range(tx * tile_size, x1):
-                pxc = dt(px + 0.5)
-                T = one
-                D = dt(0.0)
-                for ch in range(C):
-                    S[ch] = 0.0
-                last = 0
-                visited = 0
-                for m in range(L):
-                    visited = m + 1
-                    dx = pxc - par[m, _MX]
-                    dy = pyc - par[m, _MY]
-                    sigma = half * (par[m, _CA] * dx * dx + par[m, _CC] * dy * dy) \
-                        + par[m, _CB] * dx * dy
-                    if not (sigma >= 0.0) or sigma > par[m, _CUT]:
-                        continue
-                    G = dt(np.exp(-np.float64(sigma)))
-                    alpha = par[m, _OP] * G
-                    if alpha > alpha_max:
-                        alpha = alpha_max
-                    if not (alpha >= alpha_min):
-                        continue
-                    next_T = T * (one - alpha)
-                    if next_T <= t_min:
-                        break
-                    vis = alpha * T
-                    for ch in range(C):
-                        S[ch] += vis * col[m, ch]
-                    D += vis * par[m, _DEPTH]
-                    T = next_T
-                    last = m + 1
-                for ch in range(C):
-                    image[py, px, ch] = S[ch] + T * background[ch]
-                depth_img[py, px] = D
-                T_final[py, px] = T
-                last_count[py, px] = last
-                n_visited[py, px] = visited
+                dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
+            B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
+    # Per row, the pixels sorted by last_count, largest first: entry m concerns the
+    # pixels with last > m, a prefix that grows as m goes down.
+    act_x = np.empty((th, tw), np.int64)
+    n_act = np.zeros(th, np.int64)
+    for r in range(th):
+        for x in range(tw):
+            j = x                          # insertion sort (16 entries)
+            while j > 0 and last[r * tw + act_x[r, j - 1]] < last[r * tw + x]:
+                act_x[r, j] = act_x[r, j - 1]
+                j -= 1
+            act_x[r, j] = x
+    cand_p = np.empty(P, np.int64)
+    cand_s = np.empty(P, means2d.dtype)
+    cand_g = np.empty(P, means2d.dtype)
+    gcol = np.empty(C, means2d.dtype)
+    for m in range(n_max - 1, -1, -1):
+        mx, my = par[m, _MX], par[m, _MY]
+        a, b, c = par[m, _CA], par[m, _CB], par[m, _CC]
+        o_m, d_m = par[m, _OP], par[m, _DEPTH]
+        xa, xb = _pixel_range(np.float64(mx), np.float64(par[m, _HX]), x0, x0 + tw)
+        ya, yb = _pixel_range(np.float64(my), np.float64(par[m, _HY]), y0, y0 + th)
+        for r in range(ya - y0, yb - y0):
+            while n_act[r] < tw and last[r * tw + act_x[r, n_act[r]]] > m:
+                n_act[r] += 1
+        nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
+                       tw, half, cand_p, cand_s)
+        _exp_batch(cand_s, cand_g, nc)
+        g_mx = g_my = g_a = g_b = g_c = g_o = g_d = dt(0.0)
+        for ch in range(C):
+            gcol[ch] = 0.0
+        for j in range(nc):
+            p = cand_p[j]
+            G = cand_g[j]
+            raw = o_m * G
+            alpha = raw
+            if alpha > alpha_max:
+                alpha = alpha_max
+            if not (alpha >= alpha_min):
+                continue
+            r, x = p // tw, p % tw
+            py, px = y0 + r, x0 + x
+            dx = dt(px + 0.5) - mx
+            dy = dt(py + 0.5) - my
+            one_minus = one - alpha
+            T_before = T[p] / one_minus          # T_i from T_{i+1}
+            vis = alpha * T_before
+            dD = ddepth[py, px]
+            gval = dD * d_m                      # g_i = dS . s_i + dD d_i
+            for ch in range(C):
+                gval = gval + dimage[py, px, ch] * col[m, ch]
+            dal = gval * T_before - B[p] / one_minus
+            B[p] = B[p] + gval * vis
+            T[p] = T_before
+            g_d += dD * vis
+            for ch in range(C):
+                gcol[ch] += dimage[py, px, ch] * vis
+            if raw <= alpha_max:                 # the clamp kills the gradient
+                g_o += dal * G
+                dsig = -dal * raw
+                g_a += dsig * half * dx * dx
+                g_b += dsig * dx * dy
+                g_c += dsig * half * dy * dy
+                g_mx += -dsig * (a * dx + b * dy)
+                g_my += -dsig * (b * dx + c * dy)
+        e = start + m                                # this tile's own row: no race
+        rows[e, 0] = g_mx
+        rows[e, 1] = g_my
+        rows[e, 2] = g_a
+        rows[e, 3] = g_b
+        rows[e, 4] = g_c
+        rows[e, 5] = g_o
+        rows[e, 6] = g_d
+        for ch in range(C):
+            rows[e, 7 + ch] = gcol[ch]
 
 
 @njit(parallel=True, cache=True)
-def _backward_kernel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                     opacities, cut, colors, depths, background, consts, T_final, last_count,
-                     dimage, ddepth, dalpha, rows):
-    half, one, alpha_max, alpha_min = consts[0], consts[1], consts[2], consts[3]
-    dt = means2d.dtype.type
-    C = colors.shape[1]
+def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
+                              conics, opacities, cut, hx, hy, colors, depths, background, consts,
+                              T_final, last_count, dimage, ddepth, dalpha, rows):
     for k in prange(tile_order.shape[0]):
-        t = tile_order[k]
-        ty = t // tiles_x
-        tx = t - ty * tiles_x
-        start, end = offsets[t], offsets[t + 1]
-        L = end - start
-        par = np.empty((L, _NPARAM), means2d.dtype)
-        _gather(par, ids, start, end, means2d, conics, opacities, cut, depths)
-        col = np.empty((L, C), means2d.dtype)
-        for m in range(L):
-            for ch in range(C):
-                col[m, ch] = colors[ids[start + m], ch]
-        y1 = min(ty * tile_size + tile_size, height)
-        x1 = min(tx * tile_size + tile_size, width)
-        for py in range(ty * tile_size, y1):
-            pyc = dt(py + 0.5)
-            for px in range(tx * tile_size, x1):
-                n = last_count[py, px]
-                if n == 0:
-                    continue
-                pxc = dt(px + 0.5)
-                T = T_final[py, px]
-                dD = ddepth[py, px]
-                dot_bg = dt(0.0)
-                for ch in range(C):
-                    dot_bg = dot_bg + dimage[py, px, ch] * background[ch]
-                B = (dot_bg - dalpha[py, px]) * T
-                for m in range(n - 1, -1, -1):
-                    dx = pxc - par[m, _MX]
-                    dy = pyc - par[m, _MY]
-                    a = par[m, _CA]
-                    b = par[m, _CB]
-                    c = par[m, _CC]
-                    sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
-                    if not (sigma >= 0.0) or sigma > par[m, _CUT]:
-                        continue
-                    G = dt(np.exp(-np.float64(sigma)))
-                    raw = par[m, _OP] * G
-                    alpha = raw
-                    if alpha > alpha_max:
-                        alpha = alpha_max
-                    if not (alpha >= alpha_min):
-                        continue
-                    one_minus = one - alpha
-                    T_before = T / one_minus
-                    vis = alpha * T_before
-                    gval = dD * par[m, _DEPTH]
-                    for ch in range(C):
-                        gval = gval + dimage[py, px, ch] * col[m, ch]
-                    dal = gval * T_before - B / one_minus
-                    B = B + gval * vis
-                    T = T_before
-                    r = start + m
-                    rows[r, 6] += dD * vis
-                    for ch in range(C):
-                        rows[r, 7 + ch] += dimage[py, px, ch] * vis
-                    if raw <= alpha_max:
-                        rows[r, 5] += dal * G
-                        dsig = -dal * raw
-                        rows[r, 2] += dsig * half * dx * dx
-                        rows[r, 3] += dsig * dx * dy
-                        rows[r, 4] += dsig * half * dy * dy
-                        rows[r, 0] += -dsig * (a * dx + b * dy)
-                        rows[r, 1] += -dsig * (b * dx + c * dy)
+        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
+                       conics, opacities, cut, hx, hy, colors, depths, background, consts, T_final,
+                       last_count, dimage, ddepth, dalpha, rows)
+
+
+@njit(cache=True)
+def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
+                            conics, opacities, cut, hx, hy, colors, depths, background, consts,
+                            T_final, last_count, dimage, ddepth, dalpha, rows):
+    for k in range(tile_order.shape[0]):
+        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
+                       conics, opacities, cut, hx, hy, colors, depths, background, consts, T_final,
+                       last_count, dimage, ddepth, dalpha, rows)
 
 
 @njit(cache=True)
@@ -211,6 +433,14 @@ def _reduce_rows(ids, rows, out):
         g = ids[m]
         for j in range(rows.shape[1]):
             out[g, j] += rows[m, j]
+
+
+PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
+
+
+def _use_threads(bins) -> bool:
+    return (numba.get_num_threads() > 1 and bins.num_tiles > 1
+            and bins.flatten_ids.shape[0] >= PARALLEL_MIN_INTERSECTIONS)
 
 
 def _consts_array(dtype) -> np.ndarray:
@@ -229,10 +459,12 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     T_final = np.empty((height, width), dt)
     last_count = np.empty((height, width), np.int32)
     n_visited = np.empty((height, width), np.int32)
-    _forward_kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
-                    bins.tiles_x, bins.tile_size, int(width), int(height), means2d, conics,
-                    opacities, _sigma_cut(opacities).astype(dt), colors, depths, background,
-                    _consts_array(dt), image, depth, T_final, last_count, n_visited)
+    cut, hx, hy = (x.astype(dt) for x in _cut_and_box(conics, opacities))
+    kernel = _forward_kernel_parallel if _use_threads(bins) else _forward_kernel_serial
+    kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
+           bins.tiles_x, bins.tile_size, int(width), int(height), means2d, conics, opacities,
+           cut, hx, hy, colors, depths, background, _consts_array(dt), image, depth, T_final,
+           last_count, n_visited)
     out = CompositeOutputs(image, depth, (dt.type(1.0) - T_final).astype(dt))
     cache = CompositeCache(means2d, conics, opacities, colors, depths, background, bins,
                            T_final, last_count, n_visited, int(width), int(height))
@@ -244,13 +476,13 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> Composi
     dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache)
     bins, dt = cache.bins, cache.means2d.dtype
     N, C = cache.colors.shape
-    rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)
-    _backward_kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets,
-                     bins.flatten_ids, bins.tiles_x, bins.tile_size, cache.width, cache.height,
-                     cache.means2d, cache.conics, cache.opacities,
-                     _sigma_cut(cache.opacities).astype(dt), cache.colors, cache.depths,
-                     cache.background, _consts_array(dt), cache.T_final, cache.last_count,
-                     dimage, ddepth, dalpha, rows)
+    rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)   # rows past last_count stay 0
+    cut, hx, hy = (x.astype(dt) for x in _cut_and_box(cache.conics, cache.opacities))
+    kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
+    kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
+           bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
+           cache.opacities, cut, hx, hy, cache.colors, cache.depths, cache.background,
+           _consts_array(dt), cache.T_final, cache.last_count, dimage, ddepth, dalpha, rows)
     out = np.zeros((N, 7 + C), dt)
     _reduce_rows(bins.flatten_ids, rows, out)
     return CompositeGrads(out[:, 0:2].copy(), out[:, 2:5].copy(), out[:, 5].copy(),

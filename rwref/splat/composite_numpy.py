@@ -49,9 +49,9 @@ Non-differentiable points (tests keep a margin from them):
   * sigma = 0 for a conic that is not positive definite (the sigma < 0 skip).
 
 Precision: all arithmetic is in the inputs' dtype (float32 or float64), except
-``exp`` which is evaluated in float64 and rounded. That makes both backends
-bitwise equal on G (NumPy's float32 ``exp`` is not correctly rounded), so the
-discrete decisions (skip, stop) agree.
+G = exp(-sigma), which :func:`exp_neg` evaluates in float64 (1 ulp) with the
+same operations in both backends, then rounds to the dtype. So both backends
+get bitwise the same G and take the same discrete decisions (skip, stop).
 
 Shapes: means2d (N, 2), conics (N, 3), opacities (N,), colors (N, C),
 depths (N,), radii (N, 2) int, background (C,) -> image (H, W, C),
@@ -67,7 +67,7 @@ import numpy as np
 from ..nn.checks import check_array, check_in_range, check_shape
 from .tiles import TILE_SIZE, TileBins, bin_gaussians
 
-__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "CompositeOutputs", "CompositeGrads",
+__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "exp_neg", "CompositeOutputs", "CompositeGrads",
            "CompositeCache", "prepare_composite", "composite_forward", "composite_backward",
            "check_composite_cotangents"]
 
@@ -168,13 +168,48 @@ def _tile_pixels(bins: TileBins, t: int, width: int, height: int, dtype):
     return (slice(y0, y1), slice(x0, x1)), px.ravel().astype(dtype), py.ravel().astype(dtype)
 
 
+# exp(-s) on [0, 6] (see exp_neg): exp(-s) = 2^-k exp(r), r = k ln2 - s, |r| <= ln2 / 2.
+_INV_LN2 = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01     # ln 2 split in two (Cody-Waite): k * _LN2_HI is exact
+_LN2_LO = 1.90821492927058770002e-10
+EXP_COEFS = tuple(1.0 / float(np.prod(np.arange(1, n + 1, dtype=np.float64))) for n in range(14))
+SIGMA_CLIP = 6.0   # o exp(-6) < 1/255 for every o <= 1: beyond this G is never used
+
+
+def exp_neg(s):
+    """exp(-s) in float64 for s in [0, 6], to 1 ulp, with plain + and * only.
+
+    Why not ``np.exp``: NumPy's and Numba's ``exp`` differ in the last bit for
+    a few percent of inputs, and a one-bit difference in alpha can flip a skip
+    or stop decision, or grow by 1/(1 - alpha) <= 1000 in the backward. This
+    function is evaluated with the same operations in both backends, so G is
+    bitwise equal. Method: k = round(s / ln2), r = k ln2 - s (two-part ln2),
+    exp(r) by its degree-13 Taylor polynomial (truncation < 1e-17 for
+    |r| <= 0.35), times 2^-k built from exact powers of two (k <= 9).
+    """
+    s = np.asarray(s, dtype=np.float64)
+    k = np.floor(s * _INV_LN2 + 0.5)
+    r = (k * _LN2_HI - s) + k * _LN2_LO
+    p = np.full_like(s, EXP_COEFS[13])
+    for c in EXP_COEFS[12::-1]:
+        p = p * r + c
+    scale = np.ones_like(s)
+    for step, factor in ((8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 2.0 ** -2), (1.0, 2.0 ** -1)):
+        big = k >= step
+        scale = np.where(big, scale * factor, scale)
+        k = np.where(big, k - step, k)
+    return p * scale
+
+
 def _alpha(px, py, mean, conic, opacity, k: _Consts):
     """sigma, G, o*G and alpha of one Gaussian at the pixel centres (px, py)."""
     dx = px - mean[0]
     dy = py - mean[1]
     a, b, c = conic
     sigma = k.half * (a * dx * dx + c * dy * dy) + b * dx * dy
-    G = np.exp(-sigma.astype(np.float64)).astype(px.dtype)   # exp in float64 (see docstring)
+    # G = exp(-sigma), evaluated in float64 and rounded (see exp_neg). Clipping to
+    # [0, 6] changes nothing: sigma < 0 is skipped, and for sigma > 6 alpha < 1/255.
+    G = exp_neg(np.clip(sigma.astype(np.float64), 0.0, SIGMA_CLIP)).astype(px.dtype)
     raw = opacity * G
     alpha = np.minimum(raw, k.alpha_max)
     return dx, dy, sigma, G, raw, alpha

@@ -3,7 +3,7 @@
 The world is deliberately simple so that every number can be predicted: the ego drives
 with constant speed and yaw rate (x = v/w sin(wt), y = v/w (1 - cos(wt)), yaw = wt, or a
 straight line when w = 0), six cameras look out at the nuScenes yaw angles, the LiDAR
-points are random, and the occupancy grids are random classes with random masks.
+points are random, and the occupancy grids are a road layer plus random voxels.
 """
 
 from __future__ import annotations
@@ -91,13 +91,18 @@ def make_recording(name: str, n_keyframes: int, rng: np.random.Generator, hw=HW,
         agents.append(AgentState(instance_id=3, category="movable_object.barrier",
                                  center=np.array([120.0, 205.0, 0.5]), size=np.array([2.0, 0.4, 1.0]),
                                  yaw=0.0, velocity=np.zeros(2), num_lidar_pts=0))
-        sem = rng.integers(0, 18, size=(200, 200, 16), dtype=np.uint8)
+        # mostly free, a road layer and a sprinkle of random classes (compresses fast)
+        sem = np.full((200, 200, 16), 17, np.uint8)
+        sem[:, :, 2] = 11
+        spots = rng.integers(0, [200, 200, 16], size=(3000, 3))
+        sem[tuple(spots.T)] = rng.integers(0, 17, 3000)
+        mask_cam = np.zeros(sem.shape, np.uint8)
+        mask_cam[rng.integers(0, 100):, :, :8] = 1
         keyframes.append(Keyframe(
             timestamp_us=T0_US + k * DT_US, ego_to_global=E, cameras=cams,
             lidar=LidarFrame(points=pts, labels=labels, lidar_to_ego=lidar_to_ego),
             agents=agents, occ_semantics=sem,
-            occ_mask_lidar=rng.integers(0, 2, size=sem.shape, dtype=np.uint8),
-            occ_mask_camera=rng.integers(0, 2, size=sem.shape, dtype=np.uint8)))
+            occ_mask_lidar=(sem != 17).astype(np.uint8), occ_mask_camera=mask_cam))
     return SceneRecording(name=name, description=f"hand-made {name}", location=location,
                           keyframes=keyframes)
 

@@ -82,6 +82,10 @@ def test_convert_unknown_scene(handmade_root, tmp_path):
     json.dump(ann, open(os.path.join(occ, "annotations.json"), "w"))
     with pytest.raises(ValueError, match="lists scene 'scene-0042'"):
         convert_dataset(nus, occ, tmp_path / "out", handmade_preset())
+    out = convert_dataset(nus, occ, tmp_path / "out", handmade_preset(), skip_missing_scenes=True)
+    kept = json.load(open(os.path.join(out, "annotations.json")))
+    assert kept["val_split"] == ["scene-0002"] and "scene-0042" not in kept["scene_infos"]
+    assert len(TinyDataset(out, handmade_preset(), "all")) == 8
 
 
 def test_labels2d_command(handmade_root, tmp_path, capsys):
@@ -130,3 +134,18 @@ def test_synth_crash_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="world crashed"):
         main(["data", "synth", "--preset", "smoke", "--out", str(tmp_path / "syn"), "--scenes", "2"])
     assert os.listdir(tmp_path) == []
+
+
+def test_checksum_command(handmade_root, tmp_path, capsys):
+    sums = tmp_path / "sums.sha256"
+    assert main(["data", "checksum", handmade_root, "--write", str(sums)]) == 0
+    lines = sums.read_text().splitlines()
+    assert any(line.endswith("  v1.0-mini/scene.json") for line in lines)
+    assert not any("  imgs/" in line for line in lines)          # the symlink is skipped
+    assert main(["data", "checksum", handmade_root, "--check", str(sums)]) == 0
+    copy = tmp_path / "c"
+    shutil.copytree(handmade_root, copy, symlinks=True)
+    (copy / "v1.0-mini" / "log.json").write_text("[]\n")
+    capsys.readouterr()
+    assert main(["data", "checksum", str(copy), "--check", str(sums)]) == 1
+    assert "changed: v1.0-mini/log.json" in capsys.readouterr().out

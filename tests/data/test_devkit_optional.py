@@ -9,6 +9,7 @@ The devkit pins numpy<2, so it lives in its own interpreter. Point
 Without the variable the test is skipped.
 """
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -57,16 +58,40 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.skipif(not DEVKIT_PYTHON, reason="set RWREF_DEVKIT_PYTHON to a python with "
-                                              "nuscenes-devkit to run this cross-check")
+needs_devkit = pytest.mark.skipif(not DEVKIT_PYTHON, reason="set RWREF_DEVKIT_PYTHON to a "
+                                  "python with nuscenes-devkit to run this cross-check")
+
+
+@needs_devkit
 def test_devkit_reads_our_dataset(handmade_root, tmp_path):
+    _check_with_devkit(handmade_root, tmp_path)
+
+
+@needs_devkit
+@pytest.mark.skipif(importlib.util.find_spec("rwref.data.world.generate") is None,
+                    reason="the synthetic world is not available")
+def test_devkit_reads_the_synthetic_world(tmp_path):
+    from dataclasses import replace
+
+    from rwref.config import get_preset
+    from rwref.data.world.generate import generate_scene
+    from rwref.data.writers import write_dataset
+    preset = get_preset("smoke")
+    preset = replace(preset, data=replace(preset.data, keyframes_per_scene=3))
+    recs = [generate_scene(preset, 0, k) for k in range(2)]
+    root = write_dataset(recs, tmp_path / "synth", split={"train": [recs[0].name],
+                                                           "val": [recs[1].name]})
+    _check_with_devkit(root, tmp_path)
+
+
+def _check_with_devkit(root, tmp_path):
     script, out = tmp_path / "check.py", tmp_path / "out.json"
     script.write_text(SCRIPT)
-    proc = subprocess.run([DEVKIT_PYTHON, str(script), handmade_root, "v1.0-mini", str(out)],
+    proc = subprocess.run([DEVKIT_PYTHON, str(script), root, "v1.0-mini", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(out.read_text())
-    db = NuScenesDB(handmade_root)
+    db = NuScenesDB(root)
     assert res["scenes"] == [s.name for s in db.scenes]
     assert len(res["samples"]) == len(db.tables["sample"])
     for tok, r in res["samples"].items():

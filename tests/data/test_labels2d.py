@@ -142,28 +142,58 @@ def test_missing_cache_names_file(handmade_root):
         load_labels2d(handmade_root, (7, 7), "abc")
 
 
+def _neighbourhood_agreement(lab, cameras):
+    """Fractions of hit pixels where the label agrees with the renderer's dense maps:
+    (depth within 5 %, depth inside the 3x3 neighbourhood's range +-2 %, class exact,
+    class equal to one of the 3x3 neighbours). A LiDAR point lands anywhere inside a
+    pixel while the dense map is sampled at the pixel centre; on the ground at grazing
+    angles depth changes by tens of percent across one small pixel, hence the 3x3 test."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+    n = d5 = d3 = s1 = s3 = 0
+    for v, cam in enumerate(cameras):
+        m = lab.depth[v] > 0
+        D = cam.dense_depth.astype(np.float64)
+        lo = minimum_filter(np.where(D > 0, D, np.inf), 3, mode="nearest")[m]
+        hi = maximum_filter(D, 3, mode="nearest")[m]
+        z = lab.depth[v][m]
+        n += int(m.sum())
+        d5 += int((np.abs(z - D[m]) <= 0.05 * D[m]).sum())
+        d3 += int(((z >= 0.98 * lo) & (z <= 1.02 * hi)).sum())
+        S, L = cam.dense_semantics, lab.semantics[v]
+        s1 += int((L[m] == S[m]).sum())
+        rr, cc = np.nonzero(m)
+        ok = np.zeros(rr.shape, bool)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                ok |= S[np.clip(rr + dr, 0, S.shape[0] - 1), np.clip(cc + dc, 0, S.shape[1] - 1)] \
+                    == L[rr, cc]
+        s3 += int(ok.sum())
+    return n, d5 / n, d3 / n, s1 / n, s3 / n
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("rwref.data.world.generate") is None,
                     reason="the synthetic world (rwref.data.world.generate) is not there yet")
 def test_agrees_with_the_renderers_dense_ground_truth(tmp_path):
+    from dataclasses import replace
+
     from rwref.config import get_preset
     from rwref.data.world.generate import generate_scene
     from rwref.data.writers import write_dataset
     preset = get_preset("smoke")
+    preset = replace(preset, data=replace(preset.data, keyframes_per_scene=2))
     rec = generate_scene(preset, 0, 0)
-    rec.keyframes = rec.keyframes[:2]
-    root = write_dataset([rec], tmp_path / "w")
-    db = NuScenesDB(root)
-    hits = agree_depth = agree_sem = 0
+    db = NuScenesDB(write_dataset([rec], tmp_path / "w"))
+    stats = np.zeros(5)
     for s, kf in zip(db.scene_samples(db.scenes[0].token), rec.keyframes):
-        lab = labels_for_sample(db, s.token)
-        for v, cam in enumerate(kf.cameras):
-            m = lab.depth[v] > 0
-            dense_d = cam.dense_depth[m]
-            hits += int(m.sum())
-            agree_depth += int((np.abs(lab.depth[v][m] - dense_d) <= 0.05 * dense_d + 0.05).sum())
-            agree_sem += int((lab.semantics[v][m] == cam.dense_semantics[m]).sum())
-    assert hits > 200
-    # edges (a LiDAR point on one side of a silhouette, the pixel centre on the other) and
-    # the LiDAR/camera baseline make a few pixels disagree; the bulk must match
-    assert agree_depth / hits > 0.9, agree_depth / hits
-    assert agree_sem / hits > 0.9, agree_sem / hits
+        n, *fractions = _neighbourhood_agreement(labels_for_sample(db, s.token), kf.cameras)
+        stats += [n, *(n * f for f in fractions)]
+    hits, (d5, d3, s1, s3) = stats[0], stats[1:] / stats[0]
+    assert hits > 2000
+    # Measured (smoke, 64 x 36, 2 keyframes, 5523 hits): d5 0.857, d3 0.990, s1 0.930,
+    # s3 0.990; at 176 x 96 (tiny): 0.96, 0.99, 0.96, 0.99. The misses are silhouettes and
+    # points the LiDAR sees but the camera, about 1 m away, does not (the z-buffer cannot
+    # remove an occluded point when the occluder has no point in that pixel). A half-pixel
+    # error in the projection convention drops d5 to 0.67, below the bound.
+    assert d3 > 0.96 and s3 > 0.96, (d3, s3)
+    assert d5 > 0.75 and s1 > 0.85, (d5, s1)

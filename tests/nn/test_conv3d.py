@@ -25,7 +25,8 @@ def naive_conv3d(x, W, b, stride, padding):
     out = tuple((S + 2 * pp - kk) // ss + 1 for S, pp, kk, ss in zip(x.shape[2:], p, k, s))
     y = np.zeros((x.shape[0], W.shape[0]) + out)
     for n, o, i, j, l in np.ndindex(*y.shape):
-        patch = xp[n, :, s[0] * i:s[0] * i + k[0], s[1] * j:s[1] * j + k[1], s[2] * l:s[2] * l + k[2]]
+        patch = xp[n, :, s[0] * i:s[0] * i + k[0], s[1] * j:s[1] * j + k[1],
+                   s[2] * l:s[2] * l + k[2]]
         y[n, o, i, j, l] = np.sum(W[o] * patch) + (b[o] if b is not None else 0.0)
     return y
 
@@ -69,7 +70,8 @@ def test_hand_computed():
     first = x[0, 0, :, :, 0:2]
     second = x[0, 0, :, :, 1:3]
     assert y.shape == (1, 1, 1, 1, 2)
-    assert y[0, 0, 0, 0, 0] == np.sum(W[0, 0] * first) == 1 * 0 + 2 * 1 + 3 * 3 + 4 * 4 + 5 * 6 + 6 * 7 + 7 * 9 + 8 * 10
+    # x[0, 0, :, :, 0:2] = [[[0, 1], [3, 4]], [[6, 7], [9, 10]]] against W = 1..8
+    assert y[0, 0, 0, 0, 0] == np.sum(W[0, 0] * first) == 0 + 2 + 9 + 16 + 30 + 42 + 63 + 80
     assert y[0, 0, 0, 0, 1] == np.sum(W[0, 0] * second)
     g = conv3d_backward(np.array([1.0, 2.0]).reshape(1, 1, 1, 1, 2), cache)
     assert np.array_equal(g.dW[0, 0], first + 2 * second)
@@ -148,3 +150,10 @@ def test_bad_inputs(rng):
     _, cache = conv3d_forward(np.zeros((1, 3, 4, 4, 4)), W)
     with pytest.raises(ValueError, match=r"dy: expected 5 dims"):
         conv3d_backward(np.zeros((1, 2, 2, 2)), cache)
+
+
+def test_gradcheck_with_many_blocks(rng, monkeypatch):
+    monkeypatch.setattr("rwref.nn.im2col.BLOCK_BYTES", 1)
+    x, W, b, stride, padding = _make(rng, CONFIGS[1])
+    assert_gradcheck(lambda x, W, b: conv3d_forward(x, W, b, stride, padding), conv3d_backward,
+                     dict(x=x, W=W, b=b))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from rwref.nn.gradcheck import assert_gradcheck
-from rwref.nn.im2col import col2im_2d, col2im_3d, im2col_2d, im2col_3d
+from rwref.nn.im2col import col2im_2d, col2im_3d, col2im_of_product, im2col_2d, im2col_3d
 
 
 def naive_im2col(x, kernel, stride, padding):
@@ -10,7 +10,8 @@ def naive_im2col(x, kernel, stride, padding):
     n = x.ndim - 2
     B, C = x.shape[:2]
     xp = np.pad(x, [(0, 0), (0, 0)] + [(p, p) for p in padding])
-    out = tuple((S + 2 * p - k) // s + 1 for S, k, s, p in zip(x.shape[2:], kernel, stride, padding))
+    out = tuple((S + 2 * p - k) // s + 1
+                for S, k, s, p in zip(x.shape[2:], kernel, stride, padding))
     cols = np.zeros((C * int(np.prod(kernel)), B * int(np.prod(out))))
     col = 0
     for b in range(B):
@@ -94,3 +95,23 @@ def test_bad_inputs():
         col2im_2d(np.zeros((4, 5)), (1, 1, 3, 3), 2)
     with pytest.raises(ValueError, match=r"x_shape: expected 5 dims"):
         col2im_3d(np.zeros((8, 8)), (1, 1, 3, 3), 2)
+
+
+@pytest.mark.parametrize("shape,kernel,stride,padding", CONFIGS_2D[1:] + CONFIGS_3D[1:])
+@pytest.mark.parametrize("block_bytes", [1, 200, None])
+def test_col2im_of_product_equals_col2im_of_the_product(rng, shape, kernel, stride, padding,
+                                                        block_bytes):
+    # Blocked (1 output row per block when block_bytes=1, halos overlapping for
+    # k > s) must give the same sums as forming the whole product first.
+    n = len(shape) - 2
+    B, C = shape[:2]
+    out = tuple((S + 2 * p - k) // s + 1 for S, k, s, p in zip(shape[2:], kernel, stride, padding))
+    C_out = 3
+    W_t = rng.standard_normal((C * int(np.prod(kernel)), C_out))
+    dy = rng.standard_normal((B, C_out) + out)
+    dy_mat = np.moveaxis(dy, 1, 0).reshape(C_out, -1)
+    col2im_nd = col2im_2d if n == 2 else col2im_3d
+    expected = col2im_nd(W_t @ dy_mat, shape, kernel, stride, padding)
+    got = col2im_of_product(W_t, dy, shape, kernel, stride, padding, block_bytes)
+    assert got.shape == shape
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-12)

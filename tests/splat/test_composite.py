@@ -2,16 +2,20 @@
 
 Both backends are held to the same expectations. Gradchecks run on scenes that
 keep a margin from every discontinuity of the compositor (see
-``composite_scenes.gradcheck_scene`` and ``margins``): the alpha clamp
+``_composite_scenes.gradcheck_scene`` and ``margins``): the alpha clamp
 o G = 0.999, the skip o G = 1/255, the early stop T (1 - alpha) = 1e-4, the
 tile cut (u +- r crossing a multiple of 16 px) and depth crossings.
 """
 
+import os
+import sys
+
 import numpy as np
 import pytest
 
-from composite_scenes import brute_force, gradcheck_scene, make_scene, margins, random_scene
-from rwref.nn.gradcheck import assert_gradcheck
+sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
+from _composite_scenes import brute_force, gradcheck_scene, make_scene, margins, random_scene  # noqa: E402
+from rwref.nn.gradcheck import assert_gradcheck  # noqa: E402
 from rwref.splat import composite_numba, composite_numpy
 
 BACKENDS = [pytest.param(composite_numpy, id="numpy"), pytest.param(composite_numba, id="numba")]

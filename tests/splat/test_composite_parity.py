@@ -8,12 +8,16 @@ Scenes: heavy overlap, a voxel grid seen head-on (many equal depths),
 Gaussians straddling tile borders and the image edge, and early termination.
 """
 
+import os
+import sys
+
 import numba
 import numpy as np
 import pytest
 
-from composite_scenes import make_scene, random_covariances, random_scene
-from rwref.splat import composite_numba, composite_numpy
+sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
+from _composite_scenes import make_scene, random_covariances, random_scene  # noqa: E402
+from rwref.splat import composite_numba, composite_numpy  # noqa: E402
 
 TOL = {np.float32: 1e-5, np.float64: 1e-10}
 DTYPES = [pytest.param(np.float32, id="f32"), pytest.param(np.float64, id="f64")]
@@ -127,3 +131,25 @@ def test_numba_is_independent_of_the_thread_count():
         numba.set_num_threads(old)
     for a, b in zip(results[0], results[-1]):
         np.testing.assert_array_equal(a, b)     # per-entry rows + serial reduce: bitwise
+
+
+def test_exp_neg_twins_are_bitwise_equal_and_accurate():
+    rng = np.random.default_rng(5)
+    s = np.concatenate([rng.uniform(0, 6, 20000), [0.0, 6.0, np.log(2.0), 5.5425, 1e-300]])
+    ref = composite_numpy.exp_neg(s)
+    np.testing.assert_array_equal(composite_numba.exp_neg_numba(s), ref)
+    exact = np.exp(-s)
+    assert np.max(np.abs(ref - exact) / np.spacing(exact)) <= 1.0      # within 1 ulp
+
+
+def test_serial_and_parallel_drivers_agree_bitwise(monkeypatch):
+    scene = small(np.random.default_rng(6), np.float64)
+    out_s, cache_s = composite_numba.composite_forward(**scene)
+    cot = [np.random.default_rng(7).standard_normal(x.shape) for x in out_s]
+    g_s = composite_numba.composite_backward(*cot, cache_s)
+    monkeypatch.setattr(composite_numba, "PARALLEL_MIN_INTERSECTIONS", 0)
+    assert composite_numba._use_threads(cache_s.bins) == (numba.get_num_threads() > 1)
+    out_p, cache_p = composite_numba.composite_forward(**scene)
+    g_p = composite_numba.composite_backward(*cot, cache_p)
+    for a, b in zip(list(out_s) + list(g_s), list(out_p) + list(g_p)):
+        np.testing.assert_array_equal(a, b)

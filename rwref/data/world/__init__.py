@@ -22,6 +22,6 @@ an ego car with the nuScenes sensor rig, and exact ray casting for the sensors:
 Everything is deterministic given ``(seed, scene_index)``.
 """
 
-# from .generate import generate_scene  (enabled once generate.py exists)
+from .generate import generate_scene
 
 __all__ = ["generate_scene"]

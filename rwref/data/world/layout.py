@@ -45,7 +45,7 @@ class TownGeometry:
     sidewalk_width: float = 4.0
     strip_width: float = 2.0        # grass strip inside the sidewalk
     drive_offset: float = 1.9       # lane centre, right of the road centre line
-    bike_offset: float = 3.2
+    bike_offset: float = 3.0
     curb_gap: float = 0.25          # parked vehicles keep this from the curb
 
     @property
@@ -99,7 +99,8 @@ class Town:
     block_types: np.ndarray                       # (n, n) indices into BLOCK_TYPES
     scenery: PrimitiveSet                         # static, not annotated
     parking_bays: list = field(default_factory=list)        # [(x, y, yaw)]
-    construction_sites: list = field(default_factory=list)  # [(xmin, ymin, xmax, ymax)]
+    construction_sites: list = field(default_factory=list)  # [(xmin, ymin, xmax, ymax, cx, cy)]
+    # (cx, cy): centre of the half-built structure; its crane stands at (cx - 10, cy + 10)
 
 
 def route_blocks(geometry: TownGeometry, route_nodes, start_node, start_dir) -> set:
@@ -271,9 +272,9 @@ def _parking_block(b, geometry, rng, i, j, town):
 def _construction_block(b, geometry, rng, i, j, town):
     x0, y0, x1, y1 = geometry.block_rect(i, j, geometry.sidewalk_width)
     b.rect(x0, y0, x1, y1, RAW_FLAT_OTHER, (0.52, 0.45, 0.36), "plain")
-    town.construction_sites.append((x0, y0, x1, y1))
     # A half-built structure: a slab on pillars, plus a tall crane mast.
     cx, cy = 0.5 * (x0 + x1) + rng.uniform(-5, 5), 0.5 * (y0 + y1) + rng.uniform(-5, 5)
+    town.construction_sites.append((x0, y0, x1, y1, cx, cy))
     for sx in (-6, 0, 6):
         for sy in (-6, 0, 6):
             b.box((cx + sx, cy + sy, 2.0), (0.3, 0.3, 2.0), 0.0, RAW_MANMADE,

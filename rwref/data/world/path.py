@@ -135,6 +135,8 @@ def grid_route(geometry, rng, start_node, start_dir, start_frac, num_nodes, offs
     margin]. ``forced_turns`` maps a node number (1 = first node reached) to
     "turn" (left or right) or "straight". Returns (Path, [RouteNode]).
     """
+    if not 0.0 <= start_frac <= 0.7:
+        raise ValueError(f"start_frac must be in [0, 0.7] (room for the first fillet), got {start_frac}")
     n = geometry.n_blocks
     forced_turns = forced_turns or {}
     node = np.array(start_node, dtype=int)
@@ -189,7 +191,11 @@ def closed_loop_path(xmin, ymin, xmax, ymax, radius, laps: int = 3, clockwise: b
     if clockwise:
         ring = ring[::-1]
     side = ring[1] - ring[0]
-    start = ring[0] + max(0.05, min(0.95, start_frac)) * side
+    L = float(np.hypot(*side))
+    if L <= 2 * radius + 0.2:
+        raise ValueError(f"closed_loop_path: sides of {L} m are too short for radius {radius}")
+    # Start on a straight part of the first side (clear of both fillets).
+    start = ring[0] + np.clip(start_frac * L, radius + 0.1, L - radius - 0.1) / L * side
     pts = [start] + [ring[(1 + k) % 4] for k in range(4 * laps)] + [start]
     radii = [0.0] + [radius] * (4 * laps) + [0.0]
     return Path(np.array(pts), np.array(radii))

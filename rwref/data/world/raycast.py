@@ -19,15 +19,20 @@ Hit tests (all closed form):
   inside a primitive does not see it (its entry root is behind the origin).
 * sphere: |p + t d - c|^2 = r^2, the smaller root.
 
-Ties (two primitives at exactly the same t) go to the ground, then to the
-first primitive in the visiting order (below): both backends agree.
+Ties (two primitives at exactly the same t) go to the smaller global index
+(boxes before cylinders before spheres before the ground), in both backends.
 
-Speed-up (exact): the volume primitives are visited nearest-first by a lower
-bound of their distance, key_k = max(0, |c_k - ref| - rho_k) (bird's-eye
-bounding circle (c_k, rho_k), reference point ref), and a ray stops as soon as
-key_k - |o_xy - ref| >= its best t so far: by the triangle inequality no later
-primitive can be nearer. An upward ray (d_z > 0) also stops once it is above
-the highest primitive top z_max, i.e. for t >= (z_max - o_z) / d_z.
+Speed-up (exact, Numba kernel only): the volume primitives are visited
+nearest-first by a lower bound of their distance, key_p = max(0, |c_p - ref| -
+rho_p) (bird's-eye bounding circle (c_p, rho_p), reference point ref), and a
+ray stops as soon as key_p - |o_xy - ref| >= its best t so far: by the
+triangle inequality no later primitive can be nearer. An upward ray (d_z > 0)
+also stops once it is above the highest primitive top z_max, i.e. for
+t >= (z_max - o_z) / d_z. When all rays share one origin (a camera, the LiDAR)
+the visiting list is split by azimuth: bin b lists, nearest-first, only the
+primitives whose bounding circle reaches into the bin's azimuth sector seen
+from the origin, and each ray walks the list of its own azimuth's bin. A ray
+cannot hit a primitive outside its sector, so this is exact too.
 
 ``raycast_numba`` (parallel over rays) and ``raycast_numpy`` (vectorised over
 rays x primitives, the one to read) have the same signature and results.
@@ -45,7 +50,7 @@ from numba import njit, prange
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
 
-__all__ = ["RayHits", "cast_rays", "raycast_numba", "raycast_numpy", "visit_order", "T_MIN"]
+__all__ = ["RayHits", "cast_rays", "raycast_numba", "raycast_numpy", "visit_lists", "T_MIN"]
 
 T_MIN = 1e-6      # hits closer than this are ignored (a ray never sees its own start)
 _EPS = 1e-12      # |d_a| below this counts as parallel to a slab / cap
@@ -64,17 +69,41 @@ class RayHits(NamedTuple):
         return self.prim >= 0
 
 
-def visit_order(prims: PrimitiveSet, ref_xy) -> tuple[np.ndarray, np.ndarray, float]:
-    """Nearest-first order of the volume primitives seen from ``ref_xy``.
+def visit_lists(prims: PrimitiveSet, ref_xy, ray_dirs, num_bins: int = 1024, sectors: bool = True):
+    """The nearest-first visiting lists of the volume primitives seen from ``ref_xy``.
 
-    Returns order (No,) int64 global indices, keys (No,) float64 ascending lower
-    bounds of the distance from ref_xy, and z_max (the highest top, -inf if none).
+    ray_dirs (R, 3). With ``sectors`` (only valid when every ray starts at
+    ``ref_xy``) there are ``num_bins`` azimuth sectors of width 2 pi / num_bins;
+    otherwise one list holds every primitive. Returns ray_list (R,) int64 (each
+    ray's list), list_start (L + 1,) int64 (CSR offsets), list_prim (M,) int64
+    global indices, list_key (M,) float64 keys (ascending within each list) and
+    z_max (the highest top; -inf if none). Primitives are ordered by key, then index.
     """
+    R = len(ray_dirs)
     centres, radii, _, z_high = prims.object_bounds()
-    keys = np.maximum(0.0, np.hypot(centres[:, 0] - ref_xy[0], centres[:, 1] - ref_xy[1]) - radii)
-    order = np.argsort(keys, kind="stable").astype(np.int64)
     z_max = float(z_high.max()) if len(z_high) else -np.inf
-    return order, keys[order], z_max
+    dist = np.hypot(centres[:, 0] - ref_xy[0], centres[:, 1] - ref_xy[1])
+    keys = np.maximum(0.0, dist - radii)
+    order = np.lexsort((np.arange(len(keys)), keys))          # by key, then by index
+    if not sectors or num_bins == 1 or len(order) == 0:
+        return (np.zeros(R, np.int64), np.array([0, len(order)], np.int64), order.astype(np.int64),
+                keys[order], z_max)
+    width = 2 * np.pi / num_bins
+    phi = np.arctan2(centres[order, 1] - ref_xy[1], centres[order, 0] - ref_xy[0])
+    d_o, r_o = dist[order], radii[order]
+    # Half-width of the sector the bounding circle subtends (padded); all bins if it holds ref.
+    half = np.where(d_o > r_o, np.arcsin(np.clip(r_o / np.maximum(d_o, 1e-12), 0, 1)) + 1e-6, np.pi)
+    b0 = np.floor((phi - half + np.pi) / width).astype(np.int64)
+    span = np.minimum(np.floor((phi + half + np.pi) / width).astype(np.int64) - b0 + 1, num_bins)
+    entry = np.repeat(np.arange(len(order)), span)             # rank in the global order
+    first = np.repeat(np.cumsum(span) - span, span)
+    bins = np.mod(np.repeat(b0, span) + np.arange(len(entry)) - first, num_bins)
+    by_bin = np.lexsort((entry, bins))                          # bin-major, nearest first
+    list_prim, list_key = order[entry[by_bin]].astype(np.int64), keys[order][entry[by_bin]]
+    list_start = np.concatenate([[0], np.cumsum(np.bincount(bins, minlength=num_bins))]).astype(np.int64)
+    ray_phi = np.arctan2(ray_dirs[:, 1], ray_dirs[:, 0])
+    ray_list = np.mod(np.floor((ray_phi + np.pi) / width).astype(np.int64), num_bins)
+    return ray_list, list_start, list_prim, list_key, z_max
 
 
 # ----------------------------------------------------------------------------- Numba kernel
@@ -171,8 +200,8 @@ def _ground_label(x, y, rects, first_rect):
 
 
 @njit(parallel=True, cache=True)
-def raycast_numba(origins, dirs, t_max, boxes, cylinders, spheres, rects, order, keys, ref_xy,
-                  z_max):
+def raycast_numba(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_list, list_start,
+                  list_prim, list_key, ref_xy, z_max):
     """First hits of R rays; see the module docstring. Returns (t, prim, normal)."""
     R = origins.shape[0]
     nb, nc, ns = boxes.shape[0], cylinders.shape[0], spheres.shape[0]
@@ -193,17 +222,17 @@ def raycast_numba(origins, dirs, t_max, boxes, cylinders, spheres, rects, order,
         if dz > _EPS:
             t_stop = min(t_stop, (z_max - oz) / dz)
         shift = math.sqrt((ox - ref_xy[0]) ** 2 + (oy - ref_xy[1]) ** 2)
-        for k in range(order.shape[0]):
-            if keys[k] - shift >= t_stop:
+        for k in range(list_start[ray_list[r]], list_start[ray_list[r] + 1]):
+            if list_key[k] - shift >= t_stop:
                 break
-            p = order[k]
+            p = list_prim[k]
             if p < nb:
                 t, m0, m1, m2 = _hit_box(ox, oy, oz, dx, dy, dz, boxes[p])
             elif p < nb + nc:
                 t, m0, m1, m2 = _hit_cylinder(ox, oy, oz, dx, dy, dz, cylinders[p - nb])
             else:
                 t, m0, m1, m2 = _hit_sphere(ox, oy, oz, dx, dy, dz, spheres[p - nb - nc])
-            if t < tbest:
+            if t < tbest or (t == tbest and p < prim):    # ties: the smaller index
                 tbest, prim, n0, n1, n2 = t, p, m0, m1, m2
                 t_stop = min(t_stop, tbest)
         if prim >= 0:
@@ -290,37 +319,36 @@ def _ground_labels_numpy(x, y, rects, first_rect):
     return np.where(inside.any(axis=1), first_rect + last, first_rect + ng).astype(np.int64)
 
 
-def raycast_numpy(origins, dirs, t_max, boxes, cylinders, spheres, rects, order, keys, ref_xy,
-                  z_max):
+def raycast_numpy(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_list, list_start,
+                  list_prim, list_key, ref_xy, z_max):
     """The NumPy twin of ``raycast_numba``: test every ray against every primitive.
 
-    ``keys``, ``ref_xy`` and ``z_max`` only drive the Numba early exit; here they
-    are unused, but ``order`` still decides ties, so both backends agree.
+    The visiting lists, ``ref_xy`` and ``z_max`` only drive the kernel's early
+    exit, which never changes the answer, so the twin does not need them.
     """
     R = origins.shape[0]
     first_rect = boxes.shape[0] + cylinders.shape[0] + spheres.shape[0]
     tb, nbx = _box_hits_numpy(origins, dirs, boxes)
     tc, ncy = _cylinder_hits_numpy(origins, dirs, cylinders)
     ts, nsp = _sphere_hits_numpy(origins, dirs, spheres)
-    t_obj = np.concatenate([tb, tc, ts], axis=1)[:, order]
-    n_obj = np.concatenate([nbx, ncy, nsp], axis=1)[:, order]
     oz, dz = origins[:, 2], dirs[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         tg = -oz / dz
     ground = (dz < -_EPS) & (oz > 0.0) & (tg > T_MIN)
     tg = np.where(ground, tg, np.inf)
-    t_all = np.concatenate([tg[:, None], t_obj], axis=1)          # ground wins ties
+    # Columns in global index order, the ground last: argmin's first minimum = the smaller index.
+    t_all = np.concatenate([tb, tc, ts, tg[:, None]], axis=1)
+    n_all = np.concatenate([nbx, ncy, nsp, np.broadcast_to([0.0, 0.0, 1.0], (R, 1, 3))], axis=1)
     k = np.argmin(t_all, axis=1)
     t = t_all[np.arange(R), k]
     hit = t < t_max
-    gx, gy = origins[:, 0] + tg * dirs[:, 0], origins[:, 1] + tg * dirs[:, 1]
+    with np.errstate(invalid="ignore"):          # inf * 0 where the ground is not hit
+        gx, gy = origins[:, 0] + tg * dirs[:, 0], origins[:, 1] + tg * dirs[:, 1]
     g_label = _ground_labels_numpy(np.where(ground, gx, 0.0), np.where(ground, gy, 0.0), rects,
                                    first_rect)
-    prim = np.where(k == 0, g_label, order[np.maximum(k - 1, 0)] if len(order) else -1)
-    normal = np.where((k == 0)[:, None], np.array([0.0, 0.0, 1.0]),
-                      n_obj[np.arange(R), np.maximum(k - 1, 0)] if len(order) else 0.0)
+    prim = np.where(k == first_rect, g_label, k)
     return (np.where(hit, t, np.inf), np.where(hit, prim, -1).astype(np.int64),
-            np.where(hit[:, None], normal, 0.0))
+            np.where(hit[:, None], n_all[np.arange(R), k], 0.0))
 
 
 # ----------------------------------------------------------------------------- public entry
@@ -333,7 +361,7 @@ def _use_numba(backend: str) -> bool:
 
 
 def cast_rays(origins: np.ndarray, dirs: np.ndarray, prims: PrimitiveSet, t_max=np.inf,
-              backend: str = "auto", chunk: int = 4096) -> RayHits:
+              backend: str = "auto", chunk: int = 4096, num_bins: int = 1024) -> RayHits:
     """First hits of rays o + t d against ``prims``.
 
     origins (R, 3), dirs (R, 3) unit vectors, t_max scalar or (R,); returns RayHits.
@@ -350,14 +378,19 @@ def cast_rays(origins: np.ndarray, dirs: np.ndarray, prims: PrimitiveSet, t_max=
     R = len(origins)
     t_max = np.broadcast_to(np.asarray(t_max, dtype=np.float64), (R,)).copy()
     ref_xy = origins[:, :2].mean(axis=0) if R else np.zeros(2)
-    order, keys, z_max = visit_order(prims, ref_xy)
-    args = (prims.boxes, prims.cylinders, prims.spheres, prims.rects, order, keys, ref_xy, z_max)
+    # Azimuth sectors are exact only when every ray starts at the same point.
+    shared = R > 0 and bool(np.all(origins == origins[0]))
+    ray_list, list_start, list_prim, list_key, z_max = visit_lists(prims, ref_xy, dirs, num_bins,
+                                                                   sectors=shared)
+    args = (prims.boxes, prims.cylinders, prims.spheres, prims.rects, ray_list, list_start,
+            list_prim, list_key, ref_xy, z_max)
     if _use_numba(backend):
         t, prim, normal = raycast_numba(origins, dirs, t_max, *args)
     else:
         # Chunks keep the (rays x primitives) arrays of the twin small.
         step = max(1, min(chunk, 2_000_000 // max(1, prims.num_objects)))
-        parts = [raycast_numpy(origins[i:i + step], dirs[i:i + step], t_max[i:i + step], *args)
+        parts = [raycast_numpy(origins[i:i + step], dirs[i:i + step], t_max[i:i + step], *args[:4],
+                               ray_list[i:i + step], *args[5:])
                  for i in range(0, R, step)] or [(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)))]
         t, prim, normal = (np.concatenate(x) for x in zip(*parts))
     hit = prim >= 0

@@ -87,8 +87,8 @@ def add_agent_shape(b: PrimitiveBuilder, category: str, size, center_xy, yaw: fl
         part(-0.05 * l, 0.6 * h, h, 0.55 * l, w - 0.2, GLASS, "glass")
     elif category == "vehicle.truck":
         part(0.0, 0.0, 0.45, l - 0.8, w - 0.1, DARK)
-        part(0.5 * l - 1.1, 0.45, 0.85 * h, 2.2, w, body)                   # cab at the front
-        part(0.5 * l - 1.1, 0.6 * h, 0.82 * h, 2.25, w - 0.2, GLASS, "glass")
+        part(0.5 * l - 1.1, 0.45, 0.85 * h, 2.1, w, body)                   # cab at the front
+        part(0.5 * l - 1.1, 0.6 * h, 0.82 * h, 2.2, w - 0.2, GLASS, "glass")   # 5 cm proud
         part(-1.2, 0.45, h, l - 2.4, w, look["cargo"])
     elif category == "vehicle.bus.rigid":
         part(0.0, 0.0, 0.35, l - 1.5, w - 0.1, DARK)

@@ -1,0 +1,243 @@
+"""The scene tokenizer: the AM-VAE and its ablations, the OccWorld VQ-VAE included (Eq. 8-16).
+
+    model = SceneTokenizer(rng, TokenizerConfig.from_preset(preset), "amvae")
+    loss, cache = model.forward(occ)            # occ (B, X, Y, Z) class ids 0..17
+    _, grads = model.backward(1.0, cache)       # grads.keys() == model.params.keys()
+
+Forward (P passes, see ``variants.py``; P = 2 with the air mask, else 1):
+
+    inputs     o'_Air = 1 - I_M(o), o'_N-Air (Eq. 11-12)    or o itself
+    x_p        = embed_fold(input_p, T_p)                   (B, Z E, X, Y), T_p = the pass's table
+    s          = q_phi([x_1; ...; x_P])                      shared encoder trunk (Eq. 8); the passes
+                                                             are stacked on the batch axis
+    q, k*      = grouped VQ of s, G groups of D              codebook(s) of Eq. 9
+    f          = p_theta(q)                                  shared decoder trunk (Eq. 10)
+    logits_p   = tied head of f_p with T_p                   2 (air) or 18 classes
+    L          = sum_p [CE + lambda1 Lovasz](logits_p, target_p)      (Eq. 14, 19)
+                 + sum_g [L_cb_g + beta L_com_g]                      (Eq. 15, 16)
+    o^         = merge_air(logits_air, logits_nair) (Eq. 13)  or argmax(logits)
+
+Backward: the reverse of the above, written out in :meth:`SceneTokenizer.backward`.
+Each table T_p receives two gradients that add up: from its head (output side) and
+from the embedding scatter-add (input side). The quantiser passes the decoder's
+gradient straight through to the encoder (``grouped_vq.py``). The stacked passes
+share every trunk parameter, so those gradients are sums over both passes; GroupNorm
+normalises per sample, so stacking on the batch axis is exactly two separate passes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from rwref.eval.occupancy_metrics import check_occupancy
+from rwref.nn.module import Module, init_normal, prefix_grads
+
+from .air_mask import merge_air, split_air
+from .class_embedding import (embed_fold_backward, embed_fold_forward, tied_logits_backward,
+                              tied_logits_forward)
+from .decoder import Decoder2D
+from .encoder import Encoder2D
+from .grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, merge_groups
+from .recon_loss import recon_loss_backward, recon_loss_forward
+from .tokenizer_config import TokenizerConfig
+from .variants import get_variant, layout
+
+__all__ = ["SceneTokenizer", "TokenizerCache", "passes_to_groups", "groups_to_passes"]
+
+
+def passes_to_groups(s: np.ndarray, passes: int) -> np.ndarray:
+    """(P B, Gp D, h, w) stacked passes -> (B, P Gp D, h, w) cells with all G = P Gp groups."""
+    PB, C, h, w = s.shape
+    B = PB // passes
+    return np.ascontiguousarray(s.reshape(passes, B, C, h, w).transpose(1, 0, 2, 3, 4)
+                                .reshape(B, passes * C, h, w))
+
+
+def groups_to_passes(s: np.ndarray, passes: int) -> np.ndarray:
+    """(B, P Gp D, h, w) -> (P B, Gp D, h, w), the inverse of :func:`passes_to_groups`."""
+    B, GD, h, w = s.shape
+    C = GD // passes
+    return np.ascontiguousarray(s.reshape(B, passes, C, h, w).transpose(1, 0, 2, 3, 4)
+                                .reshape(passes * B, C, h, w))
+
+
+class TokenizerCache(NamedTuple):
+    embeds: list           # per pass: EmbedFoldCache
+    enc: tuple
+    vq: tuple              # GroupedVQCache (its .v are the latents, .indices the tokens)
+    dec: tuple
+    heads: list            # per pass: TiedLogitsCache
+    recons: list           # per pass: ReconLossCache
+    logits: list           # per pass: (B, X, Y, Z, V)
+    targets: list          # per pass: (B, X, Y, Z) int
+    s: np.ndarray          # (B, G D, h, w) encoder latents
+    q: np.ndarray          # (B, G D, h, w) quantised latents
+    indices: np.ndarray    # (B, G, h, w) code indices (the tokens)
+    terms: dict            # named loss terms (floats)
+
+
+class SceneTokenizer(Module):
+    """params: embed.table (18, E), [embed_air.table (2, E)], enc.*, dec.*, codebook tables (K, D)."""
+
+    def __init__(self, rng: np.random.Generator, cfg: TokenizerConfig, variant: str = "amvae",
+                 dtype=np.float32):
+        super().__init__()
+        self.cfg, self.variant = cfg, get_variant(variant)
+        self.passes = layout(self.variant, cfg.groups)
+        self.assignment = tuple(b for p in self.passes for b in p.codebooks)
+        self.codebook_names = tuple(dict.fromkeys(self.assignment))
+        X, Y, Z = cfg.grid
+        E, D, K = cfg.embed_dim, cfg.code_dim, cfg.codebook_size
+        group_per_pass = cfg.groups // len(self.passes)
+        for p in self.passes:
+            # N(0, 1) as PyTorch's nn.Embedding (OccWorld's class_embeds).
+            self.params[f"{p.embedding}.table"] = init_normal(rng, (p.num_classes, E), 1.0, dtype)
+        self.add("enc", Encoder2D(rng, Z * E, cfg.channels, cfg.n_down, group_per_pass * D,
+                                  cfg.attention, cfg.norm_groups, dtype))
+        self.add("dec", Decoder2D(rng, group_per_pass * D, cfg.channels, cfg.n_down, Z * E,
+                                  cfg.attention, cfg.norm_groups, dtype))
+        for name in self.codebook_names:
+            # Unit-scale codes: the encoder's 1x1 output conv starts with latents of order 1,
+            # so codes of that scale are all reachable from step 0 (1/K-uniform codes, the
+            # common default, start collapsed onto a few codes).
+            self.params[name] = init_normal(rng, (K, D), 1.0, dtype)
+
+    # ---------------------------------------------------------------- helpers
+    def check_grid(self, occ: np.ndarray) -> None:
+        """occ must be an integer (B, X, Y, Z) grid of class ids 0..17 at the model's size."""
+        if not isinstance(occ, np.ndarray) or occ.ndim != 4:
+            raise ValueError(f"occ: expected a (B, X, Y, Z) class grid, got shape "
+                             f"{getattr(occ, 'shape', type(occ).__name__)}")
+        if tuple(occ.shape[1:]) != self.cfg.grid:
+            raise ValueError(f"occ: grid shape {tuple(occ.shape[1:])} does not match the "
+                             f"tokenizer's grid {self.cfg.grid} (X, Y, Z)")
+        check_occupancy("occ", occ)
+
+    def pass_grids(self, occ: np.ndarray) -> list:
+        """Per pass, the input grid (= its target): o'_Air, o'_N-Air (Eq. 12) or o."""
+        if self.variant.air_mask:
+            o_air, o_nair = split_air(occ)
+            return [o_air, o_nair]
+        return [occ]
+
+    def codebooks(self) -> dict:
+        return {name: self.params[name] for name in self.codebook_names}
+
+    def group_codebooks(self) -> np.ndarray:
+        """(G, K, D): the codebook each group's indices point into (shared ones repeated)."""
+        return np.stack([self.params[name] for name in self.assignment])
+
+    # ---------------------------------------------------------------- forward
+    def encode(self, occ: np.ndarray):
+        """occ (B, X, Y, Z) -> (s (B, G D, h, w), embed caches, encoder cache)."""
+        self.check_grid(occ)
+        grids = self.pass_grids(occ)
+        xs, embeds = [], []
+        for p, grid in zip(self.passes, grids):
+            x, c = embed_fold_forward(grid, self.params[f"{p.embedding}.table"])
+            xs.append(x)
+            embeds.append(c)
+        s, c_enc = self.enc.forward(np.concatenate(xs, axis=0) if len(xs) > 1 else xs[0])
+        return passes_to_groups(s, len(self.passes)), grids, embeds, c_enc
+
+    def quantize(self, s: np.ndarray, frozen: FrozenVQ | None = None):
+        """s (B, G D, h, w) -> ((q, indices, L_vq), GroupedVQCache)."""
+        return grouped_vq_forward(s, self.codebooks(), self.assignment, self.cfg.beta, frozen)
+
+    def decode(self, q: np.ndarray):
+        """q (B, G D, h, w) -> (per-pass logits (B, X, Y, Z, V), decoder cache, head caches)."""
+        f, c_dec = self.dec.forward(groups_to_passes(q, len(self.passes)), self.cfg.grid[:2])
+        B = q.shape[0]
+        logits, heads = [], []
+        for i, p in enumerate(self.passes):
+            lg, c = tied_logits_forward(f[i * B:(i + 1) * B], self.params[f"{p.embedding}.table"],
+                                        self.cfg.grid[2])
+            logits.append(lg)
+            heads.append(c)
+        return logits, c_dec, heads
+
+    def forward(self, occ: np.ndarray, frozen: FrozenVQ | None = None):
+        """occ (B, X, Y, Z) int -> (L_VAE (float), TokenizerCache). ``frozen``: gradcheck surrogate."""
+        s, grids, embeds, c_enc = self.encode(occ)
+        (q, indices, l_vq), c_vq = self.quantize(s, frozen)
+        logits, c_dec, heads = self.decode(q)
+        recons, terms, loss = [], {"vq": l_vq}, l_vq
+        for p, lg, target in zip(self.passes, logits, grids):
+            (l, ce, lov), c = recon_loss_forward(lg.reshape(-1, p.num_classes),
+                                                 target.reshape(-1), self.cfg.lambda_lovasz)
+            recons.append(c)
+            terms[f"ce_{p.name}"], terms[f"lovasz_{p.name}"] = ce, lov
+            loss += l
+        terms["codebook"], terms["commitment"] = float(c_vq.terms[:, 0].sum()), float(c_vq.terms[:, 1].sum())
+        cache = TokenizerCache(embeds, c_enc, c_vq, c_dec, heads, recons, logits, grids, s, q,
+                               indices, terms)
+        return float(loss), cache
+
+    # ---------------------------------------------------------------- backward
+    def backward(self, dloss, cache: TokenizerCache):
+        """dloss (scalar) -> ({}, grads) with the keys of ``self.params``."""
+        dloss = float(dloss)
+        grads = {}
+        tables = {}
+        dfs = []
+        for p, c_rec, c_head in zip(self.passes, cache.recons, cache.heads):
+            dlogits = recon_loss_backward(dloss, c_rec).dlogits.reshape(c_head.F.shape[:-1]
+                                                                      + (p.num_classes,))
+            g = tied_logits_backward(dlogits, c_head)
+            dfs.append(g.df)
+            tables[p.embedding] = g.dtable                    # output side of the tied table
+        df = np.concatenate(dfs, axis=0) if len(dfs) > 1 else dfs[0]
+        d, g = self.dec.backward(df, cache.dec)
+        grads.update(prefix_grads("dec", g))
+        g_vq = grouped_vq_backward(passes_to_groups(d["ds"], len(self.passes)), dloss, cache.vq)
+        grads.update(g_vq.dcodebooks)
+        d, g = self.enc.backward(groups_to_passes(g_vq.ds, len(self.passes)), cache.enc)
+        grads.update(prefix_grads("enc", g))
+        B = cache.s.shape[0]
+        for i, (p, c_emb) in enumerate(zip(self.passes, cache.embeds)):
+            # Input side of the tied table: the scatter-add of the embedding lookup.
+            tables[p.embedding] = tables[p.embedding] + embed_fold_backward(
+                d["dx"][i * B:(i + 1) * B], c_emb).dtable
+        for name, dt in tables.items():
+            grads[f"{name}.table"] = dt
+        return {}, grads
+
+    # -------------------------------------------------------------- inference
+    def predict_from_logits(self, logits: list) -> np.ndarray:
+        """Per-pass logits -> the reconstructed class grid (B, X, Y, Z) uint8 (Eq. 13 or argmax)."""
+        if self.variant.air_mask:
+            return merge_air(logits[0], logits[1], class_axis=-1)
+        return np.argmax(logits[0], axis=-1).astype(np.uint8)
+
+    def reconstruct(self, occ: np.ndarray):
+        """occ (B, X, Y, Z) -> (o^ (B, X, Y, Z) uint8, indices (B, G, h, w)); no loss terms."""
+        s, *_ = self.encode(occ)
+        (q, indices, _), _ = self.quantize(s)
+        logits, _, _ = self.decode(q)
+        return self.predict_from_logits(logits), indices
+
+    def tokens(self, occ: np.ndarray) -> np.ndarray:
+        """occ (B, X, Y, Z) -> code indices (B, G, h, w) int64 (the world model's tokens)."""
+        s, *_ = self.encode(occ)
+        return self.quantize(s)[0][1]
+
+    def tokens_batched(self, occ: np.ndarray, batch: int = 4) -> np.ndarray:
+        """:meth:`tokens` over many samples (S, X, Y, Z), ``batch`` at a time -> (S, G, h, w)."""
+        return np.concatenate([self.tokens(occ[i:i + batch]) for i in range(0, len(occ), batch)])
+
+    def decode_indices(self, indices: np.ndarray) -> np.ndarray:
+        """indices (B, G, h, w) -> o^ (B, X, Y, Z) uint8 (for decoding forecast tokens)."""
+        G = len(self.assignment)
+        if indices.ndim != 4 or indices.shape[1] != G or tuple(indices.shape[2:]) != self.cfg.latent_hw:
+            raise ValueError(f"indices: expected (B, G={G}, h, w) = (B, {G}, "
+                             f"{self.cfg.latent_hw[0]}, {self.cfg.latent_hw[1]}), got {indices.shape}")
+        K = self.cfg.codebook_size
+        if indices.size and (indices.min() < 0 or indices.max() >= K):
+            raise ValueError(f"indices: values must be in [0, {K}), got {indices.min()}..{indices.max()}")
+        codes = np.stack([self.params[name][indices[:, g]] for g, name in enumerate(self.assignment)],
+                         axis=1)                                      # (B, G, h, w, D)
+        logits, _, _ = self.decode(merge_groups(codes))
+        return self.predict_from_logits(logits)
+

@@ -1,0 +1,85 @@
+"""The tokenizer's sizes: a preset's ``VAEConfig`` plus the grid, with study overrides.
+
+    cfg = TokenizerConfig.from_preset(get_preset("tiny"))                 # 100x100x8 -> 25x25
+    cfg = TokenizerConfig.from_preset(get_preset("tiny"), downsample=2)   # a Table 4 row
+
+``latent_channels`` = G D is what the paper's Table 4 calls the "latent channel
+dimension" (128 in the paper preset: G = 2 groups of D = 64). Overriding it keeps G
+and changes D. ``downsample`` must be a power of two (one stride-2 level each).
+The whole config goes into the checkpoint's meta, so a checkpoint rebuilds its model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+from rwref.config import Preset
+
+__all__ = ["TokenizerConfig"]
+
+
+@dataclass(frozen=True)
+class TokenizerConfig:
+    grid: tuple                 # (X, Y, Z) occupancy grid
+    embed_dim: int = 8          # E, class-embedding channels per height slice
+    channels: tuple = (32, 64)  # encoder/decoder widths per resolution level
+    downsample: int = 4         # X / h
+    code_dim: int = 16          # D
+    codebook_size: int = 128    # K (every codebook)
+    groups: int = 2             # G code indices per latent cell
+    beta: float = 1.0           # commitment weight (Eq. 16)
+    lambda_lovasz: float = 1.0  # lambda1 (Eq. 19)
+    attention: bool = False     # single-head spatial attention at latent resolution
+    norm_groups: int = 8        # max GroupNorm groups (gcd with the width is used)
+
+    def __post_init__(self):
+        d = self.downsample
+        if d < 1 or d & (d - 1):
+            raise ValueError(f"downsample must be a power of two >= 1, got {d}")
+        for name in ("embed_dim", "code_dim", "codebook_size", "groups", "norm_groups"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if len(self.grid) != 3 or min(self.grid) < 1:
+            raise ValueError(f"grid must be (X, Y, Z) with positive sizes, got {self.grid}")
+        object.__setattr__(self, "grid", tuple(int(g) for g in self.grid))
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+
+    @property
+    def n_down(self) -> int:
+        return self.downsample.bit_length() - 1
+
+    @property
+    def latent_hw(self) -> tuple:
+        h, w = self.grid[0], self.grid[1]
+        for _ in range(self.n_down):
+            h, w = (h + 1) // 2, (w + 1) // 2
+        return (h, w)
+
+    @property
+    def latent_channels(self) -> int:
+        return self.groups * self.code_dim
+
+    @classmethod
+    def from_preset(cls, preset: Preset, latent_channels: int | None = None, **overrides):
+        v = preset.vae
+        cfg = cls(grid=tuple(preset.grid.shape), embed_dim=v.embed_dim, channels=tuple(v.channels),
+                  downsample=v.downsample, code_dim=v.code_dim, codebook_size=v.codebook_size,
+                  groups=v.groups, beta=v.beta, lambda_lovasz=v.lambda_lovasz)
+        cfg = replace(cfg, **overrides) if overrides else cfg
+        if latent_channels is not None:
+            if latent_channels % cfg.groups:
+                raise ValueError(f"latent_channels={latent_channels} is not divisible by "
+                                 f"G={cfg.groups} groups")
+            cfg = replace(cfg, code_dim=latent_channels // cfg.groups)
+        return cfg
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["grid"], d["channels"] = list(self.grid), list(self.channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TokenizerConfig":
+        d = dict(d)
+        d["grid"], d["channels"] = tuple(d["grid"]), tuple(d["channels"])
+        return cls(**d)

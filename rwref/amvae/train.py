@@ -1,0 +1,187 @@
+"""Training the tokenizer (stage 1, Eq. 19 with the VQ terms of Eq. 15-16).
+
+    metrics = train_tokenizer("data/tiny", "tiny", "amvae", "runs/amvae", steps=400, seed=0)
+
+One step: draw a batch of training samples with the run's ``np.random.Generator``,
+forward, backward, clip the global gradient norm to 1, AdamW (weight decay on
+conv/linear weights only) with a cosine schedule. ``rwref.nn.training.TrainLoop``
+does progress, periodic checkpoints (RUN_DIR/checkpoint.npz) and exact resume;
+the checkpoint's meta carries the variant, preset and the full TokenizerConfig, so
+``load_tokenizer`` rebuilds the model from the file alone. Codebook usage
+(perplexity, dead codes) is shown on the progress bar and, over the whole training
+set, written to RUN_DIR/metrics.json at the end. Dead-code restart (move unused
+codes onto random latents of the batch) is optional and off by default.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from rwref.config import get_preset
+from rwref.nn.atomic import atomic_write_json
+from rwref.nn.checkpoint import load_checkpoint
+from rwref.nn.optim import AdamW, CosineSchedule
+from rwref.nn.training import TrainLoop
+
+from .data import load_occupancy
+from .model import SceneTokenizer
+from .quantizer import codebook_usage, restart_dead_codes
+from .tokenizer_config import TokenizerConfig
+from .variants import get_variant
+
+__all__ = ["weight_decay_applies", "train_tokenizer", "load_tokenizer", "codebook_stats", "init_codebooks_from_latents", "CHECKPOINT_NAME",
+           "METRICS_NAME", "DEFAULT_BATCH"]
+
+CHECKPOINT_NAME = "checkpoint.npz"
+METRICS_NAME = "metrics.json"
+DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
+MODEL_TAG = "vae"
+
+
+def weight_decay_applies(name: str) -> bool:
+    """Weight decay on conv / linear weights only (not on norms, embeddings, codebooks)."""
+    return name.rsplit(".", 1)[-1].startswith("W")
+
+
+def codebook_stats(model: SceneTokenizer, indices: np.ndarray) -> dict:
+    """Per codebook: perplexity and dead codes of ``indices`` (B, G, h, w)."""
+    out = {}
+    K = model.cfg.codebook_size
+    for name in model.codebook_names:
+        groups = [g for g, n in enumerate(model.assignment) if n == name]
+        u = codebook_usage(indices[:, groups], K)
+        out[name] = {"perplexity": u.perplexity, "dead": u.dead, "K": K}
+    return out
+
+
+def init_codebooks_from_latents(model: SceneTokenizer, occ: np.ndarray,
+                                rng: np.random.Generator, noise: float = 0.01) -> None:
+    """Data-dependent codebook initialisation, in place: every code becomes a random
+    encoder latent of ``occ`` (plus a little noise, so duplicates separate).
+
+    Random codes at a scale unrelated to the latents leave most codes unreachable and
+    the codebook collapses in the first steps; starting on the latents' own
+    distribution keeps them all in play. (A resumed run then loads its checkpoint,
+    which replaces these values.)
+    """
+    s = np.concatenate([model.encode(occ[i:i + 2])[0] for i in range(0, len(occ), 2)])
+    from .grouped_vq import split_groups
+    v = split_groups(s, len(model.assignment))                  # (B, G, h, w, D)
+    for name in model.codebook_names:
+        groups = [g for g, n in enumerate(model.assignment) if n == name]
+        pool = v[:, groups].reshape(-1, model.cfg.code_dim)
+        pick = rng.choice(len(pool), size=model.cfg.codebook_size, replace=len(pool) < model.cfg.codebook_size)
+        cb = pool[pick] + noise * pool.std() * rng.standard_normal((len(pick), pool.shape[1]))
+        model.params[name][...] = cb
+
+
+def load_tokenizer(path, expect_variant: str | None = None):
+    """Rebuild a trained tokenizer from its checkpoint. Returns (model, meta)."""
+    _, _, meta = load_checkpoint(path)
+    if meta.get("model") != MODEL_TAG or "tokenizer" not in meta:
+        raise ValueError(f"checkpoint {path} is not a tokenizer checkpoint (model="
+                         f"{meta.get('model')!r}); make one with `rwref train vae`")
+    variant = meta.get("variant")
+    if expect_variant is not None and variant != expect_variant:
+        raise ValueError(f"checkpoint {path} was trained as variant {variant!r}, but variant "
+                         f"{expect_variant!r} was asked for")
+    cfg = TokenizerConfig.from_dict(meta["tokenizer"])
+    model = SceneTokenizer(np.random.default_rng(0), cfg, variant)
+    params, _, _ = load_checkpoint(path, dict(model.params))
+    for name, value in params.items():
+        model.params[name][...] = value
+    return model, meta
+
+
+def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerConfig) -> None:
+    """A run folder's checkpoint must be of this variant, preset and size to resume it."""
+    _, _, meta = load_checkpoint(ckpt)
+    if meta.get("model") != MODEL_TAG:
+        raise ValueError(f"{ckpt} is not a tokenizer checkpoint (model={meta.get('model')!r}); "
+                         "choose another --out")
+    for key, want in (("variant", variant), ("preset", preset_name)):
+        if meta.get(key) != want:
+            raise ValueError(f"{ckpt} was trained with {key}={meta.get(key)!r}, this run asks "
+                             f"for {key}={want!r}; choose another --out to start a new run")
+    old = meta.get("tokenizer", {})
+    diff = {k: (old.get(k), v) for k, v in cfg.to_dict().items() if old.get(k) != v}
+    if diff:
+        raise ValueError(f"{ckpt} was trained with other tokenizer sizes "
+                         + ", ".join(f"{k}={a} (this run: {b})" for k, (a, b) in diff.items())
+                         + "; choose another --out to start a new run")
+
+
+def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: int | None = None,
+                    seed: int = 0, batch_size: int | None = None, lr: float | None = None,
+                    overrides: dict | None = None, latent_channels: int | None = None,
+                    restart_dead: int = 0, checkpoint_every: int = 50, progress: bool = True,
+                    stop_after: int | None = None, train_set=None) -> dict:
+    """Train one variant; returns the metrics dict also written to RUN_DIR/metrics.json.
+
+    ``overrides`` replace TokenizerConfig fields (downsample, codebook_size, ...);
+    ``latent_channels`` sets G D (Table 4). ``restart_dead`` > 0 restarts dead codes
+    every that many steps. ``train_set`` (an OccupancySet) skips reading ``data_root``.
+    """
+    get_variant(variant)
+    preset = get_preset(preset_name)
+    cfg = TokenizerConfig.from_preset(preset, latent_channels=latent_channels, **(overrides or {}))
+    steps = preset.vae.steps if steps is None else int(steps)
+    if steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {steps}")
+    batch = DEFAULT_BATCH.get(preset_name, 1) if batch_size is None else int(batch_size)
+    train = train_set if train_set is not None else load_occupancy(data_root, preset, "train")
+    if tuple(train.occ.shape[1:]) != cfg.grid:
+        raise ValueError(f"training grids {train.occ.shape[1:]} do not match the preset's "
+                         f"{cfg.grid}")
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
+
+    if os.path.exists(ckpt):
+        _check_resumable(ckpt, variant, preset_name, cfg)
+    model = SceneTokenizer(np.random.default_rng(seed), cfg, variant)
+    peak = preset.vae.lr if lr is None else float(lr)
+    opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=weight_decay_applies)
+    sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)
+    meta = {"model": MODEL_TAG, "variant": variant, "preset": preset_name,
+            "tokenizer": cfg.to_dict(), "seed": seed, "batch": batch}
+    loop = TrainLoop(model.params, opt, sched.lr_at, ckpt, steps,
+                     checkpoint_every=checkpoint_every, meta=meta, progress=progress)
+    usage_log = []
+
+    def step_fn(step, rng):
+        pick = rng.choice(len(train), size=min(batch, len(train)), replace=False)
+        loss, cache = model.forward(train.occ[pick])
+        _, grads = model.backward(1.0, cache)
+        stats = codebook_stats(model, cache.indices)
+        if restart_dead and step > 0 and step % restart_dead == 0:
+            for name in model.codebook_names:
+                groups = [g for g, n in enumerate(model.assignment) if n == name]
+                counts = codebook_usage(cache.indices[:, groups], cfg.codebook_size).counts
+                latents = cache.vq.v[:, groups].reshape(-1, cfg.code_dim)
+                restart_dead_codes(model.params[name], counts, latents, rng)
+        usage_log.append({"step": step, **{f"{k}.{s}": v[s] for k, v in stats.items()
+                                           for s in ("perplexity", "dead")}})
+        logs = {"ppl": float(np.mean([v["perplexity"] for v in stats.values()])),
+                "dead": float(sum(v["dead"] for v in stats.values()))}
+        return loss, grads, logs
+
+    init_codebooks_from_latents(model, train.occ[:batch * 4], np.random.default_rng([seed, 1]))
+    t0 = time.perf_counter()
+    # run() resumes from RUN_DIR/checkpoint.npz if it exists (rng state included).
+    history = loop.run(step_fn, np.random.default_rng(seed), stop_after=stop_after)
+    seconds = time.perf_counter() - t0
+    done = max(len(usage_log), 1)            # steps taken by this process
+
+    full = model.tokens_batched(train.occ)
+    metrics = {"variant": variant, "preset": preset_name, "tokenizer": cfg.to_dict(),
+               "seed": seed, "batch": batch, "steps": loop.step, "total_steps": steps,
+               "loss_history": history, "final_loss": history[-1] if history else None,
+               "train_seconds_this_run": seconds, "seconds_per_step": seconds / done,
+               "codebook_usage_train": codebook_stats(model, full),
+               "usage_log_this_run": usage_log,
+               "checkpoint": os.path.abspath(ckpt)}
+    atomic_write_json(os.path.join(out_dir, METRICS_NAME), metrics)
+    return metrics

@@ -1,0 +1,102 @@
+"""Scene tokenizer (AM-VAE / VQ-VAE): training-iteration time, peak memory, conv throughput.
+
+For each preset and variant, one training iteration = forward (Eq. 8-16 incl. the
+Lovász term) + the hand-written backward + one AdamW step, on a batch of structured
+occupancy grids (``rwref.amvae.toy``). Printed per row: iteration time, peak traced
+memory, and the encoder+decoder throughput: the convolutions' FLOPs (counted from
+the im2col shapes in the caches: 2 C_out (C kh kw) (B H' W') forward, twice that
+backward) over the trunk's forward+backward time, as a fraction of the machine's
+float32 matmul GFLOP/s measured in the same run (the yardstick).
+
+``--quick`` (CI, < 40 s): the smoke preset and one tiny-preset VQ-VAE iteration.
+The full run adds the tiny AM-VAE and the paper preset (200 x 200 x 16, batch 1).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .common import format_row, matmul_gflops, peak_rss_mb, peak_traced_mb
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--quick", action="store_true", help="smoke + one tiny iteration (CI)")
+    parser.add_argument("--repeats", type=int, default=1, help="timed iterations per row")
+
+
+def conv_flops(cache) -> int:
+    """Forward FLOPs of every convolution whose cache is somewhere inside ``cache``."""
+    from rwref.nn.conv2d import Conv2dCache
+
+    if isinstance(cache, Conv2dCache):
+        rows, cols = cache.x_col.shape
+        return 2 * int(cache.W.shape[0]) * int(rows) * int(cols)
+    if isinstance(cache, (tuple, list)):
+        return sum(conv_flops(c) for c in cache)
+    return 0
+
+
+def _batch(preset, batch: int) -> np.ndarray:
+    from rwref.amvae.toy import toy_scene
+    rng = np.random.default_rng(0)
+    return np.stack([toy_scene(rng, preset.grid.shape) for _ in range(batch)])
+
+
+def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1) -> dict:
+    from rwref.amvae.class_embedding import embed_fold_forward
+    from rwref.amvae.model import SceneTokenizer
+    from rwref.amvae.tokenizer_config import TokenizerConfig
+    from rwref.amvae.train import weight_decay_applies
+    from rwref.config import get_preset
+    from rwref.nn.optim import AdamW
+
+    preset = get_preset(preset_name)
+    model = SceneTokenizer(np.random.default_rng(0), TokenizerConfig.from_preset(preset), variant)
+    opt = AdamW(model.params, lr=1e-4, decay=weight_decay_applies)
+    occ = _batch(preset, batch)
+
+    def iteration():
+        _, cache = model.forward(occ)
+        opt.step(model.backward(1.0, cache)[1])
+
+    iteration()                                        # warm-up (allocations, first touch)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        iteration()
+        times.append(time.perf_counter() - t0)
+    peak = peak_traced_mb(iteration)
+
+    # The trunk alone (encoder + decoder, forward + backward), for the throughput ratio.
+    x = np.concatenate([embed_fold_forward(grid, model.params[f"{p.embedding}.table"])[0]
+                        for p, grid in zip(model.passes, model.pass_grids(occ))])
+    t0 = time.perf_counter()
+    s, c_enc = model.enc.forward(x)
+    f, c_dec = model.dec.forward(s, model.cfg.grid[:2])     # s has the decoder input's shape
+    ds = model.dec.backward(np.ones_like(f), c_dec)[0]["ds"]
+    model.enc.backward(ds, c_enc)
+    trunk_s = time.perf_counter() - t0
+    flops = 3 * (conv_flops(c_enc) + conv_flops(c_dec))   # forward + backward (2x forward)
+    return {"iter_s": min(times), "peak_mb": peak, "trunk_s": trunk_s,
+            "trunk_gflops": flops / trunk_s / 1e9, "params": model.num_params()}
+
+
+def run(args) -> int:
+    repeats = max(1, args.repeats)
+    yard = matmul_gflops(1024 if args.quick else 2048)
+    print(format_row("matmul float32 (yardstick)", gflops=yard))
+    if args.quick:
+        rows = [("smoke", "vqvae", 2), ("smoke", "amvae", 2), ("tiny", "vqvae", 1)]
+    else:
+        rows = [("smoke", "amvae", 2), ("tiny", "vqvae", 2), ("tiny", "amvae", 2),
+                ("paper", "vqvae", 1), ("paper", "amvae", 1)]
+    for preset, variant, batch in rows:
+        r = bench_iteration(preset, variant, batch, repeats)
+        print(format_row(f"vae {preset} {variant} B={batch} train iter", iter_s=r["iter_s"],
+                         peak_mb=r["peak_mb"], trunk_fwd_bwd_s=r["trunk_s"],
+                         trunk_gflops=r["trunk_gflops"], ratio_vs_matmul=r["trunk_gflops"] / yard,
+                         params=r["params"]))
+    print(format_row("process", peak_rss_mb=peak_rss_mb()))
+    return 0

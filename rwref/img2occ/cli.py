@@ -1,0 +1,113 @@
+"""``rwref train img2occ``, ``rwref labels generate`` and ``rwref eval occ``.
+
+    rwref train img2occ --data DIR --preset smoke|tiny|paper --out RUN_DIR [--steps N] [--seed S]
+        [--lr LR] [--val-every K] [--val-samples M] [--class-weights none|inv_sqrt]
+    rwref labels generate --checkpoint RUN_DIR/checkpoint.npz --data DIR --out DIR
+        [--split all|train|val] [--threshold P]
+    rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
+        [--out-md FILE]
+
+Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
+exactly where it stopped (same losses as an uninterrupted run). Bad input (a
+missing folder, images of the wrong size or number, missing 2D labels, a
+checkpoint of another model) ends with a one-line error and exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from ..config import PRESETS
+
+__all__ = ["register"]
+
+
+def register(subparsers, groups) -> None:
+    t = groups["train"].add_parser("img2occ", help="train Img2Occ from 2D labels (Gaussian splatting)")
+    t.add_argument("--data", required=True, help="data set folder (rwref data synth/convert)")
+    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    t.add_argument("--out", required=True, help="run folder: checkpoint.npz, metrics.json, ...")
+    t.add_argument("--steps", type=int, default=None, help="total steps (default: the preset's)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    t.add_argument("--val-every", type=int, default=50, help="validate every K steps")
+    t.add_argument("--val-samples", type=int, default=8, help="val samples per validation")
+    t.add_argument("--class-weights", default="none", choices=("none", "inv_sqrt"))
+    t.add_argument("--depth-weight", type=float, default=1.0, help="weight of L_dep in Eq. 7")
+    t.add_argument("--threshold", type=float, default=0.5, help="occupancy threshold on the opacity")
+    t.add_argument("--checkpoint-every", type=int, default=25)
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    lab = subparsers.add_parser("labels", help="3D occupancy labels from a trained Img2Occ")
+    lsp = lab.add_subparsers(dest="labels_command", metavar="SUBCOMMAND")
+    g = lsp.add_parser("generate", help="write Occ3D-format labels.npz for every sample")
+    g.add_argument("--checkpoint", required=True)
+    g.add_argument("--data", required=True)
+    g.add_argument("--out", required=True)
+    g.add_argument("--split", default="all", choices=("train", "val", "all"))
+    g.add_argument("--threshold", type=float, default=None,
+                   help="occupancy threshold (default: the one the model was trained with)")
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=cmd_labels)
+    lab.set_defaults(func=lambda args: (lab.print_help(), 0)[1])
+
+    e = groups["eval"].add_parser("occ", help="Occ3D mIoU of predicted labels (Table 1 layout)")
+    e.add_argument("--pred", required=True, help="folder with gts/<scene>/<token>/labels.npz")
+    e.add_argument("--data", required=True)
+    e.add_argument("--split", default="val", choices=("train", "val", "all"))
+    e.add_argument("--grid", default="occ3d", choices=("occ3d", "preset"),
+                   help="compare at 0.4 m (occ3d) or down-sampled to --preset's grid")
+    e.add_argument("--preset", default=None, choices=sorted(PRESETS))
+    e.add_argument("--method", default="rwref Img2Occ", help="the table row's name")
+    e.add_argument("--out-md", default=None, help="also write the table to this file")
+    e.set_defaults(func=cmd_eval)
+
+
+def _fail(command: str, exc: Exception) -> int:
+    print(f"rwref {command}: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def cmd_train(args) -> int:
+    from .train import TrainOptions, train_img2occ
+    opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
+                        val_samples=args.val_samples, class_weights=args.class_weights,
+                        depth_weight=args.depth_weight, threshold=args.threshold,
+                        checkpoint_every=args.checkpoint_every)
+    try:
+        m = train_img2occ(args.data, args.preset, args.out, opts, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("train img2occ", exc)
+    last = m["loss_history"][-1] if m["loss_history"] else float("nan")
+    print(f"trained {m['steps']}/{m['total_steps']} steps, final loss {last:.4f}, "
+          f"{m['seconds_per_step_this_run']:.2f} s/step; checkpoint {m['checkpoint']}")
+    return 0
+
+
+def cmd_labels(args) -> int:
+    from .labels import generate_labels
+    try:
+        n = generate_labels(args.checkpoint, args.data, args.out, args.split, args.threshold,
+                            progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("labels generate", exc)
+    print(f"wrote {n} labels.npz files under {args.out}/gts")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from ..nn.atomic import atomic_write_text
+    from .evaluate import evaluate_occ, table_markdown
+    try:
+        res = evaluate_occ(args.pred, args.data, args.split, args.grid, args.preset)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("eval occ", exc)
+    label = f"{args.method} ({args.grid}{'' if args.grid == 'occ3d' else ' ' + args.preset})"
+    md = table_markdown(res, label)
+    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {res['samples']} {args.split} "
+          f"samples, grid {args.grid}: {100 * res['miou']:.2f}")
+    print(md)
+    if args.out_md:
+        atomic_write_text(args.out_md, md + "\n")
+    return 0

@@ -1,0 +1,69 @@
+"""``rwref eval occ``: Occ3D-style evaluation of predicted labels against the ground truth.
+
+    res = evaluate_occ("labels/tiny", "data/tiny", split="val")         # Table 1 layout
+
+For every sample of the data's split, the prediction
+``PRED/gts/<scene>/<token>/labels.npz`` is compared with the data's ground truth
+(``annotations.json`` -> ``gt_path``): one confusion matrix over all samples,
+restricted to the ground truth's ``mask_camera``; IoU per class and mIoU =
+nanmean over classes 0..16 (``rwref.eval.occupancy_metrics``).
+
+``grid="occ3d"`` (default) compares at the files' 0.4 m geometry. ``grid="preset"``
+first down-samples prediction and ground truth to a preset grid with the data's
+own rule (``rwref.data.occ3d.labels_at_preset``: non-free majority, "any" masks),
+which is the resolution a coarse model predicts at: up-sampled 0.8 m voxels
+cannot reproduce a 0.4 m thin road layer, so the two numbers differ.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ..config import get_preset
+from ..data.occ3d import gt_relpath, labels_at_preset, read_annotations, read_labels_npz
+from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
+from ..eval.tables import occupancy_table
+
+__all__ = ["evaluate_occ", "table_markdown"]
+
+
+def evaluate_occ(pred_root, data_root, split: str = "val", grid: str = "occ3d",
+                 preset: str | None = None) -> dict:
+    """-> {"miou", "ious" (18,), "conf" (18, 18), "samples", "grid"}."""
+    if split not in ("train", "val", "all"):
+        raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+    if grid not in ("occ3d", "preset"):
+        raise ValueError(f"grid must be 'occ3d' or 'preset', got {grid!r}")
+    if grid == "preset" and preset is None:
+        raise ValueError("grid='preset' needs a preset name (--preset smoke|tiny|paper)")
+    p = get_preset(preset) if preset is not None else None
+    data_root, pred_root = os.fspath(data_root), os.fspath(pred_root)
+    if not os.path.isdir(pred_root):
+        raise FileNotFoundError(f"prediction folder not found: {pred_root}")
+    ann = read_annotations(os.path.join(data_root, "annotations.json"))
+    scenes = {"train": ann["train_split"], "val": ann["val_split"],
+              "all": ann["train_split"] + ann["val_split"]}[split]
+    conf = ConfusionMatrix()
+    n = 0
+    for scene in scenes:
+        for token, info in ann["scene_infos"][scene].items():
+            gt = read_labels_npz(os.path.join(data_root, info["gt_path"]))
+            pred_path = os.path.join(pred_root, gt_relpath(scene, token))
+            if not os.path.isfile(pred_path):
+                raise FileNotFoundError(f"no prediction for sample {token} of scene {scene}: "
+                                        f"{pred_path} is missing (run `rwref labels generate`)")
+            pred = read_labels_npz(pred_path)
+            if grid == "preset":
+                gt, pred = labels_at_preset(gt, p), labels_at_preset(pred, p)
+            conf.update(gt.semantics, pred.semantics, gt.mask_camera)
+            n += 1
+    if n == 0:
+        raise ValueError(f"{data_root}: the {split} split has no samples")
+    miou, ious = occ3d_miou(conf.conf)
+    return {"miou": miou, "ious": ious, "conf": conf.conf, "samples": n, "grid": grid}
+
+
+def table_markdown(result: dict, method: str = "rwref Img2Occ") -> str:
+    """The Table 1 row (values in %) for one evaluation."""
+    return occupancy_table([{"method": method, "gt": "2D", "miou": result["miou"],
+                             "ious": result["ious"]}])

@@ -1,0 +1,99 @@
+"""3D label generation: a trained Img2Occ writes Occ3D-format ``labels.npz`` for every sample.
+
+    n = generate_labels("runs/img2occ/checkpoint.npz", "data/tiny", "labels/tiny")
+
+Output layout (an Occ3D root, so it can stand in for the ground truth):
+
+    OUT/gts/<scene_name>/<sample_token>/labels.npz    semantics, mask_lidar, mask_camera
+    OUT/annotations.json                              the data's, restricted to the split
+    OUT/img2occ_labels.json                           checkpoint, threshold, counts
+
+Geometry. ``labels.npz`` is always at Occ3D's 0.4 m geometry (200 x 200 x 16).
+The network predicts at the preset grid (0.8 m for ``tiny``), so every coarse
+voxel is copied into its f x f x f block of fine voxels (nearest-neighbour
+up-sampling, f = preset voxel / 0.4 m). Down-sampling such a file with the data's
+majority rule gives the coarse prediction back exactly.
+
+Masks. There is no LiDAR at inference, so ``mask_lidar`` is set equal to
+``mask_camera``; ``mask_camera`` marks the fine voxels whose centre lies in front
+of some camera (z > 0.1 m) and projects inside its image: a frustum test, not
+Occ3D's occlusion-aware ray casting (docs/paper-notes.md).
+
+Every file is written atomically (``rwref.nn.atomic``); annotations.json is
+written last, so a folder with an annotations.json is complete.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..config import OCC3D_GRID, get_preset
+from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
+from ..nn.atomic import atomic_write_json
+from .geometry import project_points, voxel_centres
+from .inputs import prepare_inputs
+from .predict import load_img2occ, predict_occupancy
+
+__all__ = ["upsample_to_occ3d", "camera_mask", "generate_labels", "MANIFEST"]
+
+MANIFEST = "img2occ_labels.json"
+
+
+def upsample_to_occ3d(classes: np.ndarray, factor: int) -> np.ndarray:
+    """(X, Y, Z) -> (f X, f Y, f Z): each voxel copied into its f^3 block."""
+    if factor < 1:
+        raise ValueError(f"factor must be >= 1, got {factor}")
+    out = classes
+    for axis in range(3):
+        out = np.repeat(out, factor, axis=axis)
+    return np.ascontiguousarray(out)
+
+
+def camera_mask(K: np.ndarray, cam_to_ego: np.ndarray, image_hw, grid=OCC3D_GRID) -> np.ndarray:
+    """(X, Y, Z) uint8: 1 where a voxel centre is in front of and inside some camera image."""
+    H, W = image_hw
+    pts = voxel_centres(grid).reshape(-1, 3)
+    uv, z = project_points(pts, np.asarray(cam_to_ego, np.float64), np.asarray(K, np.float64))
+    inside = (z > 0.1) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+    return inside.any(axis=0).reshape(grid.shape).astype(np.uint8)
+
+
+def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
+                    threshold: float | None = None, progress: bool = True) -> int:
+    """Write labels for every sample of ``split``; returns the number of files written."""
+    from tqdm import tqdm
+
+    from ..data.dataset import TinyDataset
+    model, meta = load_img2occ(checkpoint)
+    preset = get_preset(meta["preset"])
+    thr = float(meta.get("options", {}).get("threshold", 0.5) if threshold is None else threshold)
+    ds = TinyDataset(data_root, preset, split)
+    factor = int(round(model.spec.voxel_size / OCC3D_GRID.voxel_size))
+    if (tuple(n * factor for n in model.spec.grid.shape) != OCC3D_GRID.shape
+            or tuple(model.spec.range_min) != tuple(OCC3D_GRID.range_min)):
+        raise ValueError(f"checkpoint grid {model.spec.grid.shape} at {model.spec.voxel_size} m "
+                         f"does not up-sample to Occ3D's {OCC3D_GRID.shape}")
+    ann = read_annotations(os.path.join(os.fspath(data_root), "annotations.json"))
+    os.makedirs(out_dir, exist_ok=True)
+    written = 0
+    for i in tqdm(range(len(ds)), desc="labels", disable=not progress):
+        name, _, rec = ds.index[i]
+        images, K, c2e = ds.cameras(i)
+        inputs = prepare_inputs(model.spec, images, K, c2e, model.dtype)
+        pred, _ = predict_occupancy(model, inputs, thr)
+        sem = upsample_to_occ3d(pred, factor)
+        mask = camera_mask(K, c2e, model.spec.image_hw)
+        write_labels_npz(os.path.join(out_dir, gt_relpath(name, rec.token)), sem, mask, mask)
+        written += 1
+    scenes = set(ds.scene_names)
+    out_ann = {"train_split": [s for s in ann["train_split"] if s in scenes],
+               "val_split": [s for s in ann["val_split"] if s in scenes],
+               "scene_infos": {s: v for s, v in ann["scene_infos"].items() if s in scenes}}
+    atomic_write_json(os.path.join(out_dir, MANIFEST),
+                      {"checkpoint": os.path.abspath(os.fspath(checkpoint)),
+                       "preset": meta["preset"], "threshold": thr, "split": split,
+                       "samples": written, "steps": meta.get("step")})
+    atomic_write_json(os.path.join(out_dir, "annotations.json"), out_ann)
+    return written

@@ -1,0 +1,271 @@
+"""Img2Occ (paper §III-A): six images -> 3D semantic occupancy, trained through splatting.
+
+The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
+
+    f        = ImageEncoder(x)                                 (V, C, H/4, W/4)   encoder.py
+    vol      = lift(f; voxel centres, K, cam_to_ego)           (C, X*Y*Z)          lifting.py
+    (density, sem, h) = VoxelHead([vol, positional])           (X,Y,Z), (17,X,Y,Z), (w,X,Y,Z)
+    per camera v, for the anchors n in its frustum:                                 anchors.py
+        (o_vn, s_vn, sigma) = AnchorDecoder(density_n, sem_n, h_n, mu_n - c_v)
+        (S_v, D_v, A_v) = render(mu, identity rotations, sigma, o_v, s_v; E_v, K_v)   Eq. 1-5
+    L = L_sem(S, labels) + L_dep(D, depth labels)                                   Eq. 6-7
+
+Gaussians whose opacity for camera v is below 1/255 cannot pass the
+compositor's alpha test (alpha <= o), so they are not handed to ``render`` at
+all. That changes no output and no gradient (theirs is exactly 0) and makes
+the rendering cheaper as the network learns which voxels are free.
+
+Backward: ``render_backward`` per camera -> ``AnchorDecoder.backward`` ->
+scatter-add into the per-voxel cotangents of (density, sem, h) ->
+``VoxelHead.backward`` -> ``lift_backward`` -> ``ImageEncoder.backward``.
+Every parameter gets its gradient from both loss terms (``docs/derivations/img2occ.md``).
+
+Non-differentiable points: those of the rasterizer (the alpha clamp and the
+1/255 skip, the early stop T < 1e-4, the integer radius and tile cut;
+``rwref/splat/composite_numpy.py``). The depth order never changes: the means
+are the fixed voxel centres. The frustum and lifting masks are geometry only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from ..config import GridConfig, Preset
+from ..nn.checks import check_array
+from ..nn.module import Module, prefix_grads
+from ..splat.composite_numpy import ALPHA_MIN
+from ..splat.render import render, render_backward
+from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
+from .encoder import STRIDE, ImageEncoder
+from .geometry import NUM_POSITIONAL
+from .lifting import lift_backward, lift_forward
+from .losses import img2occ_loss_backward, img2occ_loss_forward
+from .voxel_head import NUM_SEM_CLASSES, VoxelHead
+
+__all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
+           "spec_from_preset"]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to rebuild a model (stored in checkpoints' meta)."""
+    feat_channels: int
+    vox_channels: int
+    mlp_hidden: int
+    range_min: tuple
+    range_max: tuple
+    voxel_size: float
+    image_hw: tuple
+    num_cameras: int = 6
+
+    @property
+    def grid(self) -> GridConfig:
+        return GridConfig(tuple(self.range_min), tuple(self.range_max), float(self.voxel_size))
+
+    def to_meta(self) -> dict:
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_meta(cls, d: dict) -> "ModelSpec":
+        keys = cls.__dataclass_fields__
+        missing = [k for k in keys if k not in d]
+        if missing:
+            raise ValueError(f"checkpoint meta: model spec lacks {missing}")
+        return cls(**{k: tuple(d[k]) if isinstance(d[k], list) else d[k] for k in keys})
+
+
+def spec_from_preset(preset: Preset) -> ModelSpec:
+    c = preset.img2occ
+    g = preset.grid
+    return ModelSpec(c.feat_channels, c.vox_channels, c.mlp_hidden, tuple(g.range_min),
+                     tuple(g.range_max), float(g.voxel_size), tuple(preset.images.hw),
+                     preset.num_cameras)
+
+
+class VolumeOutputs(NamedTuple):
+    density_logit: np.ndarray   # (X, Y, Z)
+    sem_logits: np.ndarray      # (17, X, Y, Z)
+    features: np.ndarray        # (w, X, Y, Z)
+    count: np.ndarray           # (X, Y, Z) cameras that see each voxel
+
+
+class RenderedMaps(NamedTuple):
+    semantic: np.ndarray        # (V, H, W, 18) class probabilities (Eq. 5)
+    depth: np.ndarray           # (V, H, W) Eq. 4
+    alpha: np.ndarray           # (V, H, W)
+    num_gaussians: np.ndarray   # (V,) Gaussians handed to the rasterizer per camera
+
+
+class _VolumeCache(NamedTuple):
+    encoder: tuple
+    lift: tuple
+    head: tuple
+    shape: tuple
+
+
+class _CameraCache(NamedTuple):
+    idx: np.ndarray             # (M,) anchors in the frustum
+    live: np.ndarray            # (M,) bool, opacity >= 1/255
+    anchors: tuple              # AnchorCache
+    render: tuple | None        # RenderCache (None if no live Gaussian)
+
+
+class _ForwardCache(NamedTuple):
+    volume: _VolumeCache
+    cameras: tuple
+    dtype: np.dtype
+
+
+class Img2Occ(Module):
+    """params under encoder., head., anchors. (see the sub-modules)."""
+
+    def __init__(self, rng: np.random.Generator, spec: ModelSpec, dtype=np.float32):
+        super().__init__()
+        self.spec = spec
+        self.dtype = np.dtype(dtype)
+        self.add("encoder", ImageEncoder(rng, spec.feat_channels, dtype))
+        self.add("head", VoxelHead(rng, spec.feat_channels + NUM_POSITIONAL, spec.vox_channels,
+                                   dtype))
+        self.add("anchors", AnchorDecoder(rng, spec.vox_channels, spec.mlp_hidden, dtype))
+        self.background = np.zeros(NUM_CHANNELS, self.dtype)
+        self.background[FREE_CHANNEL] = 1.0       # "free / sky" where nothing is hit
+
+    # ------------------------------------------------------------------ volume
+    def volume_forward(self, inputs):
+        """inputs: ``inputs.Img2OccInputs`` -> (VolumeOutputs, cache). Encoder, lifting, head."""
+        geom = inputs.geometry
+        X, Y, Z = self.spec.grid.shape
+        f, c_enc = self.encoder.forward(inputs.x)
+        (vol, count), c_lift = lift_forward(f, geom.coords, geom.in_front)
+        C = vol.shape[0]
+        if vol.shape[1] != X * Y * Z:
+            raise ValueError(f"geometry: {vol.shape[1]} voxels, the model's grid has {X * Y * Z}")
+        seen = (count / max(inputs.x.shape[0], 1)).reshape(X, Y, Z)
+        pos = geom.positional.copy()
+        pos[-1] = seen                               # the "seen by" channel (see geometry.py)
+        x3 = np.concatenate([vol.reshape(C, X, Y, Z), pos.astype(vol.dtype)], axis=0)[None]
+        (dens, sem, feat), c_head = self.head.forward(x3)
+        out = VolumeOutputs(dens, sem, feat, count.reshape(X, Y, Z))
+        return out, _VolumeCache(c_enc, c_lift, c_head, (C, X, Y, Z))
+
+    def volume_backward(self, ddensity, dsem, dfeatures, cache: _VolumeCache) -> dict:
+        grads = {}
+        d, g = self.head.backward(ddensity, dsem, dfeatures, cache.head)
+        grads.update(prefix_grads("head", g))
+        C, X, Y, Z = cache.shape
+        dvol = np.ascontiguousarray(d["dx"][0, :C].reshape(C, X * Y * Z))
+        df = lift_backward(dvol, cache.lift).dfeatures
+        _, g = self.encoder.backward(df, cache.encoder)
+        grads.update(prefix_grads("encoder", g))
+        return grads
+
+    # ------------------------------------------------------------------ full forward
+    def forward(self, inputs, backend: str = "numba", prune: bool = True):
+        """-> ((VolumeOutputs, RenderedMaps), cache). Renders every camera.
+
+        ``prune=False`` hands every frustum Gaussian to the rasterizer, also those
+        with opacity < 1/255 (same outputs and gradients; a test checks it).
+        """
+        vout, vcache = self.volume_forward(inputs)
+        geom = inputs.geometry
+        dt = vout.density_logit.dtype
+        N = vout.density_logit.size
+        dens = vout.density_logit.reshape(N)
+        sem = vout.sem_logits.reshape(NUM_SEM_CLASSES, N).T
+        feat = vout.features.reshape(vout.features.shape[0], N).T
+        H, W = geom.image_hw
+        V = geom.viewmats.shape[0]
+        semantic = np.empty((V, H, W, NUM_CHANNELS), dt)
+        depth = np.empty((V, H, W), dt)
+        alpha = np.empty((V, H, W), dt)
+        ngauss = np.zeros(V, np.int64)
+        quat = np.array([1.0, 0.0, 0.0, 0.0], dt)
+        cams = []
+        for v in range(V):
+            idx = np.nonzero(geom.frustum[v])[0]
+            rel = (geom.centres[idx] - geom.cam_centres[v]).astype(dt)
+            (o, col, sc), acache = self.anchors.forward(dens[idx], sem[idx], feat[idx], rel,
+                                                        self.spec.voxel_size)
+            live = o >= dt.type(ALPHA_MIN) if prune else np.ones(o.shape, bool)
+            n_live = int(live.sum())
+            ngauss[v] = n_live
+            out, rcache = render(geom.centres[idx[live]].astype(dt),
+                                 np.broadcast_to(quat, (n_live, 4)).copy(), sc[live], o[live],
+                                 col[live], geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
+                                 self.background, backend=backend)
+            semantic[v], depth[v], alpha[v] = out.semantic[0], out.depth[0], out.alpha[0]
+            cams.append(_CameraCache(idx, live, acache, rcache))
+        maps = RenderedMaps(semantic, depth, alpha, ngauss)
+        return (vout, maps), _ForwardCache(vcache, tuple(cams), dt)
+
+    def backward(self, dsemantic, ddepth, cache: _ForwardCache) -> dict:
+        """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) -> grads (keys == params)."""
+        C, X, Y, Z = cache.volume.shape
+        N = X * Y * Z
+        dt = cache.dtype
+        w = self.spec.vox_channels
+        check_array("dsemantic", dsemantic, (len(cache.cameras), None, None, NUM_CHANNELS),
+                    finite=False)
+        ddens = np.zeros(N, dt)
+        dsem = np.zeros((N, NUM_SEM_CLASSES), dt)
+        dfeat = np.zeros((N, w), dt)
+        agrads = None
+        for v, cam in enumerate(cache.cameras):
+            M = cam.idx.size
+            dop = np.zeros(M, dt)
+            dcol = np.zeros((M, NUM_CHANNELS), dt)
+            dsc = np.zeros((M, 3), dt)
+            if cam.live.any():
+                rg = render_backward(dsemantic[v:v + 1], ddepth[v:v + 1],
+                                     np.zeros_like(ddepth[v:v + 1]), cam.render)
+                dop[cam.live] = rg.dopacities
+                dcol[cam.live] = rg.dcolors
+                dsc[cam.live] = rg.dscales
+            d, g = self.anchors.backward(dop, dcol, dsc, cam.anchors)
+            ddens[cam.idx] += d["ddensity"]          # idx has no repeats within a camera
+            dsem[cam.idx] += d["dsem"]
+            dfeat[cam.idx] += d["dfeatures"]
+            agrads = g if agrads is None else {k: agrads[k] + g[k] for k in g}
+        grads = self.volume_backward(ddens.reshape(X, Y, Z),
+                                     np.ascontiguousarray(dsem.T).reshape(NUM_SEM_CLASSES, X, Y, Z),
+                                     np.ascontiguousarray(dfeat.T).reshape(w, X, Y, Z),
+                                     cache.volume)
+        grads.update(prefix_grads("anchors", agrads))
+        return grads
+
+
+class Img2OccObjective:
+    """The model and the Eq. 7 loss as one module (for the gradcheck and the trainer).
+
+    forward(inputs, targets) -> (loss total, cache); backward(dloss, cache) ->
+    ({}, grads). ``params`` is the model's own dict (no copy).
+    """
+
+    def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
+                 backend: str = "numba"):
+        self.model = model
+        self.params = model.params
+        self.class_weights = class_weights
+        self.depth_weight = depth_weight
+        self.backend = backend
+
+    def run(self, inputs, targets):
+        """-> (LossValues, VolumeOutputs, RenderedMaps, cache)."""
+        (vout, maps), fcache = self.model.forward(inputs, self.backend)
+        values, lcache = img2occ_loss_forward(maps.semantic, maps.depth, targets.labels,
+                                              targets.depth, targets.mask, self.class_weights,
+                                              self.depth_weight)
+        return values, vout, maps, (fcache, lcache)
+
+    def forward(self, inputs, targets):
+        values, _, _, cache = self.run(inputs, targets)
+        return np.float64(values.total), cache
+
+    def backward(self, dloss, cache):
+        fcache, lcache = cache
+        dsem, ddep = img2occ_loss_backward(dloss, lcache)
+        return {}, self.model.backward(dsem, ddep, fcache)

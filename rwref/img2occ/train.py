@@ -1,0 +1,188 @@
+"""Training Img2Occ with 2D labels only (Eq. 7), with periodic validation and exact resume.
+
+    result = train_img2occ("data/tiny", "tiny", "runs/img2occ", steps=300, seed=0)
+
+One step: draw a training sample with the run's ``np.random.Generator``, render
+all six cameras, L = L_sem + L_dep (Eq. 6-7), backward to every parameter, clip
+the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
+a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
+progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
+parameter is finite) and the exact resume (parameters, AdamW state, step, loss
+history and the generator's state).
+
+Validation runs every ``val_every`` steps on a fixed, evenly spaced subset of the
+val split: the predicted occupancy (``predict.py``) against the 3D ground truth
+at the preset grid inside mask_camera, Occ3D mIoU. The 3D labels are never used
+for training. The run is cut into chunks of ``val_every`` steps; each chunk ends
+with a checkpoint, so validation always sees the parameters of a saved step.
+RUN_DIR/val_history.json collects the validation results (keyed by step, so a
+resumed run overwrites rather than duplicates them).
+
+Optional: class weights for L_sem ("inv_sqrt": w_c = 1 / sqrt(frequency of class
+c among the labelled pixels of up to 32 training samples), normalised to mean 1
+over the classes present and clipped to [0.25, 4]). Adjacent-frame labels for
+static classes come from the data: ``rwref data labels2d DIR --aggregate K``
+precomputes them and the dataset reads that cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..config import get_preset
+from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
+from ..nn.atomic import atomic_write_json
+from ..nn.optim import AdamW, CosineSchedule
+from ..nn.training import TrainLoop
+from .inputs import IGNORE, prepare_sample
+from .model import Img2Occ, Img2OccObjective, spec_from_preset
+from .predict import DEFAULT_THRESHOLD, MODEL_TAG, predict_occupancy
+
+__all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
+           "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME"]
+
+CHECKPOINT_NAME = "checkpoint.npz"
+VAL_NAME = "val_history.json"
+METRICS_NAME = "metrics.json"
+
+
+@dataclass
+class TrainOptions:
+    steps: int | None = None         # default: the preset's img2occ.steps
+    lr: float | None = None          # default: the preset's img2occ.lr
+    seed: int = 0
+    val_every: int = 50
+    val_samples: int = 8
+    checkpoint_every: int = 25
+    class_weights: str = "none"      # "none" | "inv_sqrt"
+    depth_weight: float = 1.0
+    weight_decay: float = 0.01
+    warmup: int = 10
+    threshold: float = DEFAULT_THRESHOLD
+
+
+def _decays(name: str) -> bool:
+    return name.rsplit(".", 1)[-1] == "W"
+
+
+def class_weights_from_labels(dataset, max_samples: int = 32, num_channels: int = 18):
+    """(18,) inverse-sqrt-frequency weights over the labelled pixels (see module docstring)."""
+    counts = np.zeros(num_channels, np.int64)
+    n = min(len(dataset), max_samples)
+    for i in np.linspace(0, len(dataset) - 1, n).astype(int):
+        sem = dataset.labels2d(int(i))[1]
+        lab = sem[sem != IGNORE]
+        counts += np.bincount(lab, minlength=num_channels)[:num_channels]
+    w = np.zeros(num_channels)
+    present = counts > 0
+    if present.any():
+        w[present] = 1.0 / np.sqrt(counts[present] / counts.sum())
+        w[present] /= w[present].mean()
+    return np.clip(w, 0.25, 4.0) * present
+
+
+def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
+    """Occ3D mIoU at the preset grid (mask_camera) over ``indices`` of ``dataset``."""
+    conf = ConfusionMatrix()
+    for i in indices:
+        s = dataset[int(i)]
+        inputs, _ = prepare_sample(s, model.spec, model.dtype)
+        pred, _ = predict_occupancy(model, inputs, threshold)
+        conf.update(s.occ, pred, s.mask_camera)
+    miou, ious = occ3d_miou(conf.conf)
+    gt_occ = conf.conf[:17].sum()
+    pred_occ = conf.conf[:, :17].sum()
+    geo_tp = conf.conf[:17, :17].sum()
+    iou_geo = geo_tp / max(gt_occ + pred_occ - geo_tp, 1)
+    return {"miou": miou, "ious": [None if not np.isfinite(x) else float(x) for x in ious],
+            "iou_geometry": float(iou_geo), "samples": len(indices)}
+
+
+def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,
+                  progress: bool = True, stop_after: int | None = None, log=print,
+                  train_set=None, val_set=None) -> dict:
+    """Train (or resume) and return the metrics dict also written to RUN_DIR/metrics.json.
+
+    ``stop_after`` stops after that many more steps (tests of the resume).
+    ``train_set`` / ``val_set`` (TinyDataset-like) skip reading ``data_root``.
+    """
+    from ..data.dataset import TinyDataset
+    opt_ = options or TrainOptions()
+    preset = get_preset(preset_name)
+    steps = preset.img2occ.steps if opt_.steps is None else int(opt_.steps)
+    if steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {steps}")
+    if opt_.class_weights not in ("none", "inv_sqrt"):
+        raise ValueError(f"class_weights: expected 'none' or 'inv_sqrt', got {opt_.class_weights!r}")
+    train = train_set if train_set is not None else TinyDataset(data_root, preset, "train")
+    val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
+    if len(train) == 0:
+        raise ValueError(f"{data_root}: the train split has no samples")
+    spec = spec_from_preset(preset)
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
+
+    model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
+    weights = (class_weights_from_labels(train).astype(np.float32)
+               if opt_.class_weights == "inv_sqrt" else None)
+    objective = Img2OccObjective(model, weights, opt_.depth_weight)
+    peak = preset.img2occ.lr if opt_.lr is None else float(opt_.lr)
+    optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
+    warmup = min(opt_.warmup, steps - 1)
+    sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
+                           min_lr=peak * 0.05)
+    meta = {"model": MODEL_TAG, "preset": preset_name, "spec": spec.to_meta(),
+            "options": asdict(opt_), "total_steps": steps,
+            "class_weights": None if weights is None else weights.tolist()}
+    loop = TrainLoop(model.params, optimizer, sched.lr_at, ckpt, steps,
+                     checkpoint_every=opt_.checkpoint_every, meta=meta, progress=progress)
+    val_path = os.path.join(out_dir, VAL_NAME)
+    val_hist = {}
+    if os.path.isfile(val_path):
+        with open(val_path) as f:
+            val_hist = json.load(f)
+    n_val = min(opt_.val_samples, len(val))
+    val_idx = np.linspace(0, len(val) - 1, n_val).astype(int) if n_val else np.array([], int)
+    timing = {"steps": 0, "seconds": 0.0}
+
+    def step_fn(step, rng):
+        t0 = time.perf_counter()
+        i = int(rng.integers(len(train)))
+        inputs, targets = prepare_sample(train[i], spec, model.dtype)
+        values, _, maps, cache = objective.run(inputs, targets)
+        _, grads = objective.backward(1.0, cache)
+        timing["steps"] += 1
+        timing["seconds"] += time.perf_counter() - t0
+        return values.total, grads, {"sem": values.sem, "dep": values.dep,
+                                     "gauss": float(maps.num_gaussians.mean())}
+
+    rng = np.random.default_rng([opt_.seed, 1])
+    loop.try_resume(rng)
+    if loop.step and progress:
+        log(f"resuming from {ckpt} at step {loop.step}/{steps}")
+    budget = None if stop_after is None else int(stop_after)
+    while loop.step < steps and (budget is None or budget > 0):
+        chunk = opt_.val_every - loop.step % opt_.val_every
+        if budget is not None:
+            chunk = min(chunk, budget)
+            budget -= chunk
+        loop.run(step_fn, rng, stop_after=chunk)
+        if n_val and (loop.step % opt_.val_every == 0 or loop.step == steps):
+            res = validate(model, val, val_idx, opt_.threshold)
+            val_hist[str(loop.step)] = res
+            atomic_write_json(val_path, val_hist)
+            if progress:
+                log(f"[img2occ] step {loop.step}/{steps}: loss {loop.history[-1]:.4f}  "
+                    f"val mIoU {100 * res['miou']:.2f}  geometry IoU "
+                    f"{100 * res['iou_geometry']:.2f} ({res['samples']} samples)")
+    metrics = {"preset": preset_name, "steps": loop.step, "total_steps": steps,
+               "loss_history": loop.history, "val": val_hist,
+               "seconds_per_step_this_run": timing["seconds"] / max(timing["steps"], 1),
+               "checkpoint": os.path.abspath(ckpt), "options": asdict(opt_)}
+    atomic_write_json(os.path.join(out_dir, METRICS_NAME), metrics)
+    return metrics

@@ -1,0 +1,104 @@
+"""Reference cases for the scene tokenizer (DESIGN.md §5, §8), all float64.
+
+* ``amvae_smoke`` (Eq. 8-16): the AM-VAE at the smoke preset's widths (E = 4, trunk
+  16/16, D = 8, K = 32, G = 2 groups: group 0 = air pass / C_Air, group 1 = non-air pass /
+  C_N-Air), downsample 2, beta = 1, lambda1 = 1, on one 16 x 16 x 4 hand-made scene
+  (``rwref.amvae.toy``).
+* ``vqvae_smoke`` (Eq. 8-10, 14-16): the OccWorld VQ-VAE baseline at the same sizes
+  (one pass, both groups in one codebook).
+
+Layouts (see ``rwref/amvae/*.py`` docstrings):
+  class embedding: x[b, z E + e, i, j] = T[o[b, i, j, z], e] (height folded into channels);
+  latents s (B, G D, h, w) with channel g D + d; for the AM-VAE the air pass's groups come first;
+  logits (B, X, Y, Z, V), tied: logits[..., c] = <decoder slice at height z, T[c]>;
+  indices (B, G, h, w), ties in the argmin go to the lower index (the case keeps a margin).
+Loss = sum over heads of CE + lambda1 Lovasz-softmax ("present" classes, over all voxels)
+  + sum over groups of mean((sg[s] - q)^2) + beta mean((s - sg[q])^2).
+Gradients: the straight-through estimator (the decoder's gradient copied onto s);
+  codebooks get gradients from the codebook term only; each embedding table sums its
+  input-side and output-side (tied head) gradients. ``cotangent.loss`` = 1.
+Codebooks are initialised from the encoder's latents (as ``rwref train vae`` does).
+``trajectory.loss`` holds the loss before each of 3 AdamW steps and after the last
+(lr 1e-3, betas (0.9, 0.999), eps 1e-8, weight decay 0.01 on conv/linear weights
+``*.W*`` only, no clipping, full batch = the one grid).
+Integer arrays (occ, indices, the merged grid) are stored as float64 holding integers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rwref.amvae.model import SceneTokenizer
+from rwref.amvae.tokenizer_config import TokenizerConfig
+from rwref.amvae.toy import toy_scene
+from rwref.amvae.train import weight_decay_applies, init_codebooks_from_latents
+from rwref.config import get_preset
+from rwref.nn.optim import AdamW
+
+from .registry import register
+
+GRID = (16, 16, 4)
+
+
+def _config() -> TokenizerConfig:
+    return TokenizerConfig.from_preset(get_preset("smoke"), grid=GRID)
+
+
+def _argmin_margin(v: np.ndarray, books: list) -> float:
+    """Smallest gap between the nearest and second-nearest squared distance."""
+    gaps = []
+    for g, cb in enumerate(books):
+        d2 = ((v[:, g].reshape(-1, v.shape[-1])[:, None, :] - cb[None]) ** 2).sum(-1)
+        part = np.sort(d2, axis=1)
+        gaps.append(float((part[:, 1] - part[:, 0]).min()))
+    return min(gaps)
+
+
+def _case(rng: np.random.Generator, variant: str) -> dict:
+    cfg = _config()
+    occ = toy_scene(rng, GRID)[None]
+    model = SceneTokenizer(rng, cfg, variant, dtype=np.float64)
+    init_codebooks_from_latents(model, occ, rng)
+    params0 = {k: v.copy() for k, v in model.params.items()}
+
+    loss, cache = model.forward(occ)
+    _, grads = model.backward(1.0, cache)
+    margin = _argmin_margin(cache.vq.v, [model.params[n] for n in model.assignment])
+    if margin < 1e-6:
+        raise AssertionError(f"reference case {variant}: argmin margin {margin} too small")
+
+    out = {"input.occ": occ.astype(np.float64)}
+    out.update({f"input.{k}": v for k, v in params0.items()})
+    out["cotangent.loss"] = np.array(1.0)
+    out["intermediate.latents"] = cache.s
+    out["intermediate.indices"] = cache.indices.astype(np.float64)
+    out["intermediate.quantised"] = cache.q
+    for p, logits in zip(model.passes, cache.logits):
+        out[f"intermediate.logits_{p.name}"] = logits
+    for k, v in cache.terms.items():
+        out[f"intermediate.loss_{k}"] = np.array(float(v))
+    out["output.loss"] = np.array(loss)
+    out["output.reconstruction"] = model.predict_from_logits(cache.logits).astype(np.float64)
+    out.update({f"grad.{k}": np.asarray(v, np.float64) for k, v in grads.items()})
+
+    opt = AdamW(model.params, lr=1e-3, weight_decay=0.01, decay=weight_decay_applies)
+    losses = []
+    for _ in range(3):
+        step_loss, step_cache = model.forward(occ)
+        losses.append(step_loss)
+        opt.step(model.backward(1.0, step_cache)[1])
+    losses.append(model.forward(occ)[0])
+    out["trajectory.loss"] = np.array(losses)
+    return out
+
+
+@register("amvae_smoke", eqs=[8, 9, 10, 11, 12, 13, 14, 15, 16], seed=801,
+          description="AM-VAE (air mask + separate codebooks), smoke widths, one 16x16x4 scene")
+def amvae_smoke_case(rng: np.random.Generator) -> dict:
+    return _case(rng, "amvae")
+
+
+@register("vqvae_smoke", eqs=[8, 9, 10, 14, 15, 16], seed=802,
+          description="OccWorld VQ-VAE baseline, smoke widths, one 16x16x4 scene")
+def vqvae_smoke_case(rng: np.random.Generator) -> dict:
+    return _case(rng, "vqvae")

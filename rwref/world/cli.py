@@ -1,0 +1,81 @@
+"""``rwref train world`` and ``rwref eval world``.
+
+    rwref train world --tokens TOKENS --data DATA --preset smoke|tiny --out RUN_DIR [--steps N] [--seed S]
+    rwref eval world --checkpoint RUN_DIR --tokens TOKENS --data DATA --out-md results.md
+                     [--tokens-camera CAM_TOKENS] [--vae VAE_CKPT] [--split val] [--max-windows N]
+
+Training resumes from RUN_DIR/checkpoint.npz when it exists (same preset, same
+tokenizer). The token folders come from ``rwref tokens export`` (the tokenizer run
+on ground-truth occupancy, and for the camera row on Img2Occ's predicted labels).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from rwref.config import PRESETS
+
+__all__ = ["register", "cmd_train", "cmd_eval"]
+
+
+def register(subparsers, groups) -> None:
+    t = groups["train"].add_parser("world", help="stage 2: the world model on frozen tokens (Eq. 20)")
+    t.add_argument("--tokens", required=True, help="token folder from `rwref tokens export`")
+    t.add_argument("--data", required=True, help="the data set the tokens were exported from")
+    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    t.add_argument("--out", required=True, help="run folder (resumed if it has a checkpoint)")
+    t.add_argument("--steps", type=int, default=None, help="total steps (default: the preset's)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--batch", type=int, default=None, help="windows per step")
+    t.add_argument("--lr", type=float, default=None)
+    t.add_argument("--checkpoint-every", type=int, default=50)
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    e = groups["eval"].add_parser("world", help="forecasting (Table 2) and planning (Table 3)")
+    e.add_argument("--checkpoint", required=True, help="RUN_DIR or RUN_DIR/checkpoint.npz")
+    e.add_argument("--tokens", required=True, help="tokens of ground-truth occupancy (3D-Occ row)")
+    e.add_argument("--tokens-camera", default=None,
+                   help="tokens of Img2Occ's predicted occupancy (the camera-input row)")
+    e.add_argument("--data", required=True)
+    e.add_argument("--vae", default=None,
+                   help="tokenizer checkpoint (default: the one named in the token folder)")
+    e.add_argument("--split", default="val", choices=("train", "val", "all"))
+    e.add_argument("--max-windows", type=int, default=None)
+    e.add_argument("--out-md", required=True, help="markdown results file (a .json goes beside it)")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=cmd_eval)
+
+
+def _fail(cmd: str, exc: Exception) -> int:
+    print(f"rwref {cmd}: {exc}", file=sys.stderr)
+    return 2
+
+
+def cmd_train(args) -> int:
+    from .run import train_run
+    if args.steps is not None and args.steps < 1:
+        return _fail("train world", ValueError(f"--steps must be >= 1, got {args.steps}"))
+    try:
+        metrics = train_run(args.tokens, args.data, args.preset, args.out, steps=args.steps,
+                            seed=args.seed, batch_size=args.batch, lr=args.lr,
+                            progress=not args.no_progress, checkpoint_every=args.checkpoint_every)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("train world", exc)
+    print(json.dumps(metrics, indent=1))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .run import evaluate_run
+    try:
+        evaluate_run(args.checkpoint, args.tokens, args.data, args.out_md,
+                     camera_tokens_dir=args.tokens_camera, vae_checkpoint=args.vae,
+                     split=args.split, max_windows=args.max_windows,
+                     progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("eval world", exc)
+    with open(args.out_md) as f:
+        print(f.read())
+    return 0

@@ -1,0 +1,169 @@
+"""Forecasting and planning evaluation of a trained world model (paper Tables 2 and 3).
+
+For every validation window (H = 5 history frames, F = 6 future frames):
+
+1. Roll the model out greedily from the history tokens and the observed displacements
+   (``rollout.py``; its own tokens and displacements are fed back).
+2. Decode the forecast tokens with the frozen tokenizer's decoder (``decoding.py``) and
+   score them against the true future occupancy, per future step:
+   * OccWorld convention (``ForecastCounter``): dataset-level mIoU over classes 1..16
+     and binary IoU, no mask — Table 2's numbers;
+   * Occ3D convention: one confusion matrix per step inside ``mask_camera``, mIoU =
+     nanmean over classes 0..16, and the binary occupied/free IoU inside the mask.
+3. Turn the predicted displacements into waypoints in the current ego frame
+   (``trajectory.py``) and score planning: L2 (single-step at 1/2/3 s and the ST-P3
+   average) and collision rate (single and averaged) against the agents' boxes.
+
+Baselines in the same run: Copy&Paste (the last observed true occupancy, repeated) and
+constant velocity (the last observed displacement, rotated into the current frame,
+repeated along a straight line: the paper's baseline). We add constant velocity *and*
+yaw rate (the last step repeated in each step's own frame, i.e. a circular arc): our
+model's waypoints are composed the same way (``trajectory.py``), so this row shows what
+the model adds beyond extrapolating the last step. An extra row decodes the *true* future tokens: the tokenizer's own ceiling
+for any forecast made in its token space.
+
+"1s / 2s / 3s" are future steps 2, 4, 6 at 2 Hz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rwref.eval.baselines import constant_velocity
+from rwref.eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
+from rwref.eval.planning_metrics import collision_metrics, l2_metrics
+from rwref.eval.tables import forecasting_table, planning_table
+
+from .decoding import decode_frames
+from .rollout import rollout
+from .trajectory import rotate_into_next_frame, waypoints_from_steps
+
+__all__ = ["OccupancyScores", "evaluate_world", "format_tables", "SECONDS"]
+
+SECONDS = (1, 2, 3)          # table columns; step = 2 * seconds at 2 Hz
+
+
+class OccupancyScores:
+    """Both conventions' accumulators for one forecast source."""
+
+    def __init__(self, steps: int):
+        self.counter = ForecastCounter(steps)
+        self.confs = [ConfusionMatrix() for _ in range(steps)]
+
+    def update(self, step: int, gt, pred, mask) -> None:
+        self.counter.update(step, gt, pred)
+        self.confs[step].update(gt, pred, mask)
+
+    def summary(self) -> dict:
+        """{"occworld": {"miou": [..], "iou": [..]}, "occ3d": {"miou": [..], "iou": [..]}} per step."""
+        occ3d_m, occ3d_i = [], []
+        for c in self.confs:
+            occ3d_m.append(occ3d_miou(c.conf)[0])
+            m = c.conf
+            tp = m[:17, :17].sum()
+            denom = tp + m[17, :17].sum() + m[:17, 17].sum()
+            occ3d_i.append(float(tp / denom) if denom else float("nan"))
+        return {"occworld": {"miou": self.counter.miou().tolist(), "iou": self.counter.iou().tolist()},
+                "occ3d": {"miou": occ3d_m, "iou": occ3d_i}}
+
+
+def _boxes_5(window, k: int) -> np.ndarray:
+    """(M, 5) [cx, cy, w, l, yaw] of the agents at future step k (from (A, 7) boxes)."""
+    b = window.agent_boxes[k][window.agent_mask[k]]
+    return b[:, [0, 1, 3, 4, 6]]
+
+
+def evaluate_world(model, seqs, sources: dict, batch: int = 4, max_windows: int | None = None,
+                   progress: bool = True) -> dict:
+    """Run the evaluation. ``sources``: {input name: (TokenSet, decoder)}, the first is the
+    3D-Occ input (tokens of ground-truth occupancy). Returns a dict of results."""
+    from tqdm import tqdm
+    H, F = seqs.history, seqs.future
+    if F < 2 * max(SECONDS):
+        raise ValueError(f"evaluation needs future >= {2 * max(SECONDS)} frames (3 s at 2 Hz), "
+                         f"the windows have future={F}")
+    n = len(seqs) if max_windows is None else min(len(seqs), max_windows)
+    names = list(sources)
+    scores = {name: OccupancyScores(F) for name in names}
+    scores["copy"] = OccupancyScores(F)
+    scores["oracle"] = OccupancyScores(F)
+    plans = {name: [] for name in names}
+    plans["cv"], plans["cvyaw"], gt_plan, boxes = [], [], [], []
+    for s in tqdm(range(0, n, batch), disable=not progress, desc="eval world"):
+        wins = [seqs[i] for i in range(s, min(s + batch, n))]
+        disp = np.stack([np.where(w.step_valid[:H, None], w.step_displacement[:H], 0.0)
+                         for w in wins])                               # (B, H, 2)
+        for w in wins:
+            gt_plan.append(w.future_waypoints)
+            boxes.append([_boxes_5(w, k) for k in range(F)])
+            for k in range(F):
+                scores["copy"].update(k, w.occ[H + k], w.occ[H - 1], w.mask_camera[H + k])
+        last = rotate_into_next_frame(disp[:, H - 1], np.stack([w.step_yaw[H - 1] for w in wins]))
+        plans["cv"].append(constant_velocity(last, F))
+        plans["cvyaw"].append(waypoints_from_steps(np.repeat(disp[:, H - 1:H], F, axis=1)))
+        for name in names:
+            tokens, decoder = sources[name]
+            idx = np.stack([tokens.frames(w.sample_tokens[:H]) for w in wins]).astype(np.int64)
+            r = rollout(model, idx, disp, F)
+            plans[name].append(waypoints_from_steps(r.disp))
+            pred = decode_frames(decoder, r.indices.reshape((-1,) + r.indices.shape[2:]))
+            pred = pred.reshape((len(wins), F) + pred.shape[1:])
+            for b, w in enumerate(wins):
+                for k in range(F):
+                    scores[name].update(k, w.occ[H + k], pred[b, k], w.mask_camera[H + k])
+            if name == names[0]:
+                true = np.stack([tokens.frames(w.sample_tokens[H:]) for w in wins]).astype(np.int64)
+                rec = decode_frames(decoder, true.reshape((-1,) + true.shape[2:]))
+                rec = rec.reshape((len(wins), F) + rec.shape[1:])
+                for b, w in enumerate(wins):
+                    for k in range(F):
+                        scores["oracle"].update(k, w.occ[H + k], rec[b, k], w.mask_camera[H + k])
+    gt = np.stack(gt_plan)
+    planning = {}
+    for name in list(names) + ["cv", "cvyaw"]:
+        pred = np.concatenate(plans[name])
+        planning[name] = {"l2": l2_metrics(pred, gt, steps=tuple(2 * s for s in SECONDS)),
+                          "collision": collision_metrics(pred, gt, boxes,
+                                                         steps=tuple(2 * s for s in SECONDS))}
+    return {"windows": n, "history": H, "future": F, "inputs": names,
+            "forecast": {k: v.summary() for k, v in scores.items()}, "planning": planning}
+
+
+def _at_seconds(per_step: list) -> dict:
+    return {s: per_step[2 * s - 1] for s in SECONDS}
+
+
+def format_tables(results: dict, input_labels: dict) -> str:
+    """Markdown in the layout of Tables 2 and 3. ``input_labels``: source name -> row label."""
+    names = results["inputs"]
+    out = [f"# World model evaluation ({results['windows']} windows, {results['history']} history "
+           f"-> {results['future']} future frames at 2 Hz)", ""]
+    for conv, title in (("occworld", "Table 2: 4D occupancy forecasting (OccWorld convention: "
+                                     "no mask, classes 1..16, absent class = 1)"),
+                        ("occ3d", "Table 2, Occ3D convention (inside mask_camera, nanmean over "
+                                  "classes 0..16)")):
+        rows = []
+        f = results["forecast"]
+        rows.append({"method": "Copy&Paste", "input": "3D-Occ", "aux": "None",
+                     "miou": _at_seconds(f["copy"][conv]["miou"]),
+                     "iou": _at_seconds(f["copy"][conv]["iou"])})
+        for name in names:
+            rows.append({"method": "rwref world model", "input": input_labels.get(name, name),
+                         "aux": "None", "miou": _at_seconds(f[name][conv]["miou"]),
+                         "iou": _at_seconds(f[name][conv]["iou"])})
+        rows.append({"method": "(tokenizer ceiling: true future tokens)", "input": "3D-Occ",
+                     "aux": "-", "miou": _at_seconds(f["oracle"][conv]["miou"]),
+                     "iou": _at_seconds(f["oracle"][conv]["iou"])})
+        out += [f"## {title}", "", forecasting_table(rows), ""]
+    for conv, title in (("single", "Table 3: motion planning, single-step L2 / collision at t"),
+                        ("stp3", "Table 3, ST-P3 convention (averaged over the waypoints up to t)")):
+        rows = []
+        p = results["planning"]
+        for name, label, inp in [("cv", "Constant velocity", "-"),
+                                 ("cvyaw", "Constant velocity + yaw rate", "-")] + \
+                [(n, "rwref world model", input_labels.get(n, n)) for n in names]:
+            rows.append({"method": label, "input": inp, "aux": "None",
+                         "l2": {s: p[name]["l2"][conv][2 * s] for s in SECONDS},
+                         "collision": {s: p[name]["collision"][conv][2 * s] for s in SECONDS}})
+        out += [f"## {title}", "", planning_table(rows, convention=conv), ""]
+    return "\n".join(out)

@@ -1,0 +1,66 @@
+"""Fixtures of the Img2Occ tests: a toy scene (float64) and a small smoke-preset data set."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))  # for `import _margins`
+
+from rwref.config import DataConfig, get_preset  # noqa: E402
+from rwref.img2occ.model import Img2Occ  # noqa: E402
+from rwref.img2occ.toy import make_toy_scene, toy_inputs, toy_spec  # noqa: E402
+
+# The seed of the end-to-end gradcheck: its scene and parameters keep every
+# Gaussian-pixel pair of the labelled pixels >= 1e-3 (relative) from the
+# rasterizer's thresholds (test_model.py asserts this before checking).
+GRADCHECK_SEED = 4
+
+
+def toy_model(seed: int = GRADCHECK_SEED, spec=None):
+    """(spec, model, inputs, targets) in float64 with every parameter non-trivial."""
+    spec = spec or toy_spec(feat_channels=1, vox_channels=2, mlp_hidden=2)   # ~1k parameters
+    rng = np.random.default_rng(seed)
+    scene = make_toy_scene(rng, spec)
+    inputs, targets = toy_inputs(scene, spec, np.float64)
+    model = Img2Occ(rng, spec, np.float64)
+    p = model.params
+    p["anchors.mlp2.W"][...] = rng.normal(0, 0.3, p["anchors.mlp2.W"].shape)
+    p["anchors.mlp2.b"][...] = rng.normal(0, 0.3, p["anchors.mlp2.b"].shape)
+    p["head.out.b"][...] = rng.normal(-1, 0.5, p["head.out.b"].shape)
+    return spec, model, inputs, targets
+
+
+@pytest.fixture
+def toy():
+    return toy_model()
+
+
+SMOKE_TEST_DATA = DataConfig(num_scenes=2, keyframes_per_scene=3, val_scenes=1, lidar_beams=16,
+                             lidar_azimuth_steps=256)
+
+
+@pytest.fixture(scope="session")
+def smoke_data(tmp_path_factory):
+    """A smoke-preset data set: 2 scenes x 3 keyframes (one train, one val). Read-only!"""
+    from rwref.data.cli import synth_split
+    from rwref.data.world.generate import generate_scene
+    from rwref.data.writers import write_dataset
+    preset = get_preset("smoke", data=SMOKE_TEST_DATA)
+    root = tmp_path_factory.mktemp("img2occ_data") / "smoke"
+    recs = [generate_scene(preset, 0, k) for k in range(2)]
+    write_dataset(recs, root, split=lambda names: synth_split(names, 1),
+                  labels2d_hw=[preset.images.hw], source={"kind": "synthetic-test"})
+    return str(root)
+
+
+@pytest.fixture(scope="session")
+def smoke_run(smoke_data, tmp_path_factory):
+    """A short smoke-preset training run (its folder and metrics). Read-only!"""
+    from rwref.img2occ.train import TrainOptions, train_img2occ
+    out = tmp_path_factory.mktemp("img2occ_run") / "run"
+    m = train_img2occ(smoke_data, "smoke", out, TrainOptions(steps=12, val_every=12, val_samples=2,
+                                                               lr=5e-3, warmup=2),
+                      progress=False)
+    return str(out), m
