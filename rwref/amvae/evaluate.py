@@ -17,6 +17,7 @@ import numpy as np
 
 from rwref.eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
 
+from .codebooks import codebook_stats
 from .data import OccupancySet
 from .model import SceneTokenizer
 
@@ -25,8 +26,6 @@ __all__ = ["evaluate_reconstruction"]
 
 def evaluate_reconstruction(model: SceneTokenizer, data: OccupancySet, batch: int = 4) -> dict:
     """Metrics dict: miou_occ3d, iou_per_class (18), miou_occworld, iou_occworld, usage."""
-    from .train import codebook_stats
-
     if tuple(data.occ.shape[1:]) != model.cfg.grid:
         raise ValueError(f"evaluation grids {tuple(data.occ.shape[1:])} do not match the "
                          f"tokenizer's grid {model.cfg.grid}")

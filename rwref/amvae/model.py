@@ -99,9 +99,8 @@ class SceneTokenizer(Module):
         self.add("dec", Decoder2D(rng, group_per_pass * D, cfg.channels, cfg.n_down, Z * E,
                                   cfg.attention, cfg.norm_groups, dtype))
         for name in self.codebook_names:
-            # Unit-scale codes: the encoder's 1x1 output conv starts with latents of order 1,
-            # so codes of that scale are all reachable from step 0 (1/K-uniform codes, the
-            # common default, start collapsed onto a few codes).
+            # N(0, 1) codes of the latents' order of magnitude; training replaces them by
+            # encoder latents before the first step (codebooks.init_codebooks_from_latents).
             self.params[name] = init_normal(rng, (K, D), 1.0, dtype)
 
     # ---------------------------------------------------------------- helpers
@@ -131,7 +130,7 @@ class SceneTokenizer(Module):
 
     # ---------------------------------------------------------------- forward
     def encode(self, occ: np.ndarray):
-        """occ (B, X, Y, Z) -> (s (B, G D, h, w), embed caches, encoder cache)."""
+        """occ (B, X, Y, Z) -> (s (B, G D, h, w), per-pass grids, embed caches, encoder cache)."""
         self.check_grid(occ)
         grids = self.pass_grids(occ)
         xs, embeds = [], []

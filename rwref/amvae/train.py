@@ -26,13 +26,14 @@ from rwref.nn.checkpoint import load_checkpoint
 from rwref.nn.optim import AdamW, CosineSchedule
 from rwref.nn.training import TrainLoop
 
+from .codebooks import codebook_stats, init_codebooks_from_latents
 from .data import load_occupancy
 from .model import SceneTokenizer
 from .quantizer import codebook_usage, restart_dead_codes
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant
 
-__all__ = ["weight_decay_applies", "train_tokenizer", "load_tokenizer", "codebook_stats", "init_codebooks_from_latents", "CHECKPOINT_NAME",
+__all__ = ["weight_decay_applies", "train_tokenizer", "load_tokenizer", "CHECKPOINT_NAME",
            "METRICS_NAME", "DEFAULT_BATCH"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -44,38 +45,6 @@ MODEL_TAG = "vae"
 def weight_decay_applies(name: str) -> bool:
     """Weight decay on conv / linear weights only (not on norms, embeddings, codebooks)."""
     return name.rsplit(".", 1)[-1].startswith("W")
-
-
-def codebook_stats(model: SceneTokenizer, indices: np.ndarray) -> dict:
-    """Per codebook: perplexity and dead codes of ``indices`` (B, G, h, w)."""
-    out = {}
-    K = model.cfg.codebook_size
-    for name in model.codebook_names:
-        groups = [g for g, n in enumerate(model.assignment) if n == name]
-        u = codebook_usage(indices[:, groups], K)
-        out[name] = {"perplexity": u.perplexity, "dead": u.dead, "K": K}
-    return out
-
-
-def init_codebooks_from_latents(model: SceneTokenizer, occ: np.ndarray,
-                                rng: np.random.Generator, noise: float = 0.01) -> None:
-    """Data-dependent codebook initialisation, in place: every code becomes a random
-    encoder latent of ``occ`` (plus a little noise, so duplicates separate).
-
-    Random codes at a scale unrelated to the latents leave most codes unreachable and
-    the codebook collapses in the first steps; starting on the latents' own
-    distribution keeps them all in play. (A resumed run then loads its checkpoint,
-    which replaces these values.)
-    """
-    s = np.concatenate([model.encode(occ[i:i + 2])[0] for i in range(0, len(occ), 2)])
-    from .grouped_vq import split_groups
-    v = split_groups(s, len(model.assignment))                  # (B, G, h, w, D)
-    for name in model.codebook_names:
-        groups = [g for g, n in enumerate(model.assignment) if n == name]
-        pool = v[:, groups].reshape(-1, model.cfg.code_dim)
-        pick = rng.choice(len(pool), size=model.cfg.codebook_size, replace=len(pool) < model.cfg.codebook_size)
-        cb = pool[pick] + noise * pool.std() * rng.standard_normal((len(pick), pool.shape[1]))
-        model.params[name][...] = cb
 
 
 def load_tokenizer(path, expect_variant: str | None = None):

@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import format_row, peak_rss_mb, peak_traced_mb, set_numba_threads, time_call
+import gc
+import os
+import time
+
+from .common import format_row, peak_rss_mb, peak_traced_mb, set_numba_threads
 
 __all__ = ["add_arguments", "run", "ring_rig", "random_scene", "voxel_scene"]
 
@@ -29,7 +33,7 @@ NUSCENES_YAWS_DEG = (0.0, -55.0, 55.0, 180.0, -110.0, 110.0)   # FRONT, F_RIGHT,
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--quick", action="store_true", help="fewer repeats, smaller crop (< 40 s)")
+    parser.add_argument("--quick", action="store_true", help="1 repeat, smaller crop (< 40 s)")
     parser.add_argument("--scene", choices=["all", "random", "voxels"], default="all")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     parser.add_argument("--channels", type=int, default=18, help="semantic channels C")
@@ -82,7 +86,7 @@ def random_scene(rng, n: int = 20_000, channels: int = 18, dtype=np.float32):
     return tuple(a.astype(dtype) for a in arrays)
 
 
-def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 120):
+def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 40):
     """Occupied anchors of an Occ3D grid: the ground layer (k = 1) plus random boxes."""
     lo, size, shape = np.array([-40.0, -40.0, -1.0]), 0.4, (200, 200, 16)
     occ = np.zeros(shape, np.int64)                       # class + 1, 0 = free
@@ -91,8 +95,8 @@ def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 120):
         c = rng.integers(0, 200, 2)
         if np.abs(c - 100).max() < 8:                     # keep the ego's own cell free
             continue
-        half = rng.integers(3, 14, 2)
-        top = rng.integers(4, 14)
+        half = rng.integers(2, 9, 2)                      # 1.6-7.2 m boxes
+        top = rng.integers(4, 12)                         # 0.8-4 m tall
         occ[max(c[0] - half[0], 0):c[0] + half[0], max(c[1] - half[1], 0):c[1] + half[1],
             2:top] = rng.integers(1, channels - 1)
     ijk = np.argwhere(occ > 0)
@@ -102,6 +106,23 @@ def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 120):
     arrays = (means, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.full((n, 3), 0.5 * size),
               np.full(n, 0.9), _one_hot_colors(rng, n, channels, labels))
     return tuple(a.astype(dtype) for a in arrays), occ.size
+
+
+def _time(fn, repeats: int, warmup: int = 1):
+    """Best wall time and best CPU time (all threads) of fn() in seconds.
+
+    On a loaded machine wall > CPU / threads: the CPU column shows the work done.
+    """
+    for _ in range(warmup):
+        fn()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        gc.collect()
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return min(wall), min(cpu)
 
 
 def _composite_inputs(gaussians, viewmats, Ks, width, height):
@@ -146,17 +167,17 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
     times = {}
     for t in threads:
         set_numba_threads(t)
-        rf = time_call(fwd, repeats=repeats)
-        rb = time_call(lambda: render_backward(*cot, cache), repeats=repeats)
-        cf = time_call(lambda: _composite_all(composite_numba, inputs, width, height, background),
-                       repeats=repeats)
-        cb = time_call(lambda: _composite_all_backward(composite_numba, results), repeats=repeats)
-        times[t] = (rf.best_s, rb.best_s, cf.best_s, cb.best_s)
-        print(format_row(f"{label}: render numba {t} thr", fwd_s=rf.best_s, bwd_s=rb.best_s,
-                         fwd_bwd_s=rf.best_s + rb.best_s, rss_mb=peak_rss_mb()))
-        print(format_row(f"{label}: composite numba {t} thr", fwd_s=cf.best_s, bwd_s=cb.best_s,
-                         ns_per_pair_fwd=cf.best_s / max(pairs_f, 1) * 1e9,
-                         ns_per_pair_bwd=cb.best_s / max(pairs_b, 1) * 1e9))
+        rf, rf_cpu = _time(fwd, repeats)
+        rb, rb_cpu = _time(lambda: render_backward(*cot, cache), repeats)
+        cf, cf_cpu = _time(lambda: _composite_all(composite_numba, inputs, width, height,
+                                                  background), repeats)
+        cb, cb_cpu = _time(lambda: _composite_all_backward(composite_numba, results), repeats)
+        times[t] = (rf, rb, cf, cb)
+        print(format_row(f"{label}: render numba {t} thr", fwd_s=rf, bwd_s=rb, fwd_bwd_s=rf + rb,
+                         cpu_fwd_s=rf_cpu, cpu_bwd_s=rb_cpu, rss_mb=peak_rss_mb()))
+        print(format_row(f"{label}: composite numba {t} thr", fwd_s=cf, bwd_s=cb, cpu_fwd_s=cf_cpu,
+                         cpu_bwd_s=cb_cpu, ns_per_pair_fwd=cf / max(pairs_f, 1) * 1e9,
+                         ns_per_pair_bwd=cb / max(pairs_b, 1) * 1e9))
     if len(threads) > 1:
         a, b = times[threads[0]], times[threads[-1]]
         print(format_row(f"{label}: scaling {threads[0]}->{threads[-1]} thr",
@@ -166,26 +187,24 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
     print(format_row(f"{label}: memory", traced_fwd_bwd_mb=traced, peak_rss_mb=peak_rss_mb()))
 
 
-def _bench_ratio(gaussians, viewmats, Ks, crop, background, repeats):
+def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):
     """NumPy reference vs Numba compositor on a crop of scene (a), same run."""
     from rwref.splat import composite_numba, composite_numpy
     wc, hc = crop
     K = Ks[:1].copy()
-    K[0, 0, 2] -= (352 - wc) / 2.0          # centre the window on the full image's centre
-    K[0, 1, 2] -= (192 - hc) / 2.0
+    K[0, 0, 2] -= (full_size[0] - wc) / 2.0      # the window at the full image's centre
+    K[0, 1, 2] -= (full_size[1] - hc) / 2.0
     inputs = _composite_inputs(gaussians, viewmats[:1], K, wc, hc)
     res = {}
     for name, backend in (("numpy", composite_numpy), ("numba", composite_numba)):
         results = _composite_all(backend, inputs, wc, hc, background)
-        reps = 1 if name == "numpy" else repeats
-        f = time_call(lambda: _composite_all(backend, inputs, wc, hc, background), repeats=reps,
-                      warmup=0 if name == "numpy" else 1)
-        b = time_call(lambda: _composite_all_backward(backend, results), repeats=reps,
-                      warmup=0 if name == "numpy" else 1)
-        res[name] = (f.best_s, b.best_s)
+        reps, warm = (1, 0) if name == "numpy" else (repeats, 1)
+        f, f_cpu = _time(lambda: _composite_all(backend, inputs, wc, hc, background), reps, warm)
+        b, b_cpu = _time(lambda: _composite_all_backward(backend, results), reps, warm)
+        res[name] = (f, b)
         pairs = sum(int(c.n_visited.sum()) for _, c in results)
-        print(format_row(f"ratio crop {wc}x{hc}: {name}", fwd_s=f.best_s, bwd_s=b.best_s,
-                         pairs_fwd=pairs))
+        print(format_row(f"ratio crop {wc}x{hc}: {name}", fwd_s=f, bwd_s=b, cpu_fwd_s=f_cpu,
+                         cpu_bwd_s=b_cpu, pairs_fwd=pairs))
     (nf, nb), (kf, kb) = res["numpy"], res["numba"]
     print(format_row(f"ratio crop {wc}x{hc}: numpy/numba", fwd=nf / kf, bwd=nb / kb,
                      fwd_bwd=(nf + nb) / (kf + kb)))
@@ -195,12 +214,15 @@ def run(args) -> int:
     import numba
     rng = np.random.default_rng(args.seed)
     dtype = np.dtype(args.dtype)
-    repeats = 2 if args.quick else 5
+    repeats = 1 if args.quick else 5
     max_threads = numba.config.NUMBA_NUM_THREADS
     threads = sorted({1, min(2, max_threads)})
     old = numba.get_num_threads()
     print(f"# rwref bench splat: numba {numba.__version__}, {max_threads} threads available, "
-          f"dtype {dtype}, C={args.channels}; note: timings on a shared machine are noisy")
+          f"dtype {dtype}, C={args.channels}, load average {os.getloadavg()[0]:.1f}; "
+          "timings on a shared machine are noisy (compare wall with cpu)")
+    print("# pairs = Gaussian-pixel pairs of the contract: per pixel, the tile-list entries "
+          "visited until it stops (fwd: sum n_visited; bwd: sum last_count)")
     bg = np.zeros(args.channels, dtype)
     bg[-1] = 1.0                             # the "free/sky" channel
     W, H = 352, 192
@@ -210,7 +232,8 @@ def run(args) -> int:
             scene = random_scene(rng, 20_000, args.channels, dtype)
             _bench_scene("(a) random", scene, viewmats[:1], Ks[:1], W, H, bg, repeats, threads)
             set_numba_threads(max(threads))
-            _bench_ratio(scene, viewmats, Ks, (96, 64) if args.quick else (176, 96), bg, repeats)
+            _bench_ratio(scene, viewmats, Ks, (W, H), (96, 64) if args.quick else (176, 96), bg,
+                         repeats)
         if args.scene in ("all", "voxels"):
             scene, anchors = voxel_scene(rng, args.channels, dtype)
             print(format_row("(b) voxels: occupancy", anchors=anchors, occupied=scene[0].shape[0],

@@ -9,7 +9,10 @@ backward) over the trunk's forward+backward time, as a fraction of the machine's
 float32 matmul GFLOP/s measured in the same run (the yardstick).
 
 ``--quick`` (CI, < 40 s): the smoke preset and one tiny-preset VQ-VAE iteration.
-The full run adds the tiny AM-VAE and the paper preset (200 x 200 x 16, batch 1).
+The full run adds the tiny AM-VAE and the paper preset (200 x 200 x 16, batch 1). Paper
+rows time a single iteration without warm-up and report no traced peak (a second,
+traced iteration would double the run time): read ``rss_mb`` there, the process's peak
+resident size so far (it only grows from row to row, and the paper rows come last).
 """
 
 from __future__ import annotations
@@ -61,13 +64,14 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
         _, cache = model.forward(occ)
         opt.step(model.backward(1.0, cache)[1])
 
-    iteration()                                        # warm-up (allocations, first touch)
+    if preset_name != "paper":                         # paper: a single iteration (slow)
+        iteration()                                    # warm-up (allocations, first touch)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         iteration()
         times.append(time.perf_counter() - t0)
-    peak = peak_traced_mb(iteration)
+    peak = peak_traced_mb(iteration) if preset_name != "paper" else None
 
     # The trunk alone (encoder + decoder, forward + backward), for the throughput ratio.
     x = np.concatenate([embed_fold_forward(grid, model.params[f"{p.embedding}.table"])[0]
@@ -93,9 +97,10 @@ def run(args) -> int:
         rows = [("smoke", "amvae", 2), ("tiny", "vqvae", 2), ("tiny", "amvae", 2),
                 ("paper", "vqvae", 1), ("paper", "amvae", 1)]
     for preset, variant, batch in rows:
-        r = bench_iteration(preset, variant, batch, repeats)
+        r = bench_iteration(preset, variant, batch, 1 if preset == "paper" else repeats)
+        peak = "rss" if r["peak_mb"] is None else r["peak_mb"]
         print(format_row(f"vae {preset} {variant} B={batch} train iter", iter_s=r["iter_s"],
-                         peak_mb=r["peak_mb"], trunk_fwd_bwd_s=r["trunk_s"],
+                         peak_mb=peak, rss_mb=peak_rss_mb(), trunk_fwd_bwd_s=r["trunk_s"],
                          trunk_gflops=r["trunk_gflops"], ratio_vs_matmul=r["trunk_gflops"] / yard,
                          params=r["params"]))
     print(format_row("process", peak_rss_mb=peak_rss_mb()))

@@ -74,8 +74,13 @@ def _setup(shape: dict, kernel: str):
 
 def measure(name: str, kernel: str, repeats: int) -> dict:
     """repeats = 1 (quick): one timed step, one traced step; else warm-up + best of repeats."""
+    from rwref.world.temporal_mha import KERNELS
     from rwref.world.training import loss_and_grads
     model, opt, batch = _setup(SHAPES[name], kernel)
+    # load the JIT-compiled kernel (float32) outside the timed step
+    fwd, bwd = KERNELS[kernel]
+    q = np.ones((2, 1, 3, 4), np.float32)
+    bwd(q, fwd(q, q, q)[1])
 
     def step():
         _, grads, _ = loss_and_grads(model, batch, 1.0)

@@ -34,6 +34,8 @@ def register(subparsers, groups) -> None:
     t.add_argument("--val-samples", type=int, default=8, help="val samples per validation")
     t.add_argument("--class-weights", default="none", choices=("none", "inv_sqrt"))
     t.add_argument("--depth-weight", type=float, default=1.0, help="weight of L_dep in Eq. 7")
+    t.add_argument("--depth-net-weight", type=float, default=1.0,
+                   help="weight of the auxiliary depth-distribution loss (0: Eq. 7 only)")
     t.add_argument("--threshold", type=float, default=0.5, help="occupancy threshold on the opacity")
     t.add_argument("--checkpoint-every", type=int, default=25)
     t.add_argument("--no-progress", action="store_true")
@@ -73,7 +75,8 @@ def cmd_train(args) -> int:
     from .train import TrainOptions, train_img2occ
     opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
                         val_samples=args.val_samples, class_weights=args.class_weights,
-                        depth_weight=args.depth_weight, threshold=args.threshold,
+                        depth_weight=args.depth_weight, depth_net_weight=args.depth_net_weight,
+                        threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every)
     try:
         m = train_img2occ(args.data, args.preset, args.out, opts, progress=not args.no_progress)

@@ -12,7 +12,10 @@ Architecture (x (V, 5, H, W): RGB plus two pixel-coordinate channels, see
     m  = d + ConvNormAct(2w -> 2w, 3x3)(d)                 H/4   (residual)
     c  = ConvNormAct(2w -> 2w, 3x3)(ConvNormAct(2w -> 2w, 3x3, stride 2)(m))   H/8
     u  = crop(upsample_nearest_x2(c))                      H/4   (crop: ceil sizes)
-    f  = Conv1x1(2w -> w)(m + u)                           (V, w, H/4, W/4)
+    f  = Conv1x1(2w -> w + D)(m + u)                       (V, w + D, H/4, W/4)
+
+The first w output channels are the context features, the last D the logits of
+the per-pixel depth distribution used by the lifting (``lifting.py``).
 
 The coarse branch doubles the receptive field cheaply. Backward: the reverse
 chain, with the crop's adjoint a zero pad and the residual/skip sums copying
@@ -51,19 +54,20 @@ class EncoderCache(NamedTuple):
 class ImageEncoder(Module):
     """params under stem., down., mid., coarse1., coarse2., out. (see module docstring)."""
 
-    def __init__(self, rng: np.random.Generator, feat_channels: int, dtype=np.float32):
+    def __init__(self, rng: np.random.Generator, feat_channels: int, depth_bins: int = 0,
+                 dtype=np.float32):
         super().__init__()
         w = int(feat_channels)
-        self.feat_channels = w
+        self.feat_channels, self.out_channels = w, w + int(depth_bins)
         self.add("stem", ConvNormAct(rng, 2, IN_CHANNELS, w, 3, 2, 1, dtype))
         self.add("down", ConvNormAct(rng, 2, w, 2 * w, 3, 2, 1, dtype))
         self.add("mid", ConvNormAct(rng, 2, 2 * w, 2 * w, 3, 1, 1, dtype))
         self.add("coarse1", ConvNormAct(rng, 2, 2 * w, 2 * w, 3, 2, 1, dtype))
         self.add("coarse2", ConvNormAct(rng, 2, 2 * w, 2 * w, 3, 1, 1, dtype))
-        self.add("out", Conv2d(rng, 2 * w, w, 1, dtype=dtype))
+        self.add("out", Conv2d(rng, 2 * w, self.out_channels, 1, dtype=dtype))
 
     def forward(self, x):
-        """x (V, 5, H, W) -> (features (V, w, H/4, W/4), EncoderCache)."""
+        """x (V, 5, H, W) -> (features (V, w + D, H/4, W/4), EncoderCache)."""
         check_array("images", x, ("V", IN_CHANNELS, "H", "W"))
         H, W = x.shape[2:]
         if H % STRIDE or W % STRIDE:
@@ -81,7 +85,7 @@ class ImageEncoder(Module):
         return f, EncoderCache(c_stem, c_down, c_mid, c_c1, c_c2, c_up, c_out, (h4, w4))
 
     def backward(self, dfeatures, cache: EncoderCache):
-        """dfeatures (V, w, H/4, W/4) -> ({"dx": (V, 5, H, W)}, grads)."""
+        """dfeatures (V, w + D, H/4, W/4) -> ({"dx": (V, 5, H, W)}, grads)."""
         grads = {}
         d_out, g = self.out.backward(dfeatures, cache.out)
         grads.update(prefix_grads("out", g))

@@ -104,13 +104,14 @@ def lifting_coords(points: np.ndarray, cam_to_ego: np.ndarray, K: np.ndarray, st
     """Feature-map coordinates of every point in every camera, for the lifting.
 
     Returns (coords (V, N, 2) in feature-map pixels = image pixels / stride,
-    in_front (V, N) bool: z > near). Whether the point also falls inside the
-    feature map is decided by the bilinear sampler's validity rule.
+    in_front (V, N) bool: z > near, z (V, N) camera depth). Whether the point
+    also falls inside the feature map is decided by the bilinear sampler's
+    validity rule.
     """
     if not isinstance(stride, (int, np.integer)) or stride < 1:
         raise ValueError(f"stride: expected a positive int, got {stride!r}")
     uv, z = project_points(points, cam_to_ego, K)
-    return uv / float(stride), z > near
+    return uv / float(stride), z > near, z
 
 
 def gaussian_frustum(points: np.ndarray, cam_to_ego: np.ndarray, K: np.ndarray, image_hw,

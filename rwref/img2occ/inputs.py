@@ -37,6 +37,7 @@ IGNORE = 255
 class SampleGeometry(NamedTuple):
     coords: np.ndarray        # (V, N, 2) feature-map pixel coordinates of the voxel centres
     in_front: np.ndarray      # (V, N) bool, z > NEAR_LIFT
+    z: np.ndarray             # (V, N) camera depth of the voxel centres
     frustum: np.ndarray       # (V, N) bool, anchors that spawn a Gaussian for camera v
     centres: np.ndarray       # (N, 3) float64 voxel centres, [x, y, z] C order
     cam_centres: np.ndarray   # (V, 3)
@@ -55,6 +56,7 @@ class Img2OccTargets(NamedTuple):
     labels: np.ndarray        # (V, H, W) int64, IGNORE where unlabelled
     depth: np.ndarray         # (V, H, W) float, 0 where unlabelled
     mask: np.ndarray          # (V, H, W) bool, the supervising pixels
+    depth_fm: np.ndarray      # (V, H/4, W/4) nearest supervising depth per feature pixel, 0 = none
 
 
 def check_cameras(spec, images, K, cam_to_ego) -> None:
@@ -82,16 +84,16 @@ def build_geometry(spec, K, cam_to_ego) -> SampleGeometry:
     """The constant geometry of a rig (cached by the bytes of K and cam_to_ego)."""
     K = np.asarray(K, np.float64)
     cam_to_ego = np.asarray(cam_to_ego, np.float64)
-    key = (spec.range_min, spec.range_max, spec.voxel_size, tuple(spec.image_hw),
+    key = (tuple(spec.range_min), tuple(spec.range_max), spec.voxel_size, tuple(spec.image_hw),
            K.tobytes(), cam_to_ego.tobytes())
     if key in _GEOMETRY_CACHE:
         return _GEOMETRY_CACHE[key]
     grid = spec.grid
     centres = voxel_centres(grid).reshape(-1, 3)
-    coords, in_front = lifting_coords(centres, cam_to_ego, K, STRIDE)
+    coords, in_front, z = lifting_coords(centres, cam_to_ego, K, STRIDE)
     frustum = gaussian_frustum(centres, cam_to_ego, K, spec.image_hw)
     pos = positional_channels(grid, np.zeros(grid.shape))
-    geom = SampleGeometry(coords, in_front, frustum, centres, camera_centres(cam_to_ego),
+    geom = SampleGeometry(coords, in_front, z, frustum, centres, camera_centres(cam_to_ego),
                           viewmats_from_cam_to_ego(cam_to_ego), K, pos, tuple(spec.image_hw))
     if len(_GEOMETRY_CACHE) > 8:
         _GEOMETRY_CACHE.clear()
@@ -137,7 +139,17 @@ def prepare_targets(spec, sem2d, depth2d, K, cam_to_ego, dtype=np.float32) -> Im
     mask[v_idx[inside], i_idx[inside], j_idx[inside]] = True
     labels = np.where(mask, sem2d, IGNORE).astype(np.int64)
     depth = np.where(mask, depth2d, 0).astype(dtype)
-    return Img2OccTargets(labels, depth, mask)
+    return Img2OccTargets(labels, depth, mask, feature_depth(depth, mask))
+
+
+def feature_depth(depth: np.ndarray, mask: np.ndarray, stride: int = STRIDE) -> np.ndarray:
+    """(V, H, W) -> (V, H/s, W/s): the nearest supervising depth inside each s x s block
+    (0 where the block has none), the target of the depth distribution (BEVDepth's rule:
+    the front-most point is the one the pixel sees)."""
+    V, H, W = depth.shape
+    big = np.where(mask, depth, np.inf).reshape(V, H // stride, stride, W // stride, stride)
+    near = big.min(axis=(2, 4))
+    return np.where(np.isfinite(near), near, 0).astype(depth.dtype)
 
 
 def prepare_sample(sample, spec, dtype=np.float32):

@@ -20,6 +20,19 @@ the images (``rwref.nn.pearson``).
 Total (Eq. 7): L = L_sem + depth_weight * L_dep, depth_weight = 1 by default.
 Smooth in S and D for eps > 0.
 
+Auxiliary depth-distribution term (not in the paper's Eq. 7; docs/paper-notes.md).
+The paper's backbone is a pretrained BEVStereo4D, whose depth net was trained on
+LiDAR depth; ours starts from scratch, so the same 2D LiDAR depth labels also
+supervise the lifting's per-pixel depth distribution directly (BEVDepth's loss).
+At every feature pixel with a supervising depth d (``inputs.feature_depth``),
+the target y is the hat interpolation of d onto the two nearest bins (d clipped
+to the bin range), and with q = softmax(depth logits):
+
+    L_dn = -(1/n) sum_pixels sum_b y_b log q_b,     dlogits = (q - y) / n
+
+Weight ``depth_net_weight`` (default 1 in training; 0 gives the paper's Eq. 7
+alone).
+
 Shapes: semantic (V, H, W, 18), depth (V, H, W), labels (V, H, W) int,
 depth_target (V, H, W), mask (V, H, W) bool, class_weights (18,) or None.
 """
@@ -35,6 +48,7 @@ from ..nn.cross_entropy import check_scalar_cotangent
 from ..nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
 
 __all__ = ["semantic_nll_forward", "semantic_nll_backward", "SemanticNllCache",
+           "depth_distribution_loss_forward", "depth_distribution_loss_backward",
            "img2occ_loss_forward", "img2occ_loss_backward", "Img2OccLossCache", "LossValues",
            "PROB_EPS"]
 
@@ -87,10 +101,46 @@ def semantic_nll_backward(dloss, cache: SemanticNllCache) -> np.ndarray:
     return d
 
 
+class DepthDistCache(NamedTuple):
+    q: np.ndarray          # (V, D, Hf, Wf) softmax of the logits
+    y: np.ndarray          # (V, D, Hf, Wf) soft targets (0 at unlabelled pixels)
+    n: int                 # labelled feature pixels
+
+
+def depth_distribution_loss_forward(logits, depth_fm, bins):
+    """L_dn: soft-binned cross-entropy of the depth logits (V, D, Hf, Wf) against depth_fm
+    (V, Hf, Wf) (0 = no label). ``bins``: ``lifting.DepthBins``."""
+    dims = check_array("depth_logits", logits, ("V", bins.count, "Hf", "Wf"))
+    check_array("depth_fm", depth_fm, ("V", "Hf", "Wf"), dims)
+    lab = depth_fm > 0
+    x = np.clip((depth_fm - bins.d_min) / bins.step, 0, bins.count - 1)
+    b = np.clip(np.floor(x), 0, bins.count - 2).astype(np.int64)
+    t = (x - b) * lab
+    y = np.zeros(logits.shape, logits.dtype)
+    np.put_along_axis(y, b[:, None], ((1 - t) * lab)[:, None].astype(logits.dtype), axis=1)
+    np.put_along_axis(y, b[:, None] + 1, t[:, None].astype(logits.dtype), axis=1)
+    m = logits.max(axis=1, keepdims=True)
+    logz = m + np.log(np.exp(logits - m).sum(axis=1, keepdims=True))
+    logp = logits - logz
+    n = int(lab.sum())
+    loss = float(-(y * logp).sum() / n) if n else 0.0
+    return logits.dtype.type(loss), DepthDistCache(np.exp(logp), y, n)
+
+
+def depth_distribution_loss_backward(dloss, cache: DepthDistCache) -> np.ndarray:
+    """dlogits = dloss (q - y) / n at labelled feature pixels, 0 elsewhere."""
+    g = check_scalar_cotangent("dloss", dloss)
+    if cache.n == 0:
+        return np.zeros_like(cache.q)
+    labelled = cache.y.sum(axis=1, keepdims=True) > 0
+    return (g / cache.n) * (cache.q - cache.y) * labelled
+
+
 class LossValues(NamedTuple):
     total: float
     sem: float
     dep: float
+    dn: float = 0.0        # the auxiliary depth-distribution term (0 when it is off)
 
 
 class Img2OccLossCache(NamedTuple):

@@ -2,8 +2,9 @@
 
 The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
 
-    f        = ImageEncoder(x)                                 (V, C, H/4, W/4)   encoder.py
-    vol      = lift(f; voxel centres, K, cam_to_ego)           (C, X*Y*Z)          lifting.py
+    [f, l]   = ImageEncoder(x)                  context (V, C, H/4, W/4), depth logits (V, D, ..)
+    q        = softmax(l) over the D depth bins (per feature pixel)
+    vol      = lift(f, q; voxel centres, K, cam_to_ego)        (C + 1, X*Y*Z)      lifting.py
     (density, sem, h) = VoxelHead([vol, positional])           (X,Y,Z), (17,X,Y,Z), (w,X,Y,Z)
     per camera v, for the anchors n in its frustum:                                 anchors.py
         (o_vn, s_vn, sigma) = AnchorDecoder(density_n, sem_n, h_n, mu_n - c_v)
@@ -17,7 +18,8 @@ the rendering cheaper as the network learns which voxels are free.
 
 Backward: ``render_backward`` per camera -> ``AnchorDecoder.backward`` ->
 scatter-add into the per-voxel cotangents of (density, sem, h) ->
-``VoxelHead.backward`` -> ``lift_backward`` -> ``ImageEncoder.backward``.
+``VoxelHead.backward`` -> ``lift_backward`` -> softmax^T (dl = q (dq - <q, dq>)) ->
+``ImageEncoder.backward``.
 Every parameter gets its gradient from both loss terms (``docs/derivations/img2occ.md``).
 
 Non-differentiable points: those of the rasterizer (the alpha clamp and the
@@ -28,6 +30,7 @@ are the fixed voxel centres. The frustum and lifting masks are geometry only.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
@@ -36,13 +39,15 @@ import numpy as np
 from ..config import GridConfig, Preset
 from ..nn.checks import check_array
 from ..nn.module import Module, prefix_grads
+from ..nn.softmax import stable_softmax
 from ..splat.composite_numpy import ALPHA_MIN
 from ..splat.render import render, render_backward
 from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
 from .encoder import STRIDE, ImageEncoder
 from .geometry import NUM_POSITIONAL
-from .lifting import lift_backward, lift_forward
-from .losses import img2occ_loss_backward, img2occ_loss_forward
+from .lifting import DepthBins, lift_backward, lift_forward
+from .losses import (LossValues, depth_distribution_loss_backward,
+                     depth_distribution_loss_forward, img2occ_loss_backward, img2occ_loss_forward)
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
@@ -60,6 +65,13 @@ class ModelSpec:
     voxel_size: float
     image_hw: tuple
     num_cameras: int = 6
+    depth_bins: int = 48          # D bins of the lifting's depth distribution
+    depth_min: float = 1.0        # m, camera z of the first bin centre
+    depth_max: float = 60.0       # m, camera z of the last bin centre
+
+    @property
+    def bins(self) -> DepthBins:
+        return DepthBins(float(self.depth_min), float(self.depth_max), int(self.depth_bins))
 
     @property
     def grid(self) -> GridConfig:
@@ -72,10 +84,10 @@ class ModelSpec:
     @classmethod
     def from_meta(cls, d: dict) -> "ModelSpec":
         keys = cls.__dataclass_fields__
-        missing = [k for k in keys if k not in d]
+        missing = [k for k, f in keys.items() if k not in d and f.default is dataclasses.MISSING]
         if missing:
             raise ValueError(f"checkpoint meta: model spec lacks {missing}")
-        return cls(**{k: tuple(d[k]) if isinstance(d[k], list) else d[k] for k in keys})
+        return cls(**{k: tuple(d[k]) if isinstance(d[k], list) else d[k] for k in keys if k in d})
 
 
 def spec_from_preset(preset: Preset) -> ModelSpec:
@@ -91,6 +103,7 @@ class VolumeOutputs(NamedTuple):
     sem_logits: np.ndarray      # (17, X, Y, Z)
     features: np.ndarray        # (w, X, Y, Z)
     count: np.ndarray           # (X, Y, Z) cameras that see each voxel
+    depth_logits: np.ndarray    # (V, D, H/4, W/4) the lifting's depth distribution logits
 
 
 class RenderedMaps(NamedTuple):
@@ -102,6 +115,7 @@ class RenderedMaps(NamedTuple):
 
 class _VolumeCache(NamedTuple):
     encoder: tuple
+    depth_probs: np.ndarray     # (V, D, Hf, Wf) softmax of the depth logits
     lift: tuple
     head: tuple
     shape: tuple
@@ -127,9 +141,9 @@ class Img2Occ(Module):
         super().__init__()
         self.spec = spec
         self.dtype = np.dtype(dtype)
-        self.add("encoder", ImageEncoder(rng, spec.feat_channels, dtype))
-        self.add("head", VoxelHead(rng, spec.feat_channels + NUM_POSITIONAL, spec.vox_channels,
-                                   dtype))
+        self.add("encoder", ImageEncoder(rng, spec.feat_channels, spec.depth_bins, dtype))
+        self.add("head", VoxelHead(rng, spec.feat_channels + 1 + NUM_POSITIONAL,
+                                   spec.vox_channels, dtype))
         self.add("anchors", AnchorDecoder(rng, spec.vox_channels, spec.mlp_hidden, dtype))
         self.background = np.zeros(NUM_CHANNELS, self.dtype)
         self.background[FREE_CHANNEL] = 1.0       # "free / sky" where nothing is hit
@@ -139,8 +153,11 @@ class Img2Occ(Module):
         """inputs: ``inputs.Img2OccInputs`` -> (VolumeOutputs, cache). Encoder, lifting, head."""
         geom = inputs.geometry
         X, Y, Z = self.spec.grid.shape
-        f, c_enc = self.encoder.forward(inputs.x)
-        (vol, count), c_lift = lift_forward(f, geom.coords, geom.in_front)
+        enc, c_enc = self.encoder.forward(inputs.x)
+        Cf = self.spec.feat_channels
+        probs = stable_softmax(enc[:, Cf:], axis=1)
+        (vol, count), c_lift = lift_forward(np.ascontiguousarray(enc[:, :Cf]), probs,
+                                            geom.coords, geom.in_front, geom.z, self.spec.bins)
         C = vol.shape[0]
         if vol.shape[1] != X * Y * Z:
             raise ValueError(f"geometry: {vol.shape[1]} voxels, the model's grid has {X * Y * Z}")
@@ -149,17 +166,24 @@ class Img2Occ(Module):
         pos[-1] = seen                               # the "seen by" channel (see geometry.py)
         x3 = np.concatenate([vol.reshape(C, X, Y, Z), pos.astype(vol.dtype)], axis=0)[None]
         (dens, sem, feat), c_head = self.head.forward(x3)
-        out = VolumeOutputs(dens, sem, feat, count.reshape(X, Y, Z))
-        return out, _VolumeCache(c_enc, c_lift, c_head, (C, X, Y, Z))
+        out = VolumeOutputs(dens, sem, feat, count.reshape(X, Y, Z), enc[:, Cf:])
+        return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z))
 
-    def volume_backward(self, ddensity, dsem, dfeatures, cache: _VolumeCache) -> dict:
+    def volume_backward(self, ddensity, dsem, dfeatures, cache: _VolumeCache,
+                        ddepth_logits=None) -> dict:
+        """Cotangents of VolumeOutputs (``ddepth_logits`` optional) -> grads of encoder. and head."""
         grads = {}
         d, g = self.head.backward(ddensity, dsem, dfeatures, cache.head)
         grads.update(prefix_grads("head", g))
         C, X, Y, Z = cache.shape
         dvol = np.ascontiguousarray(d["dx"][0, :C].reshape(C, X * Y * Z))
-        df = lift_backward(dvol, cache.lift).dfeatures
-        _, g = self.encoder.backward(df, cache.encoder)
+        lg = lift_backward(dvol, cache.lift)
+        q, dq = cache.depth_probs, lg.ddepth_probs
+        dlogits = q * (dq - np.sum(q * dq, axis=1, keepdims=True))     # softmax^T
+        if ddepth_logits is not None:
+            dlogits = dlogits + ddepth_logits
+        _, g = self.encoder.backward(np.concatenate([lg.dfeatures, dlogits], axis=1),
+                                     cache.encoder)
         grads.update(prefix_grads("encoder", g))
         return grads
 
@@ -202,8 +226,9 @@ class Img2Occ(Module):
         maps = RenderedMaps(semantic, depth, alpha, ngauss)
         return (vout, maps), _ForwardCache(vcache, tuple(cams), dt)
 
-    def backward(self, dsemantic, ddepth, cache: _ForwardCache) -> dict:
-        """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) -> grads (keys == params)."""
+    def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None) -> dict:
+        """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (and optionally of the
+        depth logits (V, D, H/4, W/4)) -> grads (keys == params)."""
         C, X, Y, Z = cache.volume.shape
         N = X * Y * Z
         dt = cache.dtype
@@ -233,24 +258,27 @@ class Img2Occ(Module):
         grads = self.volume_backward(ddens.reshape(X, Y, Z),
                                      np.ascontiguousarray(dsem.T).reshape(NUM_SEM_CLASSES, X, Y, Z),
                                      np.ascontiguousarray(dfeat.T).reshape(w, X, Y, Z),
-                                     cache.volume)
+                                     cache.volume, ddepth_logits)
         grads.update(prefix_grads("anchors", agrads))
         return grads
 
 
 class Img2OccObjective:
-    """The model and the Eq. 7 loss as one module (for the gradcheck and the trainer).
+    """The model and its loss as one module (for the gradcheck and the trainer).
 
-    forward(inputs, targets) -> (loss total, cache); backward(dloss, cache) ->
-    ({}, grads). ``params`` is the model's own dict (no copy).
+    L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn (the optional
+    auxiliary depth-distribution term of ``losses.py``; 0 = the paper's loss alone).
+    forward(inputs, targets) -> (L, cache); backward(dL, cache) -> ({}, grads).
+    ``params`` is the model's own dict (no copy).
     """
 
     def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
-                 backend: str = "numba"):
+                 depth_net_weight: float = 0.0, backend: str = "numba"):
         self.model = model
         self.params = model.params
         self.class_weights = class_weights
         self.depth_weight = depth_weight
+        self.depth_net_weight = float(depth_net_weight)
         self.backend = backend
 
     def run(self, inputs, targets):
@@ -259,13 +287,22 @@ class Img2OccObjective:
         values, lcache = img2occ_loss_forward(maps.semantic, maps.depth, targets.labels,
                                               targets.depth, targets.mask, self.class_weights,
                                               self.depth_weight)
-        return values, vout, maps, (fcache, lcache)
+        dcache = None
+        if self.depth_net_weight:
+            l_dn, dcache = depth_distribution_loss_forward(vout.depth_logits, targets.depth_fm,
+                                                           self.model.spec.bins)
+            values = LossValues(values.total + self.depth_net_weight * float(l_dn), values.sem,
+                                values.dep, float(l_dn))
+        return values, vout, maps, (fcache, lcache, dcache)
 
     def forward(self, inputs, targets):
         values, _, _, cache = self.run(inputs, targets)
         return np.float64(values.total), cache
 
     def backward(self, dloss, cache):
-        fcache, lcache = cache
+        fcache, lcache, dcache = cache
         dsem, ddep = img2occ_loss_backward(dloss, lcache)
-        return {}, self.model.backward(dsem, ddep, fcache)
+        dlog = None
+        if dcache is not None:
+            dlog = depth_distribution_loss_backward(float(dloss) * self.depth_net_weight, dcache)
+        return {}, self.model.backward(dsem, ddep, fcache, dlog)

@@ -25,7 +25,7 @@ from .geometry import voxel_centres
 from .inputs import Img2OccInputs, Img2OccTargets, prepare_inputs, prepare_targets
 from .model import ModelSpec
 
-__all__ = ["ToyScene", "make_toy_scene", "toy_spec", "toy_inputs", "toy_rig"]
+__all__ = ["ToyScene", "make_toy_scene", "toy_spec", "toy_inputs", "toy_rig", "toy_model"]
 
 
 class ToyScene(NamedTuple):
@@ -39,13 +39,19 @@ class ToyScene(NamedTuple):
 
 
 def toy_spec(feat_channels=2, vox_channels=2, mlp_hidden=2, shape=(6, 6, 2), voxel_size=1.0,
-             image_hw=(16, 20), num_cameras=2) -> ModelSpec:
-    """A ModelSpec for a grid of ``shape`` voxels centred on the origin in x, y (z from 0)."""
+             image_hw=(16, 20), num_cameras=2, depth_bins=5, depth_range=(6.0, 12.0)) -> ModelSpec:
+    """A ModelSpec for a grid of ``shape`` voxels centred on the origin in x, y (z from 0).
+
+    The default rig (``toy_rig``) sees the voxel centres between 5.4 and 10.2 m;
+    5 depth bins of 1.5 m from 6 m leave the nearest voxels outside the range
+    (zero evidence), so both branches of the lifting are exercised.
+    """
     X, Y, Z = shape
     lo = (-X * voxel_size / 2, -Y * voxel_size / 2, 0.0)
     hi = (X * voxel_size / 2, Y * voxel_size / 2, Z * voxel_size)
     return ModelSpec(feat_channels, vox_channels, mlp_hidden, lo, hi, float(voxel_size),
-                     tuple(image_hw), num_cameras)
+                     tuple(image_hw), num_cameras, int(depth_bins), float(depth_range[0]),
+                     float(depth_range[1]))
 
 
 def toy_rig(spec: ModelSpec, distance: float = 7.0, height: float = 4.0, focal: float = 0.9,
@@ -156,3 +162,24 @@ def toy_inputs(scene: ToyScene, spec: ModelSpec, dtype=np.float64):
     inputs = prepare_inputs(spec, scene.images, scene.K, scene.cam_to_ego, dtype)
     targets = prepare_targets(spec, scene.sem2d, scene.depth2d, scene.K, scene.cam_to_ego, dtype)
     return inputs, targets
+
+
+def toy_model(seed: int, spec: ModelSpec | None = None):
+    """(spec, model, inputs, targets) in float64 with every parameter non-trivial.
+
+    The model's usual initialisation zeroes the attribute MLP's output layer and
+    sets the density bias to -2; here those get random values too (N(0, 0.3) and
+    N(-1, 0.5)), so that a gradient check or a reference case sees every path.
+    The default ``spec`` is small (about 700 parameters).
+    """
+    from .model import Img2Occ
+    spec = spec or toy_spec(feat_channels=1, vox_channels=2, mlp_hidden=2)
+    rng = np.random.default_rng(seed)
+    scene = make_toy_scene(rng, spec)
+    inputs, targets = toy_inputs(scene, spec, np.float64)
+    model = Img2Occ(rng, spec, np.float64)
+    p = model.params
+    p["anchors.mlp2.W"][...] = rng.normal(0, 0.3, p["anchors.mlp2.W"].shape)
+    p["anchors.mlp2.b"][...] = rng.normal(0, 0.3, p["anchors.mlp2.b"].shape)
+    p["head.out.b"][...] = rng.normal(-1, 0.5, p["head.out.b"].shape)
+    return spec, model, inputs, targets, scene

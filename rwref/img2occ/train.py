@@ -3,7 +3,9 @@
     result = train_img2occ("data/tiny", "tiny", "runs/img2occ", steps=300, seed=0)
 
 One step: draw a training sample with the run's ``np.random.Generator``, render
-all six cameras, L = L_sem + L_dep (Eq. 6-7), backward to every parameter, clip
+all six cameras, L = L_sem + L_dep (Eq. 6-7) + depth_net_weight L_dn (the
+auxiliary depth-distribution loss on the same 2D LiDAR depths, ``losses.py``;
+``depth_net_weight=0`` trains with Eq. 7 alone), backward to every parameter, clip
 the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
 a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
 progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
@@ -37,6 +39,7 @@ import numpy as np
 from ..config import get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..nn.atomic import atomic_write_json
+from ..nn.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, CosineSchedule
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
@@ -61,6 +64,7 @@ class TrainOptions:
     checkpoint_every: int = 25
     class_weights: str = "none"      # "none" | "inv_sqrt"
     depth_weight: float = 1.0
+    depth_net_weight: float = 1.0    # the auxiliary depth-distribution loss (0 = Eq. 7 only)
     weight_decay: float = 0.01
     warmup: int = 10
     threshold: float = DEFAULT_THRESHOLD
@@ -126,11 +130,17 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     spec = spec_from_preset(preset)
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
+    if os.path.isfile(ckpt):               # a clear message before the shape comparison
+        _, _, old = load_checkpoint(ckpt)
+        for key, want in (("model", MODEL_TAG), ("preset", preset_name)):
+            if old.get(key) != want:
+                raise ValueError(f"{ckpt} holds a run with {key}={old.get(key)!r}, this run has "
+                                 f"{key}={want!r}; use another --out folder")
 
     model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
     weights = (class_weights_from_labels(train).astype(np.float32)
                if opt_.class_weights == "inv_sqrt" else None)
-    objective = Img2OccObjective(model, weights, opt_.depth_weight)
+    objective = Img2OccObjective(model, weights, opt_.depth_weight, opt_.depth_net_weight)
     peak = preset.img2occ.lr if opt_.lr is None else float(opt_.lr)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
     warmup = min(opt_.warmup, steps - 1)
@@ -158,7 +168,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         _, grads = objective.backward(1.0, cache)
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
-        return values.total, grads, {"sem": values.sem, "dep": values.dep,
+        return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])

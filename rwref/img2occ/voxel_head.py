@@ -4,7 +4,7 @@ Input: the lifted image features (C, X, Y, Z) stacked with the constant
 positional channels (``geometry.positional_channels``), as one volume
 x (1, C + P, X, Y, Z). With w = vox_channels and ConvNormAct = conv3d -> GN -> SiLU:
 
-    h1 = ConvNormAct(C + P -> w, 3x3x3)(x)
+    h1 = ConvNormAct(C + P -> w, 1x1x1)(x)                               (pointwise fusion)
     h2 = h1 + ConvNormAct(w -> w, 3x3x3)(h1)                             (residual)
     c  = ConvNormAct(w -> w, 3x3x3)(ConvNormAct(w -> w, 3x3x3, stride 2)(h2))  (X/2, Y/2, Z/2)
     h  = h2 + crop(upsample_nearest_x2(c))                               (anchor features)
@@ -15,7 +15,9 @@ x (1, C + P, X, Y, Z). With w = vox_channels and ConvNormAct = conv3d -> GN -> S
                                                  a free voxel is a transparent one)
     features      = h           (w, X, Y, Z)    the anchors' features (``anchors.py``)
 
-The strided branch widens the receptive field (a ground plane or a wall is
+The first layer is pointwise: it mixes the lifted features, the depth evidence
+and the position of each voxel (cheap: no im2col at full resolution). The
+strided branch widens the receptive field (a ground plane or a wall is
 recognised from a few metres around). The output conv's density bias starts at
 ``DENSITY_BIAS_INIT`` = -2 (opacity ~0.12), so the initial scene is a thin fog
 rather than a wall in front of every camera.
@@ -60,7 +62,7 @@ class VoxelHead(Module):
         super().__init__()
         w = int(vox_channels)
         self.in_channels, self.vox_channels = int(in_channels), w
-        self.add("conv1", ConvNormAct(rng, 3, in_channels, w, 3, 1, 1, dtype))
+        self.add("conv1", ConvNormAct(rng, 3, in_channels, w, 1, 1, 0, dtype))
         self.add("conv2", ConvNormAct(rng, 3, w, w, 3, 1, 1, dtype))
         self.add("coarse1", ConvNormAct(rng, 3, w, w, 3, 2, 1, dtype))
         self.add("coarse2", ConvNormAct(rng, 3, w, w, 3, 1, 1, dtype))

@@ -16,6 +16,9 @@ Backward, with dy_mat = dy laid out like y_mat:
     dW    = dy_mat @ x_col^T                 reshaped to (C_out, C, kh, kw)
     dx    = col2im(W_mat^T @ dy_mat)         (B, C, H, W)
 
+(for stride 1, dx is computed in the equivalent form "dy zero-padded by k-1-p,
+correlated with the spatially flipped kernel", which needs no col2im scatter).
+
 Shapes: x (B, C, H, W), W (C_out, C, kh, kw), b (C_out,) or None ->
 y (B, C_out, H', W') with H' = (H + 2 ph - kh) // sh + 1 (likewise W').
 stride and padding are an int or an (h, w) pair. The op is linear in x and in W
@@ -36,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import check_array
-from .im2col import (as_ntuple, channels_to_rows, col2im_of_product, conv_output_size, im2col,
+from .im2col import (as_ntuple, channels_to_rows, conv_input_grad, conv_output_size, im2col,
                      rows_to_channels)
 from .module import Module, init_uniform_fan_in
 
@@ -95,12 +98,11 @@ def conv2d_input_grad(dy: np.ndarray, W: np.ndarray, x_shape: tuple, stride: tup
 
     dy (B, C_out, H', W'), W (C_out, C, kh, kw) -> dx with shape x_shape (B, C, H, W).
     stride and padding are already (h, w) tuples. Also the forward of ConvTranspose2d.
-    The product dx_col = W_mat^T @ dy_mat (C kh kw, B H' W') is formed in blocks
-    of output rows that go straight into col2im (``col2im_of_product``), so the
-    x_col-sized dx_col never has to travel through RAM.
+    For stride 1 it is computed as the correlation of the padded dy with the
+    flipped kernel (one im2col + one GEMM, no scatter); see
+    ``rwref.nn.im2col.conv_input_grad``.
     """
-    W_t = np.ascontiguousarray(W.reshape(W.shape[0], -1).T)          # (C kh kw, C_out)
-    return col2im_of_product(W_t, dy, x_shape, tuple(W.shape[2:]), stride, padding)
+    return conv_input_grad(dy, W, x_shape, stride, padding)
 
 
 def conv2d_backward(dy: np.ndarray, cache: Conv2dCache) -> Conv2dGrads:

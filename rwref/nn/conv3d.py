@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import check_array
-from .im2col import (as_ntuple, channels_to_rows, col2im_of_product, conv_output_size, im2col,
+from .im2col import (as_ntuple, channels_to_rows, conv_input_grad, conv_output_size, im2col,
                      rows_to_channels)
 from .module import Module, init_uniform_fan_in
 
@@ -80,13 +80,11 @@ def conv3d_backward(dy: np.ndarray, cache: Conv3dCache) -> Conv3dGrads:
     out = conv_output_size("x", x_shape[2:], kernel, stride, padding)
     check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
     dy = dy.astype(W.dtype, copy=False)
-    C_out = W.shape[0]
     dy_mat = channels_to_rows(dy)                                     # (C_out, B X'Y'Z')
     dW = (dy_mat @ x_col.T).reshape(W.shape)
-    # dx = col2im(W_mat^T @ dy_mat), the product taken in cache-sized blocks of
-    # X' slices (see rwref.nn.im2col.col2im_of_product).
-    W_t = np.ascontiguousarray(W.reshape(C_out, -1).T)                # (C kx ky kz, C_out)
-    dx = col2im_of_product(W_t, dy, x_shape, kernel, stride, padding)
+    # dx = col2im(W_mat^T @ dy_mat); for stride 1 in the flipped-kernel form
+    # (see rwref.nn.im2col.conv_input_grad).
+    dx = conv_input_grad(dy, W, x_shape, stride, padding)
     db = dy.sum(axis=(0, 2, 3, 4)) if has_bias else None
     return Conv3dGrads(dx, dW, db)
 

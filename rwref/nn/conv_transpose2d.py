@@ -10,8 +10,9 @@ convolution is A^T, i.e. *exactly* conv2d's input-gradient map:
 
 so that for every x, z:   <conv2d(z, W), x> = <z, conv_transpose2d(x, W)>.
 Each input pixel "paints" a kh x kw patch of W, placed s pixels apart, onto the
-output, and overlapping patches add up. The weight layout (C_in, C_out, kh, kw)
-is PyTorch's ConvTranspose2d layout.
+output, and overlapping patches add up. (For stride 1 the shared code computes
+the same map as a plain correlation with the flipped kernel and padding k-1-p.)
+The weight layout (C_in, C_out, kh, kw) is PyTorch's ConvTranspose2d layout.
 
 Backward (A^T is linear, so its adjoint is A again):
 

@@ -28,9 +28,8 @@ a vectorised NumPy add over all channels and positions, never a Python loop
 over pixels. Padding positions are dropped at the end (they are constants, so
 no gradient flows to them).
 
-``col2im_of_product(W_t, dy, ...)`` computes ``col2im(W_t @ dy_mat)`` (the
-conv input gradient) block by block, so that the x_col-sized product never
-travels through RAM; its value is the same sum in a different order.
+``conv_input_grad`` is the whole x-gradient of a convolution,
+col2im(W_mat^T @ dy_mat), with a faster equivalent form for stride 1.
 
 These functions are linear and piecewise-free: no non-differentiable points.
 The n-d versions serve 2D (x (B, C, H, W)) and 3D (x (B, C, X, Y, Z)) alike;
@@ -47,9 +46,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .checks import check_array
 
-__all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im", "col2im_add",
-           "col2im_of_product", "BLOCK_BYTES", "channels_to_rows", "rows_to_channels",
-           "im2col_2d", "col2im_2d", "im2col_3d", "col2im_3d"]
+__all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im", "conv_input_grad",
+           "channels_to_rows", "rows_to_channels", "im2col_2d", "col2im_2d", "im2col_3d",
+           "col2im_3d"]
 
 
 def as_ntuple(name: str, value, n: int, minimum: int) -> tuple:
@@ -127,76 +126,48 @@ def col2im(cols: np.ndarray, x_shape: tuple, kernel: tuple, stride: tuple,
     slice-add are laid out like ``cols`` (contiguous reads), then crops the
     padding and moves the batch axis back in front.
     """
+    n = len(x_shape) - 2
     B, C = x_shape[:2]
-    out = conv_output_size("x", x_shape[2:], kernel, stride, padding)
-    acc = _padded_zeros(x_shape, padding, cols.dtype)
-    col2im_add(cols, acc, kernel, stride, out)
-    return _crop_to_batch_first(acc, x_shape, padding)
-
-
-def col2im_add(cols: np.ndarray, acc: np.ndarray, kernel: tuple, stride: tuple,
-               out: tuple) -> None:
-    """acc += col2im(cols), in place, on a padded channel-first buffer.
-
-    cols (C * prod(k), B' * prod(out)); acc (C, B', *Sp) is the padded input
-    region that these output positions read (a view is fine). One strided
-    slice-add per kernel offset: entries for offset i went to s*o + i.
-    """
-    C, B = acc.shape[:2]
-    cols = cols.reshape((C,) + tuple(kernel) + (B,) + tuple(out))
+    spatial = tuple(x_shape[2:])
+    out = conv_output_size("x", spatial, kernel, stride, padding)
+    cols = cols.reshape((C,) + tuple(kernel) + (B,) + out)
+    acc = np.zeros((C, B) + tuple(S + 2 * p for S, p in zip(spatial, padding)), cols.dtype)
     for offset in np.ndindex(*kernel):
+        # Column entries for kernel offset i went to padded positions s*o + i.
         target = tuple(slice(i, i + s * (m - 1) + 1, s) for i, s, m in zip(offset, stride, out))
         acc[(slice(None), slice(None)) + target] += cols[(slice(None),) + offset]
-
-
-# Size of one block of W_mat^T @ dy_mat in col2im_of_product: small enough to
-# stay in the L2/L3 cache between the GEMM that writes it and col2im that reads it.
-BLOCK_BYTES = 4 << 20
-
-
-def col2im_of_product(W_t: np.ndarray, dy: np.ndarray, x_shape: tuple, kernel: tuple,
-                      stride: tuple, padding: tuple, block_bytes: int | None = None) -> np.ndarray:
-    """col2im(W_t @ channels_to_rows(dy)) without materialising the whole product.
-
-    W_t (C * prod(k), C_out), dy (B, C_out, *out) -> (B, C, *S) = x_shape.
-    The value is exactly ``col2im(W_t @ dy_mat, ...)``; only the order of work
-    differs. The full product has the size of x_col (184 MB for a 128-channel
-    200 x 200 map) and would be written to RAM and read back; instead we take
-    it in blocks of output rows (first spatial axis) of one sample, so each
-    block goes from the GEMM to col2im through the cache. Each block is one
-    BLAS GEMM on a strided view of dy (no copy). ``block_bytes`` defaults to
-    the module constant ``BLOCK_BYTES`` (read at call time, so tests can shrink it).
-    """
-    block_bytes = BLOCK_BYTES if block_bytes is None else block_bytes
-    B, C = x_shape[:2]
-    out = conv_output_size("x", x_shape[2:], kernel, stride, padding)
-    acc = _padded_zeros(x_shape, padding, W_t.dtype)
-    per_row = W_t.shape[0] * prod(out[1:]) * W_t.itemsize      # bytes of one output row
-    rows = max(1, min(out[0], block_bytes // max(per_row, 1)))
-    s0, k0 = stride[0], kernel[0]
-    for b in range(B):
-        for r0 in range(0, out[0], rows):
-            r1 = min(out[0], r0 + rows)
-            dy_block = dy[b, :, r0:r1].reshape(dy.shape[1], -1)      # (C_out, rows * ...)
-            cols = W_t @ dy_block                                    # (C prod(k), rows * ...)
-            # Output rows r0..r1-1 read padded input rows s0*r0 .. s0*(r1-1)+k0-1.
-            region = acc[:, b:b + 1, s0 * r0:s0 * (r1 - 1) + k0]
-            col2im_add(cols, region, kernel, stride, (r1 - r0,) + tuple(out[1:]))
-    return _crop_to_batch_first(acc, x_shape, padding)
-
-
-def _padded_zeros(x_shape: tuple, padding: tuple, dtype) -> np.ndarray:
-    """A zero (C, B, *padded spatial) accumulator."""
-    B, C = x_shape[:2]
-    return np.zeros((C, B) + tuple(S + 2 * p for S, p in zip(x_shape[2:], padding)), dtype)
-
-
-def _crop_to_batch_first(acc: np.ndarray, x_shape: tuple, padding: tuple) -> np.ndarray:
-    """Drop the padding of a (C, B, *Sp) buffer and return it as (B, C, *S), contiguous."""
-    n = len(x_shape) - 2
-    crop = tuple(slice(p, p + S) for p, S in zip(padding, x_shape[2:]))
+    crop = tuple(slice(p, p + S) for p, S in zip(padding, spatial))
     dx = acc[(slice(None), slice(None)) + crop]
     return np.ascontiguousarray(dx.transpose((1, 0) + tuple(range(2, 2 + n))))
+
+
+def conv_input_grad(dy: np.ndarray, W: np.ndarray, x_shape: tuple, stride: tuple,
+                    padding: tuple) -> np.ndarray:
+    """dx for y = conv(x, W): the adjoint of x -> W_mat @ im2col(x), n-d, unchecked.
+
+    dy (B, C_out, *out), W (C_out, C, *k) -> dx with shape x_shape (B, C, *S).
+    Always equal to ``col2im(W_mat^T @ dy_mat)``; two ways to compute it:
+
+    * general: one GEMM dx_col = W_mat^T @ dy_mat (C prod(k), B prod(out)), then
+      col2im (prod(k) slice-adds).
+    * stride 1 (and p <= k - 1 on every axis): correlating with W has as its
+      adjoint the correlation of dy, zero-padded by k - 1 - p, with the kernel
+      flipped in space and with its two channel axes swapped,
+          dx[b, c, h] = sum_{o, i} dy_pad[b, o, h + i] W[o, c, k - 1 - i],
+      i.e. one more im2col (of dy) and one GEMM whose output already is dx. It
+      skips the scatter and, for C > C_out, writes a smaller column matrix
+      (derivation: docs/derivations/conv.md section 2b).
+    """
+    kernel = tuple(W.shape[2:])
+    C_out, C = W.shape[:2]
+    n = len(kernel)
+    if all(s == 1 for s in stride) and all(p <= k - 1 for p, k in zip(padding, kernel)):
+        W_flip = np.flip(W, axis=tuple(range(2, 2 + n))).swapaxes(0, 1)   # (C, C_out, *k)
+        W_flip = np.ascontiguousarray(W_flip).reshape(C, -1)
+        dy_col = im2col(dy, kernel, stride, tuple(k - 1 - p for k, p in zip(kernel, padding)))
+        return rows_to_channels(W_flip @ dy_col, x_shape[0], x_shape[2:])
+    dx_col = np.ascontiguousarray(W.reshape(C_out, -1).T) @ channels_to_rows(dy)
+    return col2im(dx_col, x_shape, kernel, stride, padding)
 
 
 def channels_to_rows(a: np.ndarray) -> np.ndarray:

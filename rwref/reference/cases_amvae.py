@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from rwref.amvae.codebooks import init_codebooks_from_latents
 from rwref.amvae.model import SceneTokenizer
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.amvae.toy import toy_scene
-from rwref.amvae.train import weight_decay_applies, init_codebooks_from_latents
+from rwref.amvae.train import weight_decay_applies
 from rwref.config import get_preset
 from rwref.nn.optim import AdamW
 

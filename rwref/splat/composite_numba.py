@@ -46,7 +46,9 @@ __all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
 
 _CUT_MARGIN = 1e-3
 _BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
-_MAX_ANISOTROPY = 1e4    # above this, float rounding of sigma is too large for the box test
+# Box test only for conics with (a + c)^2 / (4 det) <= this, i.e. condition number <~ 1e4:
+# float32 sigma is then off by < 2e-3 sigma, well inside the 1 % inflation of the box.
+_MAX_ANISOTROPY = 2.5e3
 # Columns of the gathered per-entry parameters.
 _MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH, _HX, _HY = range(10)
 _NPARAM = 10
@@ -161,9 +163,11 @@ def _pixel_range(centre, half, lo, hi):
 
 
 @njit(cache=True, inline="always")
-def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_s):
+def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_r, cand_x,
+                cand_s):
     """Pixels of rows ra..rb-1 (tile-local), listed in act_x[r, :n_act[r]], with x in
-    [xa, xb) and 0 <= sigma <= cut: their index and sigma. Returns how many."""
+    [xa, xb) and 0 <= sigma <= cut: their index p = r * tw + x, row, column and sigma.
+    Returns how many."""
     dt = cand_s.dtype.type
     mx, my = par[m, _MX], par[m, _MY]
     a, b, c, cut_m = par[m, _CA], par[m, _CB], par[m, _CC], par[m, _CUT]
@@ -179,9 +183,22 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, 
             if not (sigma >= 0.0) or sigma > cut_m:
                 continue
             cand_p[nc] = r * tw + x
+            cand_r[nc] = r
+            cand_x[nc] = x
             cand_s[nc] = sigma
             nc += 1
     return nc
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def _dot(x, y):
+    """x . y. ``reassoc`` lets the compiler split the sum into SIMD lanes instead of one
+    serial chain of C dependent adds (the backward's hot spot at C = 18 channels); the
+    rounding differs from the reference's sequential sum only in the last bits."""
+    acc = x.dtype.type(0.0)
+    for ch in range(x.shape[0]):
+        acc += x[ch] * y[ch]
+    return acc
 
 
 @njit(cache=True, inline="always")
@@ -224,6 +241,8 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         for x in range(tw):
             act_x[r, x] = x
     cand_p = np.empty(P, np.int64)
+    cand_r = np.empty(P, np.int64)
+    cand_x = np.empty(P, np.int64)
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
     for m in range(L):
@@ -241,7 +260,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 n_act[r] = n
                 dirty[r] = False
         nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
-                       tw, half, cand_p, cand_s)
+                       tw, half, cand_p, cand_r, cand_x, cand_s)
         _exp_batch(cand_s, cand_g, nc)
         o_m, d_m = par[m, _OP], par[m, _DEPTH]
         for j in range(nc):
@@ -256,7 +275,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 done[p] = True
                 stop[p] = m + 1
                 n_done += 1
-                dirty[p // tw] = True
+                dirty[cand_r[j]] = True
                 continue
             vis = alpha * T[p]
             for ch in range(C):
@@ -342,6 +361,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 j -= 1
             act_x[r, j] = x
     cand_p = np.empty(P, np.int64)
+    cand_r = np.empty(P, np.int64)
+    cand_x = np.empty(P, np.int64)
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
     gcol = np.empty(C, means2d.dtype)
@@ -355,7 +376,7 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
             while n_act[r] < tw and last[r * tw + act_x[r, n_act[r]]] > m:
                 n_act[r] += 1
         nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
-                       tw, half, cand_p, cand_s)
+                       tw, half, cand_p, cand_r, cand_x, cand_s)
         _exp_batch(cand_s, cand_g, nc)
         g_mx = g_my = g_a = g_b = g_c = g_o = g_d = dt(0.0)
         for ch in range(C):
@@ -369,17 +390,14 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 alpha = alpha_max
             if not (alpha >= alpha_min):
                 continue
-            r, x = p // tw, p % tw
-            py, px = y0 + r, x0 + x
+            py, px = y0 + cand_r[j], x0 + cand_x[j]
             dx = dt(px + 0.5) - mx
             dy = dt(py + 0.5) - my
             one_minus = one - alpha
             T_before = T[p] / one_minus          # T_i from T_{i+1}
             vis = alpha * T_before
             dD = ddepth[py, px]
-            gval = dD * d_m                      # g_i = dS . s_i + dD d_i
-            for ch in range(C):
-                gval = gval + dimage[py, px, ch] * col[m, ch]
+            gval = dD * d_m + _dot(dimage[py, px], col[m])   # g_i = dS . s_i + dD d_i
             dal = gval * T_before - B[p] / one_minus
             B[p] = B[p] + gval * vis
             T[p] = T_before

@@ -8,6 +8,10 @@ Per camera v (DESIGN.md §4 "Splatting"):
     Eq. 4-5   (semantic[v], depth[v], alpha[v]) = composite_forward(means2d, conics,
                                                      opacities[v], colors[v], depths, ...)
 
+Before projecting, each camera keeps only a cheap superset of the Gaussians the
+projection would not cull (:func:`camera_candidates`): in a ring of six
+cameras that is most of the projection's work saved, with the same result.
+
 The rendered depth (Eq. 4) uses d_i = camera z, the projection's ``depths``,
 so the depth channel's gradient reaches the means through ``project_backward``.
 
@@ -39,10 +43,12 @@ import numpy as np
 
 from ..nn.checks import check_array
 from . import composite_numba, composite_numpy
-from .projection import ProjectedCotangents, project_backward, project_forward
+from .projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits, project_backward,
+                         project_forward)
 from .validate import validate_gaussians
 
-__all__ = ["BACKENDS", "RenderOutputs", "RenderGrads", "RenderCache", "render", "render_backward"]
+__all__ = ["BACKENDS", "RenderOutputs", "RenderGrads", "RenderCache", "camera_candidates",
+           "render", "render_backward"]
 
 BACKENDS = {"numpy": composite_numpy, "numba": composite_numba}
 
@@ -62,7 +68,8 @@ class RenderGrads(NamedTuple):
 
 
 class RenderCache(NamedTuple):
-    projection: tuple        # V ProjectionCache
+    kept: tuple              # V index arrays: the Gaussians each camera projects (a superset)
+    projection: tuple        # V ProjectionCache (of the kept Gaussians)
     composite: tuple         # V CompositeCache
     backend: str
     opacities_shape: tuple
@@ -82,6 +89,38 @@ def _per_camera(name, arr, n_views, rank_shared):
         return [arr[v] for v in range(n_views)]
     raise ValueError(f"{name}: expected {rank_shared} dims (shared) or {rank_shared + 1} "
                      f"(per camera, V first), got shape {arr.shape}")
+
+
+def camera_candidates(means, scales, viewmat, K, width: int, height: int, near: float,
+                      far: float, eps2d: float = 0.3) -> np.ndarray:
+    """Indices of the Gaussians that ``project_forward`` might keep: a cheap superset.
+
+    A ring of cameras sees each Gaussian from one or two cameras, so projecting
+    everything into every camera wastes most of the work. A Gaussian is
+    certainly culled by the projection if its camera z is outside [near, far]
+    (with a 1e-6 relative margin), or if even an upper bound of its box misses
+    the image. The bound: Sigma'_00 = j^T Sigma_c j + eps2d with j the first
+    row of the EWA Jacobian, |j|^2 <= (fx/z)^2 (1 + L^2) (L = the larger clamp
+    limit of x/z), and j^T Sigma_c j <= |j|^2 max(scale)^2; the radius is then
+    at most 3.33 sqrt(.) + 1 px (the ceil), to which we add 1 % and 2 px.
+    Projecting only these rows gives exactly the same result (the projection is
+    per Gaussian); the others get zero gradient, as culled rows do.
+    """
+    cam = means @ viewmat[:3, :3].T + viewmat[:3, 3]
+    z = cam[:, 2]
+    ok = (z >= near * (1.0 - 1e-6)) & (z <= far * (1.0 + 1e-6))
+    zs = np.where(ok, z, 1.0)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    lxn, lxp, lyn, lyp = clamp_limits(K, width, height)
+    s_max = np.abs(scales).max(axis=1) if scales.shape[0] else np.zeros(0)
+    rx = 1.01 * RADIUS_SIGMAS * np.sqrt((fx / zs * s_max) ** 2 * (1 + max(lxn, lxp) ** 2)
+                                        + eps2d) + 2.0
+    ry = 1.01 * RADIUS_SIGMAS * np.sqrt((fy / zs * s_max) ** 2 * (1 + max(lyn, lyp) ** 2)
+                                        + eps2d) + 2.0
+    u = fx * cam[:, 0] / zs + cx
+    v = fy * cam[:, 1] / zs + cy
+    ok &= (u + rx > 0) & (u - rx < width) & (v + ry > 0) & (v - ry < height)
+    return np.flatnonzero(ok)
 
 
 def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, height: int,
@@ -107,19 +146,21 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     semantic = np.empty((V, height, width, C), dtype)
     depth = np.empty((V, height, width), dtype)
     alpha = np.empty((V, height, width), dtype)
-    proj_caches, comp_caches = [], []
+    kept, proj_caches, comp_caches = [], [], []
     for v in range(V):
-        proj, pcache = project_forward(means, quats, scales, viewmats[v], Ks[v], width, height,
-                                       near=near, far=far)
+        idx = camera_candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
+        proj, pcache = project_forward(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v],
+                                       width, height, near=near, far=far)
         out, ccache = comp.composite_forward(
-            proj.means2d.astype(dtype), proj.conics.astype(dtype), opac_v[v], colors_v[v],
-            proj.depths.astype(dtype), proj.radii, width, height, background)
+            proj.means2d.astype(dtype), proj.conics.astype(dtype), opac_v[v][idx],
+            colors_v[v][idx], proj.depths.astype(dtype), proj.radii, width, height, background)
         semantic[v], depth[v], alpha[v] = out.image, out.depth, out.alpha
+        kept.append(idx)
         proj_caches.append(pcache)
         comp_caches.append(ccache)
-    cache = RenderCache(tuple(proj_caches), tuple(comp_caches), backend, opacities.shape,
-                        colors.shape, tuple(a.dtype for a in (means, quats, scales, opacities,
-                                                              colors)))
+    cache = RenderCache(tuple(kept), tuple(proj_caches), tuple(comp_caches), backend,
+                        opacities.shape, colors.shape,
+                        tuple(a.dtype for a in (means, quats, scales, opacities, colors)))
     return RenderOutputs(semantic, depth, alpha), cache
 
 
@@ -137,21 +178,25 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
     dmeans = np.zeros((n, 3))
     dquats = np.zeros((n, 4))
     dscales = np.zeros((n, 3))
-    dopac = np.zeros((V, n))
-    dcolors = np.zeros((V, n, C))
+    shared_o, shared_c = len(cache.opacities_shape) == 1, len(cache.colors_shape) == 2
+    dopac = np.zeros(n if shared_o else (V, n))
+    dcolors = np.zeros((n, C) if shared_c else (V, n, C))
     for v in range(V):
+        idx = cache.kept[v]                # no repeats, so the fancy-index += below is safe
         g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v])
         pg = project_backward(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
                                                   ddepths=g.ddepths), cache.projection[v])
-        dmeans += pg.dmeans
-        dquats += pg.dquats
-        dscales += pg.dscales
-        dopac[v] = g.dopacities
-        dcolors[v] = g.dcolors
-    if len(cache.opacities_shape) == 1:
-        dopac = dopac.sum(axis=0)
-    if len(cache.colors_shape) == 2:
-        dcolors = dcolors.sum(axis=0)
+        dmeans[idx] += pg.dmeans
+        dquats[idx] += pg.dquats
+        dscales[idx] += pg.dscales
+        if shared_o:
+            dopac[idx] += g.dopacities
+        else:
+            dopac[v, idx] = g.dopacities
+        if shared_c:
+            dcolors[idx] += g.dcolors
+        else:
+            dcolors[v, idx] = g.dcolors
     dts = cache.dtypes
     return RenderGrads(dmeans.astype(dts[0]), dquats.astype(dts[1]), dscales.astype(dts[2]),
                        dopac.astype(dts[3]), dcolors.astype(dts[4]))

@@ -108,27 +108,27 @@ def bin_gaussians(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray, wi
         raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
     check_array("depths", depths, ("N",), dims)
     tiles_x, tiles_y = tile_grid(width, height, tile_size)
-    n = means2d.shape[0]
 
     tx0, tx1, ty0, ty1 = gaussian_tile_ranges(means2d, radii, width, height, tile_size)
+    # Visit the Gaussians front to back (a *stable* sort: equal depths keep index order),
+    # emit each one's tiles, then sort the intersections by tile with a stable sort. Within
+    # a tile they stay front to back, ties by index.
+    by_depth = np.argsort(depths, kind="stable")
+    tx0, tx1, ty0, ty1 = tx0[by_depth], tx1[by_depth], ty0[by_depth], ty1[by_depth]
     box_w = tx1 - tx0
     counts = box_w * (ty1 - ty0)                      # intersections per Gaussian
     total = int(counts.sum())
 
     # One row per intersection: which Gaussian, and which tile of its box.
-    gauss = np.repeat(np.arange(n, dtype=np.int64), counts)
+    gauss = np.repeat(by_depth.astype(np.int64), counts)
     first = np.cumsum(counts) - counts                # where each Gaussian's rows start
     local = np.arange(total, dtype=np.int64) - np.repeat(first, counts)
-    w = np.repeat(box_w, counts)
-    tile = (np.repeat(ty0, counts) + local // np.maximum(w, 1)) * tiles_x \
-        + np.repeat(tx0, counts) + local % np.maximum(w, 1)
+    w = np.maximum(np.repeat(box_w, counts), 1)
+    tile = (np.repeat(ty0, counts) + local // w) * tiles_x + np.repeat(tx0, counts) + local % w
 
-    # Depth rank with ties broken by index: a *stable* sort of the depths.
-    rank = np.empty(n, dtype=np.int64)
-    rank[np.argsort(depths, kind="stable")] = np.arange(n, dtype=np.int64)
-    # The composite key (tile, rank) is unique, so one argsort orders everything.
-    order = np.argsort(tile * max(n, 1) + rank[gauss], kind="stable")
-    flatten_ids = gauss[order]
+    # Stable sort by tile. With < 65536 tiles a uint16 key lets NumPy use a radix sort (O(M)).
+    key = tile.astype(np.uint16) if tiles_x * tiles_y <= 65536 else tile
+    flatten_ids = gauss[np.argsort(key, kind="stable")]
     offsets = np.zeros(tiles_x * tiles_y + 1, dtype=np.int64)
     np.cumsum(np.bincount(tile, minlength=tiles_x * tiles_y), out=offsets[1:])
     return TileBins(offsets, flatten_ids, tiles_x, tiles_y, int(tile_size))

@@ -36,8 +36,8 @@ from typing import NamedTuple
 import numpy as np
 
 from rwref.nn.checks import check_array, check_shape
-from rwref.nn.cross_entropy import (CrossEntropyCache, check_scalar_cotangent,
-                                    cross_entropy_backward, cross_entropy_forward)
+from rwref.nn.cross_entropy import (check_scalar_cotangent, cross_entropy_backward,
+                                    cross_entropy_forward)
 from rwref.nn.regression import RegressionCache, l2_distance_backward, l2_distance_forward
 
 __all__ = ["teacher_forcing", "world_loss_forward", "world_loss_backward", "WorldLossCache",
@@ -71,7 +71,7 @@ class WorldLossParts(NamedTuple):
 
 
 class WorldLossCache(NamedTuple):
-    ce: tuple              # CrossEntropyCache per group
+    ce: tuple              # rwref.nn.cross_entropy.CrossEntropyCache per group
     l2: RegressionCache | None
     keep: np.ndarray       # (B, T') bool, kept displacement targets
     logits_shape: tuple

@@ -27,7 +27,7 @@ scene forecast too.
 Backward: written out below in exact reverse order. Gradients meeting at one tensor
 add up: z_K gets the up path and the ego aggregation; z_i (i < K) the skip and the
 residual of UpMerge; e^ego the scene broadcast (sum over cells) and the ego branch;
-x_i the sub-world model w_i and the next Down.
+x_i the sub-world model w_i and the next Down. Derivation: docs/derivations/world_model.md.
 
 Shapes: indices (B, T, G, H0, W0) int; prev_disp (B, T, 2) float; command (B, T) int
 or None -> logits (B, T, H0, W0, G, K), disp (B, T, 2).
@@ -48,8 +48,8 @@ from rwref.nn.module import Module, prefix_grads
 from .ego import EgoBranch, EgoBranchCache
 from .embedding import (EgoInput, EgoInputCache, TokenEmbedding, TokenEmbeddingCache,
                         check_codebooks)
-from .scales import Downsample, DownsampleCache, SpatialMix, SpatialMixCache, UpMerge, UpMergeCache
-from .subworld import SubWorldCache, SubWorldModel
+from .scales import Downsample, SpatialMix, SpatialMixCache, UpMerge
+from .subworld import SubWorldModel
 
 __all__ = ["WorldModelSpec", "WorldModel", "WorldModelCache"]
 
@@ -79,9 +79,9 @@ class WorldModelCache(NamedTuple):
     embed: TokenEmbeddingCache
     ego_in: EgoInputCache
     mix: SpatialMixCache
-    down: tuple          # DownsampleCache per scale 1..K
-    sub: tuple           # SubWorldCache per scale 0..K
-    up: tuple            # UpMergeCache per scale K-1..0 (stored by scale index)
+    down: tuple          # scales.DownsampleCache per scale 1..K
+    sub: tuple           # subworld.SubWorldCache per scale 0..K
+    up: tuple            # scales.UpMergeCache per scale 0..K-1 (by scale index)
     head_ln: LayerNormCache
     head: LinearCache
     ego: EgoBranchCache

@@ -67,6 +67,7 @@ def train_run(tokens_dir, data_dir, preset_name: str, run_dir, steps: int | None
     preset = get_preset(preset_name)
     H, F = preset.data.history, preset.data.future
     tokens = TokenSet.load(tokens_dir)
+    tokens.check_preset(preset_name)
     seqs = load_sequences(_dataset(data_dir, preset, "train"), H, F)
     windows = token_windows(tokens, seqs)
     spec = WorldModelSpec.from_world_config(preset.world, max_frames=H + F - 1)
@@ -124,6 +125,7 @@ def evaluate_run(checkpoint, tokens_dir, data_dir, out_md, camera_tokens_dir=Non
     tokens = TokenSet.load(tokens_dir)
     model, meta = load_world_model(checkpoint, tokens)
     preset = get_preset(meta["preset"])
+    tokens.check_preset(meta["preset"])
     dec = decoder if decoder is not None else load_decoder(tokens, vae_checkpoint)
     sources = {"3d-occ": (tokens, dec)}
     labels = {"3d-occ": "3D-Occ"}

@@ -40,6 +40,7 @@ class TokenSet:
     scenes: dict                         # scene name -> (T, G, h, w) int16 indices
     scene_tokens: dict                   # scene name -> list of T sample tokens
     checkpoint: str | None = None        # the tokenizer checkpoint (from index.json)
+    preset: str | None = None            # the preset the tokenizer was trained at
     where: dict = field(default_factory=dict)   # sample token -> (scene, frame)
 
     @classmethod
@@ -83,11 +84,19 @@ class TokenSet:
         if len(hw) != 1:
             raise ValueError(f"token folder {root}: scenes have different latent grids {sorted(hw)}")
         return cls(root, variant, np.asarray(codebooks), scenes, scene_tokens,
-                   index.get("checkpoint"), where)
+                   index.get("checkpoint"), index.get("preset") or tok.get("preset") or None, where)
 
     @property
     def latent_hw(self) -> tuple:
         return tuple(next(iter(self.scenes.values())).shape[2:])
+
+    def check_preset(self, preset_name: str) -> None:
+        """Tokens of a tokenizer trained at another preset decode to another grid: refuse."""
+        if self.preset and self.preset != preset_name:
+            raise ValueError(f"token folder {self.root} comes from a tokenizer trained at preset "
+                             f"{self.preset!r}, but preset {preset_name!r} was asked for; pass "
+                             f"--preset {self.preset} or export tokens of a {preset_name!r} "
+                             f"tokenizer (`{EXPORT_HINT}`)")
 
     def fingerprint(self) -> dict:
         G, K, D = self.codebooks.shape

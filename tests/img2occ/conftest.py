@@ -3,33 +3,22 @@
 import os
 import sys
 
-import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))  # for `import _margins`
 
 from rwref.config import DataConfig, get_preset  # noqa: E402
-from rwref.img2occ.model import Img2Occ  # noqa: E402
-from rwref.img2occ.toy import make_toy_scene, toy_inputs, toy_spec  # noqa: E402
+from rwref.img2occ.toy import toy_model as _toy_model  # noqa: E402
 
 # The seed of the end-to-end gradcheck: its scene and parameters keep every
 # Gaussian-pixel pair of the labelled pixels >= 1e-3 (relative) from the
 # rasterizer's thresholds (test_model.py asserts this before checking).
-GRADCHECK_SEED = 4
+GRADCHECK_SEED = 3
 
 
 def toy_model(seed: int = GRADCHECK_SEED, spec=None):
     """(spec, model, inputs, targets) in float64 with every parameter non-trivial."""
-    spec = spec or toy_spec(feat_channels=1, vox_channels=2, mlp_hidden=2)   # ~1k parameters
-    rng = np.random.default_rng(seed)
-    scene = make_toy_scene(rng, spec)
-    inputs, targets = toy_inputs(scene, spec, np.float64)
-    model = Img2Occ(rng, spec, np.float64)
-    p = model.params
-    p["anchors.mlp2.W"][...] = rng.normal(0, 0.3, p["anchors.mlp2.W"].shape)
-    p["anchors.mlp2.b"][...] = rng.normal(0, 0.3, p["anchors.mlp2.b"].shape)
-    p["head.out.b"][...] = rng.normal(-1, 0.5, p["head.out.b"].shape)
-    return spec, model, inputs, targets
+    return _toy_model(seed, spec)[:4]
 
 
 @pytest.fixture

@@ -37,9 +37,10 @@ def test_projection_hand_case():
     np.testing.assert_allclose(uv[0, 1], [42, 18])
     np.testing.assert_allclose(uv[0, 2], [32, 28])
     assert z[0, 3] < 0 and uv[0, 3, 0] < -1e8
-    coords, front = lifting_coords(pts, C2E, K, stride=4)
+    coords, front, zz = lifting_coords(pts, C2E, K, stride=4)
     np.testing.assert_allclose(coords[0, 0], [8, 4.5])
     assert front[0].tolist() == [True, True, True, False]
+    np.testing.assert_allclose(zz, z)
 
 
 def test_frustum_keeps_near_and_margin_out():

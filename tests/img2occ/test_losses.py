@@ -3,8 +3,12 @@
 import numpy as np
 import pytest
 
-from rwref.img2occ.losses import (PROB_EPS, img2occ_loss_backward, img2occ_loss_forward,
-                                  semantic_nll_backward, semantic_nll_forward)
+from rwref.img2occ.inputs import feature_depth
+from rwref.img2occ.lifting import DepthBins
+from rwref.img2occ.losses import (PROB_EPS, depth_distribution_loss_backward,
+                                  depth_distribution_loss_forward, img2occ_loss_backward,
+                                  img2occ_loss_forward, semantic_nll_backward,
+                                  semantic_nll_forward)
 from rwref.nn.gradcheck import assert_gradcheck
 from rwref.nn.pearson import pearson_depth_loss_forward
 
@@ -80,3 +84,32 @@ def test_loss_input_checks(rng):
         semantic_nll_forward(S, labels, mask.astype(int))
     with pytest.raises(ValueError, match="outside"):
         semantic_nll_forward(S, np.full_like(labels, 7), mask)
+
+
+def test_feature_depth_takes_the_nearest_point_per_block():
+    depth = np.zeros((1, 4, 8))
+    mask = np.zeros((1, 4, 8), bool)
+    depth[0, 1, 1], depth[0, 3, 2] = 7.0, 5.0          # block (0, 0): nearest is 5
+    depth[0, 0, 5] = 9.0                               # block (0, 1)
+    depth[0, 2, 6] = 3.0                               # not supervising (mask off)
+    mask[0, 1, 1] = mask[0, 3, 2] = mask[0, 0, 5] = True
+    np.testing.assert_array_equal(feature_depth(depth, mask), [[[5.0, 9.0]]])
+
+
+def test_depth_distribution_loss(rng):
+    bins = DepthBins(1.0, 9.0, 5)                      # centres 1, 3, 5, 7, 9
+    logits = rng.standard_normal((2, 5, 2, 3))
+    d = np.zeros((2, 2, 3))
+    d[0, 0, 0], d[1, 1, 2], d[0, 1, 1] = 4.0, 20.0, 3.0   # between bins, beyond the range, on a bin
+    loss, cache = depth_distribution_loss_forward(logits, d, bins)
+    logp = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
+    want = -(0.5 * logp[0, 1, 0, 0] + 0.5 * logp[0, 2, 0, 0] + logp[1, 4, 1, 2] + logp[0, 1, 1, 1]) / 3
+    assert loss == pytest.approx(want)
+
+    def forward(logits):
+        return depth_distribution_loss_forward(logits, d, bins)
+
+    def backward(dl, c):
+        return {"dlogits": depth_distribution_loss_backward(dl, c)}
+
+    assert_gradcheck(forward, backward, {"logits": logits})

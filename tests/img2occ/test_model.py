@@ -81,8 +81,9 @@ def test_model_spec_round_trip():
 
 @pytest.mark.slow
 def test_end_to_end_gradcheck_on_every_parameter():
-    """Both loss terms (Eq. 6-7) back through rendering (Eq. 1-5), anchors, head, lifting
-    and encoder to every parameter, float64, every entry."""
+    """Both loss terms (Eq. 6-7) and the auxiliary depth-distribution term, back through
+    rendering (Eq. 1-5), anchors, head, lifting and encoder to every parameter, float64,
+    every entry."""
     import numba
     spec, model, inputs, targets = toy_model(GRADCHECK_SEED)
     m = forward_margins(model, inputs, targets)
@@ -93,8 +94,11 @@ def test_end_to_end_gradcheck_on_every_parameter():
     old = numba.get_num_threads()
     numba.set_num_threads(1)          # tiny images: threads only add overhead
     try:
-        rep = gradcheck_module(Img2OccObjective(model), {"inputs": inputs, "targets": targets},
-                               wrt_inputs=[], tol="model")
+        obj = Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
+                               depth_net_weight=0.6)
+        assert obj.run(inputs, targets)[0].dn > 0          # every term is in play
+        rep = gradcheck_module(obj, {"inputs": inputs, "targets": targets}, wrt_inputs=[],
+                               tol="model")
     finally:
         numba.set_num_threads(old)
     assert rep.passed, str(rep)

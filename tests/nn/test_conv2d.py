@@ -54,7 +54,10 @@ CONFIGS = [
     (2, 2, 3, 5, 5, 3, 2, (2, 1), (0, 2)),
     (1, 3, 2, 6, 7, 1, 3, 1, (1, 0)),
     (3, 2, 1, 4, 5, 2, 3, 2, 2),
+    (2, 3, 2, 5, 6, 3, 3, 1, (2, 1)),
 ]
+# Stride-1 configs with p <= k - 1 take the flipped-kernel dx path, the others
+# (strided, or p > k - 1 like (1, 3) kernel with padding (1, 0)) the col2im path.
 
 
 def _make(rng, cfg, dtype=np.float64):
@@ -188,15 +191,3 @@ def test_bad_inputs(rng):
     _, cache = conv2d_forward(np.zeros((1, 3, 5, 5)), W, padding=1)
     with pytest.raises(ValueError, match=r"dy: axis 1 has size 3, expected 4"):
         conv2d_backward(np.zeros((1, 3, 5, 5)), cache)
-
-
-def test_gradcheck_with_many_blocks(rng, monkeypatch):
-    # Force one output row per block in the blocked dx (halos overlap: k > s).
-    monkeypatch.setattr("rwref.nn.im2col.BLOCK_BYTES", 1)
-    x, W, b, stride, padding = _make(rng, CONFIGS[2])
-    assert_gradcheck(lambda x, W, b: conv2d_forward(x, W, b, stride, padding), conv2d_backward,
-                     dict(x=x, W=W, b=b))
-    y, cache = conv2d_forward(x, W, b, stride, padding)
-    dy = rng.standard_normal(y.shape)
-    dx, _, _ = naive_conv2d_backward(dy, x, W, stride, padding)
-    assert np.allclose(conv2d_backward(dy, cache).dx, dx, rtol=1e-12, atol=1e-12)

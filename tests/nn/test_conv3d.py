@@ -150,10 +150,3 @@ def test_bad_inputs(rng):
     _, cache = conv3d_forward(np.zeros((1, 3, 4, 4, 4)), W)
     with pytest.raises(ValueError, match=r"dy: expected 5 dims"):
         conv3d_backward(np.zeros((1, 2, 2, 2)), cache)
-
-
-def test_gradcheck_with_many_blocks(rng, monkeypatch):
-    monkeypatch.setattr("rwref.nn.im2col.BLOCK_BYTES", 1)
-    x, W, b, stride, padding = _make(rng, CONFIGS[1])
-    assert_gradcheck(lambda x, W, b: conv3d_forward(x, W, b, stride, padding), conv3d_backward,
-                     dict(x=x, W=W, b=b))

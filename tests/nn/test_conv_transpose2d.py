@@ -145,13 +145,3 @@ def test_bad_inputs(rng):
     _, cache = conv_transpose2d_forward(np.zeros((1, 3, 4, 4)), W)
     with pytest.raises(ValueError, match=r"dy: axis 2 has size 4, expected 6"):
         conv_transpose2d_backward(np.zeros((1, 2, 4, 6)), cache)
-
-
-def test_gradcheck_with_many_blocks(rng, monkeypatch):
-    # The forward's col2im runs one output row per block.
-    monkeypatch.setattr("rwref.nn.im2col.BLOCK_BYTES", 1)
-    x, W, b, stride, padding, op = _make(rng, CONFIGS[3])
-    assert np.allclose(conv_transpose2d_forward(x, W, b, stride, padding, op)[0],
-                       naive_conv_transpose2d(x, W, b, stride, padding, op), rtol=1e-12, atol=1e-12)
-    assert_gradcheck(lambda x, W, b: conv_transpose2d_forward(x, W, b, stride, padding, op),
-                     conv_transpose2d_backward, dict(x=x, W=W, b=b))

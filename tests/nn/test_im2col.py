@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from rwref.nn.gradcheck import assert_gradcheck
-from rwref.nn.im2col import col2im_2d, col2im_3d, col2im_of_product, im2col_2d, im2col_3d
+from rwref.nn.im2col import col2im_2d, col2im_3d, conv_input_grad, im2col_2d, im2col_3d
 
 
 def naive_im2col(x, kernel, stride, padding):
@@ -97,21 +97,26 @@ def test_bad_inputs():
         col2im_3d(np.zeros((8, 8)), (1, 1, 3, 3), 2)
 
 
-@pytest.mark.parametrize("shape,kernel,stride,padding", CONFIGS_2D[1:] + CONFIGS_3D[1:])
-@pytest.mark.parametrize("block_bytes", [1, 200, None])
-def test_col2im_of_product_equals_col2im_of_the_product(rng, shape, kernel, stride, padding,
-                                                        block_bytes):
-    # Blocked (1 output row per block when block_bytes=1, halos overlapping for
-    # k > s) must give the same sums as forming the whole product first.
-    n = len(shape) - 2
+@pytest.mark.parametrize("shape,kernel,padding", [
+    ((2, 3, 5, 4), (3, 3), (1, 1)),
+    ((1, 2, 6, 5), (3, 2), (2, 0)),        # p = k - 1: the largest padding of the fast form
+    ((2, 1, 4, 5), (1, 3), (0, 2)),
+    ((1, 2, 4, 3, 5), (3, 2, 3), (1, 1, 0)),
+])
+def test_stride1_input_grad_equals_col2im_form(rng, shape, kernel, padding):
+    # conv_input_grad uses "flipped kernel on the (k-1-p)-padded dy" for stride 1;
+    # it must equal the definition col2im(W_mat^T dy_mat). A version that forgets
+    # the flip, or the channel swap, fails here (C != C_out, asymmetric kernels).
+    n = len(kernel)
     B, C = shape[:2]
-    out = tuple((S + 2 * p - k) // s + 1 for S, k, s, p in zip(shape[2:], kernel, stride, padding))
     C_out = 3
-    W_t = rng.standard_normal((C * int(np.prod(kernel)), C_out))
+    stride = (1,) * n
+    out = tuple(S + 2 * p - k + 1 for S, k, p in zip(shape[2:], kernel, padding))
+    W = rng.standard_normal((C_out, C) + kernel)
     dy = rng.standard_normal((B, C_out) + out)
     dy_mat = np.moveaxis(dy, 1, 0).reshape(C_out, -1)
     col2im_nd = col2im_2d if n == 2 else col2im_3d
-    expected = col2im_nd(W_t @ dy_mat, shape, kernel, stride, padding)
-    got = col2im_of_product(W_t, dy, shape, kernel, stride, padding, block_bytes)
+    expected = col2im_nd(W.reshape(C_out, -1).T @ dy_mat, shape, kernel, stride, padding)
+    got = conv_input_grad(dy, W, shape, stride, padding)
     assert got.shape == shape
     assert np.allclose(got, expected, rtol=1e-12, atol=1e-12)

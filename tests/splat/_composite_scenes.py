@@ -30,7 +30,8 @@ def random_covariances(rng, n, std_lo, std_hi):
     return R @ (std[:, :, None] ** 2 * np.eye(2)) @ np.swapaxes(R, 1, 2)
 
 
-def make_scene(means2d, cov, opacities, colors, depths, width, height, background, dtype=np.float64):
+def make_scene(means2d, cov, opacities, colors, depths, width, height, background,
+               dtype=np.float64):
     conics, radii = conics_and_radii(np.asarray(cov, np.float64))
     cast = lambda a: np.ascontiguousarray(a, dtype=dtype)   # noqa: E731
     return dict(means2d=cast(means2d), conics=cast(conics), opacities=cast(opacities),
@@ -56,8 +57,10 @@ def random_scene(rng, n, width, height, channels=3, dtype=np.float64, std=(1.0, 
 def tile_box(u, v, rx, ry, tiles_x, tiles_y):
     """Half-open tile box of one Gaussian (gsplat's formula), written out scalar-wise."""
     clip = lambda x, hi: min(max(x, 0), hi)   # noqa: E731
-    return (clip(math.floor(u / TS - rx / TS), tiles_x), clip(math.ceil(u / TS + rx / TS), tiles_x),
-            clip(math.floor(v / TS - ry / TS), tiles_y), clip(math.ceil(v / TS + ry / TS), tiles_y))
+    return (clip(math.floor(u / TS - rx / TS), tiles_x),
+            clip(math.ceil(u / TS + rx / TS), tiles_x),
+            clip(math.floor(v / TS - ry / TS), tiles_y),
+            clip(math.ceil(v / TS + ry / TS), tiles_y))
 
 
 def brute_force(scene):

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
-from _composite_scenes import brute_force, gradcheck_scene, make_scene, margins, random_scene  # noqa: E402
+from _composite_scenes import (brute_force, gradcheck_scene, make_scene, margins,  # noqa: E402
+                               random_scene)
 from rwref.nn.gradcheck import assert_gradcheck  # noqa: E402
 from rwref.splat import composite_numba, composite_numpy
 
@@ -90,7 +91,8 @@ def test_early_stop_hand_case(backend):
     np.testing.assert_allclose(out.image[2, 2], expected, rtol=1e-13)
     assert cache.T_final[2, 2] == pytest.approx(0.05 ** 3, rel=1e-12)
     assert cache.last_count[2, 2] == 3 and cache.n_visited[2, 2] == 4
-    assert out.depth[2, 2] == pytest.approx(sum(0.95 * T[k] * (k + 1) for k in range(3)), rel=1e-13)
+    expected_depth = sum(0.95 * T[k] * (k + 1) for k in range(3))
+    assert out.depth[2, 2] == pytest.approx(expected_depth, rel=1e-13)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -133,7 +135,8 @@ def test_weights_and_background_sum_to_one(backend):
     out, _ = run(backend, scene)
     np.testing.assert_allclose(out.image, 1.0, atol=1e-14)
     np.testing.assert_allclose(out.depth, 3.0 * out.alpha, atol=1e-13)
-    assert out.alpha.max() < 1 and out.alpha.min() >= 0 and out.alpha.max() > 0.9998  # T_final near 1e-4: early stops
+    assert out.alpha.max() < 1 and out.alpha.min() >= 0
+    assert out.alpha.max() > 0.9998          # T_final near 1e-4: pixels stop early
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -234,3 +237,23 @@ def test_bad_input_is_named(backend):
         backend.composite_backward(np.zeros((18, 20, 2)), out.depth, out.alpha, cache)
     with pytest.raises(ValueError, match="ddepth"):
         backend.composite_backward(out.image, np.zeros((20, 18)), out.alpha, cache)
+
+
+def test_reference_case_is_safe_and_backend_independent():
+    from rwref.reference.cases_splat_raster import raster_scene
+    from rwref.reference.registry import all_cases
+    case = all_cases()["rasterization"]
+    arrays = case.run()
+    scene = raster_scene(np.random.default_rng(case.seed))
+    np.testing.assert_array_equal(arrays["input.means2d"], scene["means2d"])
+    mg = margins(scene)      # a cross-checker's rounding must not flip a decision
+    assert min(mg["skip"], mg["stop"], mg["depth"]) >= 1e-3 and mg["clamp"] >= 1e-4
+    assert mg["tile"] >= 1e-2 and mg["n_clamped"] and mg["n_stopped"] and mg["n_skipped"]
+    out, cache = composite_numba.composite_forward(**scene)
+    np.testing.assert_allclose(out.image, arrays["output.image"], rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(cache.last_count, arrays["intermediate.last_count"])
+    g = composite_numba.composite_backward(arrays["cotangent.image"], arrays["cotangent.depth"],
+                                           arrays["cotangent.alpha"], cache)
+    for name in g._fields:
+        np.testing.assert_allclose(getattr(g, name), arrays["grad." + name], rtol=0,
+                                   atol=1e-12 * max(1.0, np.abs(arrays["grad." + name]).max()))

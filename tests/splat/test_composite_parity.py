@@ -56,6 +56,19 @@ def early_stop(rng, dtype, n=120, width=40, height=33):
                       height, rng.uniform(0, 1, 3), dtype)
 
 
+def needles(rng, dtype, n=120, width=48, height=40):
+    """Very anisotropic splats (std 0.3-1 px by 5-150 px): the kernel's pixel box is then
+    the whole tile or just within its float32 error budget (see _MAX_ANISOTROPY)."""
+    std = np.stack([rng.uniform(0.3, 1.0, n), np.exp(rng.uniform(np.log(5), np.log(150), n))], 1)
+    theta = rng.uniform(0, np.pi, n)
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], 1)
+    cov = R @ (std[:, :, None] ** 2 * np.eye(2)) @ np.swapaxes(R, 1, 2) + 0.3 * np.eye(2)
+    means = rng.uniform(-10, [width + 10, height + 10], (n, 2))
+    return make_scene(means, cov, rng.uniform(0.05, 0.99, n), rng.uniform(-1, 1, (n, 3)),
+                      rng.uniform(1, 10, n), width, height, rng.uniform(0, 1, 3), dtype)
+
+
 def heavy_overlap(rng, dtype):
     return random_scene(rng, 400, 64, 48, channels=4, dtype=dtype, std=(2.0, 10.0),
                         opacity=(0.05, 0.99), depth_step=0.5)
@@ -63,6 +76,14 @@ def heavy_overlap(rng, dtype):
 
 def small(rng, dtype):
     return random_scene(rng, 40, 24, 20, channels=3, dtype=dtype, std=(1.0, 6.0))
+
+
+def stopped_early(cache):
+    """Pixels that left their tile list before its end (the early stop)."""
+    bins = cache.bins
+    per_tile = np.diff(bins.tile_offsets).reshape(bins.tiles_y, bins.tiles_x)
+    length = np.repeat(np.repeat(per_tile, 16, 0), 16, 1)[:cache.height, :cache.width]
+    return cache.n_visited < length
 
 
 def assert_close(name, got, ref, tol):
@@ -99,8 +120,9 @@ def test_parity_small(dtype):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("make", [heavy_overlap, voxel_grid_head_on, straddling, early_stop],
-                         ids=["overlap", "voxels_head_on", "straddling", "early_stop"])
+@pytest.mark.parametrize("make", [heavy_overlap, voxel_grid_head_on, straddling, early_stop,
+                                  needles],
+                         ids=["overlap", "voxels_head_on", "straddling", "early_stop", "needles"])
 def test_parity(make, dtype):
     rng = np.random.default_rng(2)
     scene = make(rng, dtype)
@@ -109,7 +131,10 @@ def test_parity(make, dtype):
         d = scene["depths"]
         assert np.unique(d).size == 5 and d.size == 700            # many equal depths
     if make is early_stop:
-        assert (cache.n_visited > cache.last_count).mean() > 0.5    # most pixels stopped early
+        assert stopped_early(cache).mean() > 0.5                     # most pixels stop early
+    if make is needles:       # both the pixel-box test and its whole-tile fallback are used
+        _, hx, _ = composite_numba._cut_and_box(scene["conics"], scene["opacities"])
+        assert np.isinf(hx).any() and np.isfinite(hx).any()
     if make is straddling:
         assert cache.last_count[:, -1].any() and cache.last_count[-1, :].any()
 

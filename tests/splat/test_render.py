@@ -211,3 +211,44 @@ def test_bad_input_is_named():
     out, cache = render(**scene)
     with pytest.raises(ValueError, match="dsemantic"):
         render_backward(out.semantic[:1], out.depth, out.alpha, cache)
+
+
+def test_camera_candidates_keep_every_gaussian_the_projection_keeps():
+    # Gaussians all around a 6-camera rig, big and small, near and far, many just off-image.
+    rng = np.random.default_rng(6)
+    n = 4000
+    ang = rng.uniform(0, 2 * np.pi, n)
+    dist = np.exp(rng.uniform(np.log(0.05), np.log(60.0), n))
+    means = np.stack([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(-3, 6, n)], 1)
+    quats = rng.standard_normal((n, 4))
+    scales = np.exp(rng.uniform(np.log(0.01), np.log(3.0), (n, 3)))
+    viewmats, Ks = ring_rig(64, 36)
+    from rwref.splat.render import camera_candidates
+    total_kept = 0
+    for v in range(6):
+        p, _ = project_forward(means, quats, scales, viewmats[v], Ks[v], 64, 36)
+        visible = np.flatnonzero(p.radii[:, 0] > 0)
+        kept = camera_candidates(means, scales, viewmats[v], Ks[v], 64, 36, 0.01, 1e10)
+        assert np.isin(visible, kept).all()
+        total_kept += kept.size
+    assert total_kept < 3 * n      # and it does prune (each camera sees a sixth or so)
+
+
+def test_render_equals_the_unpruned_pipeline():
+    from rwref.splat import composite_numpy
+    rng = np.random.default_rng(7)
+    n = 400
+    ang = rng.uniform(0, 2 * np.pi, n)
+    dist = rng.uniform(0.5, 15.0, n)
+    means = np.stack([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(-1, 4, n)], 1)
+    g = (means, rng.standard_normal((n, 4)), rng.uniform(0.05, 1.0, (n, 3)),
+         rng.uniform(0.1, 0.9, n), rng.uniform(0, 1, (n, 4)))
+    viewmats, Ks = ring_rig(40, 24)
+    bg = np.array([0.1, 0.2, 0.3, 0.4])
+    out, _ = render(*g, viewmats, Ks, 40, 24, bg, backend="numpy")
+    for v in range(6):
+        p, _ = project_forward(g[0], g[1], g[2], viewmats[v], Ks[v], 40, 24)
+        ref, _ = composite_numpy.composite_forward(p.means2d, p.conics, g[3], g[4], p.depths,
+                                                   p.radii, 40, 24, bg)
+        np.testing.assert_allclose(out.semantic[v], ref.image, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out.depth[v], ref.depth, rtol=0, atol=1e-11)

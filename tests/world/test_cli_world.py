@@ -128,6 +128,9 @@ def test_short_scenes_missing_tokens_and_bad_args(pipeline, tmp_path, capsys):
     rc, _, err = _run(["train", "world", "--tokens", str(tmp_path / "nope"), "--data", data,
                        "--out", str(tmp_path / "r"), "--preset", "smoke"], capsys)
     assert rc == 2 and "rwref tokens export" in err
+    rc, _, err = _run(["train", "world", "--tokens", tokens, "--data", data, "--preset", "tiny",
+                       "--out", str(tmp_path / "r")], capsys)
+    assert rc == 2 and "trained at preset 'smoke'" in err and "--preset smoke" in err
     rc, _, err = _run(["train", "world", "--tokens", tokens, "--data", data, "--preset", "smoke",
                        "--out", str(tmp_path / "r"), "--steps", "0"], capsys)
     assert rc == 2 and "--steps" in err

@@ -19,7 +19,11 @@ an ego car with the nuScenes sensor rig, and exact ray casting for the sensors:
     visibility.py     mask_lidar / mask_camera by 3D DDA traversal (Numba + twin)
     generate.py       generate_scene(preset, seed, scene_index) -> SceneRecording
 
-Everything is deterministic given ``(seed, scene_index)``.
+Everything is deterministic given ``(seed, scene_index)``. No equation of the
+paper lives here; the frames, grid and class conventions are DESIGN.md §4.
+The hot loops (ray casting, voxelising, DDA traversal) are Numba kernels, each
+with a NumPy twin of the same signature and a parity test; with the JIT
+disabled (``NUMBA_DISABLE_JIT=1``) the twins are used automatically.
 """
 
 from .generate import generate_scene

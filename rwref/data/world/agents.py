@@ -10,6 +10,10 @@ Everything is spawned near the ego route so that it shows up in the sensors:
 * on the roads: cars, trucks, buses and motorcycles in the driving lanes and
   cyclists in the bike lane, each on its own random route (``path.grid_route``)
   with its own cruise speed (``speed.simulate_speed``).
+So that every Occ3D class shows up in every scene, a bus, a truck, a
+motorcycle and two cyclists are placed first, each so that it passes within
+``NEAR`` of the ego; a bus, truck, trailer or construction vehicle still
+missing near the ego is then parked at a curb the ego drives past.
 Headings follow the motion: the yaw is the path tangent, so it turns smoothly
 through the fillet arcs. A candidate whose bird's-eye box (inflated by
 ``MARGIN``) overlaps the ego or an accepted agent at any of the times

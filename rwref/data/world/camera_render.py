@@ -27,21 +27,20 @@ from .primitives import PATTERNS, PrimitiveSet
 from .raycast import RayHits, cast_rays
 from .rig import CameraSpec, pixel_ray_dirs
 
-__all__ = ["CameraRender", "render_camera", "shade", "value_noise", "SUN_DIR"]
+__all__ = ["CameraRender", "render_camera", "render_cameras", "shade", "value_noise", "SUN_DIR"]
 
 SUN_DIR = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 PAINT = np.array([0.88, 0.88, 0.84])
 WINDOW = np.array([0.14, 0.19, 0.28])
-_CULL_MARGIN = np.deg2rad(2.0)
 
 
 class CameraRender(NamedTuple):
     image: np.ndarray       # (H, W, 3) uint8 RGB
     depth: np.ndarray       # (H, W) float32 camera z, 0 where sky
     semantics: np.ndarray   # (H, W) uint8 Occ3D class, 17 where sky
-    hits: RayHits           # per pixel (row-major), for tests and debugging
+    hits: RayHits           # per pixel (row-major), prim indexing the PrimitiveSet rendered
 
 
 def value_noise(p: np.ndarray, scale: float, salt: int = 0) -> np.ndarray:
@@ -55,54 +54,84 @@ def value_noise(p: np.ndarray, scale: float, salt: int = 0) -> np.ndarray:
 
 def _along_face(p, n):
     """Horizontal coordinate along a vertical face (the tangent (-n_y, n_x) dotted with p)."""
-    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
-    norm = np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-9)
-    return (t[:, 0] * p[:, 0] + t[:, 1] * p[:, 1]) / norm
+    norm = np.maximum(np.hypot(n[:, 0], n[:, 1]), 1e-9)
+    return (-n[:, 1] * p[:, 0] + n[:, 0] * p[:, 1]) / norm
+
+
+# One function per pattern: (albedo (m, 3), hit points (m, 3), normals (m, 3), paint_fn) -> albedo.
+def _facade(a, p, n, paint_fn):
+    wall, along, z = np.abs(n[:, 2]) < 0.5, np.mod(_along_face(p, n), 3.0), p[:, 2]
+    win = wall & (along > 0.8) & (along < 2.2) & (np.mod(z, 3.2) > 1.1) & (np.mod(z, 3.2) < 2.5) \
+        & (z > 1.0)
+    a[win] = WINDOW * (0.8 + 0.6 * value_noise(p[win], 3.0, 1))[:, None]   # some windows lit
+    a[~wall] *= 0.6                                                          # roofs
+    return a
+
+
+def _paving(a, p, n, paint_fn):
+    checker = (np.floor(p[:, 0] / 0.8) + np.floor(p[:, 1] / 0.8)) % 2
+    return a * (0.88 + 0.2 * checker)[:, None]
+
+
+def _parking(a, p, n, paint_fn):
+    a[np.mod(p[:, 0] + 0.1, 2.6) < 0.15] = PAINT
+    return a
+
+
+def _leafy(a, p, n, paint_fn):
+    return a * (0.55 + 0.9 * value_noise(p, 0.3, 2))[:, None]
+
+
+def _asphalt(a, p, n, paint_fn):
+    a = a * (0.85 + 0.3 * value_noise(p, 0.15, 3))[:, None]
+    if paint_fn is not None:
+        a[paint_fn(p[:, 0], p[:, 1])] = PAINT
+    return a
+
+
+def _striped(a, p, n, paint_fn):
+    a[np.mod(_along_face(p, n) + p[:, 2], 0.8) >= 0.4] = (0.92, 0.92, 0.90)
+    return a
+
+
+def _banded(a, p, n, paint_fn):
+    a[(p[:, 2] > 0.45) & (p[:, 2] < 0.7)] = (0.95, 0.95, 0.95)
+    return a
+
+
+def _glass(a, p, n, paint_fn):
+    return a * 0.8 + 0.1 * value_noise(p, 1.0, 4)[:, None]
+
+
+def _bus(a, p, n, paint_fn):
+    z = p[:, 2]
+    a[(np.abs(n[:, 2]) < 0.5) & (z > 1.4) & (z < 2.7) & (np.mod(_along_face(p, n), 1.6) < 1.3)] = WINDOW
+    return a
+
+
+def _grass(a, p, n, paint_fn):
+    a = a * (0.7 + 0.6 * value_noise(p, 0.25, 5))[:, None]
+    dirt = value_noise(p, 1.7, 6) > 0.8
+    a[dirt] = a[dirt] * 0.4 + np.array([0.42, 0.36, 0.24]) * 0.6
+    return a
+
+
+_PATTERN_FNS = {PATTERNS["facade"]: _facade, PATTERNS["paving"]: _paving,
+                PATTERNS["parking"]: _parking, PATTERNS["leafy"]: _leafy,
+                PATTERNS["asphalt"]: _asphalt, PATTERNS["striped"]: _striped,
+                PATTERNS["banded"]: _banded, PATTERNS["glass"]: _glass, PATTERNS["bus"]: _bus,
+                PATTERNS["grass"]: _grass}
 
 
 def _albedo(pattern, rgb, p, n, paint_fn):
-    """Per-hit albedo (M, 3) from the base colour and the procedural pattern."""
-    out = rgb.astype(np.float64).copy()
-    fine = value_noise(p, 0.35)
-    out *= (0.92 + 0.16 * fine)[:, None]
-    wall = np.abs(n[:, 2]) < 0.5
-    along = _along_face(p, n)
-    z = p[:, 2]
-
-    m = pattern == PATTERNS["facade"]
-    win = m & wall & (np.mod(along, 3.0) > 0.8) & (np.mod(along, 3.0) < 2.2) \
-        & (np.mod(z, 3.2) > 1.1) & (np.mod(z, 3.2) < 2.5) & (z > 1.0)
-    out[win] = WINDOW * (0.8 + 0.6 * value_noise(p[win], 3.0, 1))[:, None]
-    out[m & ~wall] *= 0.6
-    m = pattern == PATTERNS["paving"]
-    checker = (np.floor(p[:, 0] / 0.8) + np.floor(p[:, 1] / 0.8)) % 2
-    out[m] *= (0.88 + 0.2 * checker[m])[:, None]
-    m = pattern == PATTERNS["parking"]
-    line = m & (np.mod(p[:, 0] + 0.1, 2.6) < 0.15)
-    out[line] = PAINT
-    m = pattern == PATTERNS["leafy"]
-    out[m] *= (0.55 + 0.9 * value_noise(p[m], 0.3, 2))[:, None]
-    m = pattern == PATTERNS["asphalt"]
-    out[m] *= (0.85 + 0.3 * value_noise(p[m], 0.15, 3))[:, None]
-    if paint_fn is not None and m.any():
-        painted = np.zeros(len(p), dtype=bool)
-        painted[m] = paint_fn(p[m, 0], p[m, 1])
-        out[painted] = PAINT
-    m = pattern == PATTERNS["striped"]
-    red = np.mod(along + z, 0.8) < 0.4
-    out[m & ~red] = (0.92, 0.92, 0.90)
-    m = pattern == PATTERNS["banded"]
-    band = m & (z > 0.45) & (z < 0.7)
-    out[band] = (0.95, 0.95, 0.95)
-    m = pattern == PATTERNS["glass"]
-    out[m] = out[m] * 0.8 + 0.1 * value_noise(p[m], 1.0, 4)[:, None]
-    m = pattern == PATTERNS["bus"]
-    bus_win = m & wall & (z > 1.4) & (z < 2.7) & (np.mod(along, 1.6) < 1.3)
-    out[bus_win] = WINDOW
-    m = pattern == PATTERNS["grass"]
-    out[m] *= (0.7 + 0.6 * value_noise(p[m], 0.25, 5))[:, None]
-    dirt = m & (value_noise(p, 1.7, 6) > 0.8)
-    out[dirt] = out[dirt] * 0.4 + np.array([0.42, 0.36, 0.24]) * 0.6
+    """Per-hit albedo (M, 3): the base colour with a little noise, then its pattern."""
+    out = rgb.astype(np.float64) * (0.92 + 0.16 * value_noise(p, 0.35))[:, None]
+    order = np.argsort(pattern, kind="stable")
+    ids, starts = np.unique(pattern[order], return_index=True)
+    for pid, sl in zip(ids, np.split(order, starts[1:])):
+        fn = _PATTERN_FNS.get(int(pid))
+        if fn is not None:
+            out[sl] = fn(out[sl], p[sl], n[sl], paint_fn)
     return np.clip(out, 0.0, 1.0)
 
 
@@ -118,7 +147,7 @@ def shade(hits: RayHits, origins: np.ndarray, dirs: np.ndarray, prims: Primitive
     t = hits.t[hit]
     p = origins[hit] + t[:, None] * dirs[hit]
     n = hits.normal[hit]
-    n = np.where(((n * dirs[hit]).sum(1) > 0)[:, None], -n, n)     # face the camera
+    n = n * np.where(np.einsum("ij,ij->i", n, dirs[hit]) > 0, -1.0, 1.0)[:, None]  # face the camera
     prim = hits.prim[hit]
     albedo = _albedo(prims.pattern[prim], prims.rgb[prim], p, n, paint_fn)
     light = 0.32 + 0.12 * n[:, 2] + 0.62 * np.maximum(0.0, n @ SUN_DIR)
@@ -127,23 +156,42 @@ def shade(hits: RayHits, origins: np.ndarray, dirs: np.ndarray, prims: Primitive
     return np.clip(colour, 0.0, 1.0)
 
 
+def render_cameras(specs, ego_to_global: np.ndarray, prims: PrimitiveSet, paint_fn=None,
+                   backend: str = "auto") -> list:
+    """Render the cameras ``specs`` (``rig.CameraSpec``) at the ego pose (4, 4).
+
+    All pixels of all cameras are cast in one call (one parallel launch); the
+    ray caster sorts the primitives into azimuth sectors around each camera.
+    Returns one CameraRender per camera.
+    """
+    ego_to_global = np.asarray(ego_to_global, dtype=np.float64)
+    if ego_to_global.shape != (4, 4):
+        raise ValueError(f"ego_to_global: expected (4, 4), got {ego_to_global.shape}")
+    d_cams, origins, dirs = [], [], []
+    for spec in specs:
+        cam_to_global = ego_to_global @ spec.cam_to_ego
+        d_cam = pixel_ray_dirs(spec.K, spec.width, spec.height).reshape(-1, 3)
+        d = d_cam @ cam_to_global[:3, :3].T
+        d_cams.append(d_cam)
+        dirs.append(d / np.linalg.norm(d, axis=1, keepdims=True))
+        origins.append(np.broadcast_to(cam_to_global[:3, 3], d.shape))
+    origins, dirs = np.concatenate(origins), np.concatenate(dirs)
+    hits = cast_rays(origins, dirs, prims, backend=backend)
+    colour = shade(hits, origins, dirs, prims, paint_fn)
+    out, start = [], 0
+    for spec, d_cam in zip(specs, d_cams):
+        H, W = spec.height, spec.width
+        sl = slice(start, start + H * W)
+        start += H * W
+        h = RayHits(*(field[sl] for field in hits))
+        depth = np.where(h.hit, h.t * d_cam[:, 2], 0.0).astype(np.float32).reshape(H, W)
+        semantics = np.where(h.hit, h.occ, FREE).astype(np.uint8).reshape(H, W)
+        image = np.round(colour[sl] * 255.0).astype(np.uint8).reshape(H, W, 3)
+        out.append(CameraRender(image, depth, semantics, h))
+    return out
+
+
 def render_camera(spec: CameraSpec, ego_to_global: np.ndarray, prims: PrimitiveSet,
                   paint_fn=None, backend: str = "auto") -> CameraRender:
     """Render one camera of the rig at the ego pose ``ego_to_global`` (4, 4)."""
-    if ego_to_global.shape != (4, 4):
-        raise ValueError(f"ego_to_global: expected (4, 4), got {ego_to_global.shape}")
-    H, W = spec.height, spec.width
-    cam_to_global = ego_to_global @ spec.cam_to_ego
-    d_cam = pixel_ray_dirs(spec.K, W, H).reshape(-1, 3)
-    dirs = d_cam @ cam_to_global[:3, :3].T
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    origin = cam_to_global[:3, 3]
-    origins = np.broadcast_to(origin, dirs.shape)
-    # Only what the horizontal field of view can reach (exact: the camera is level).
-    visible = prims.cull_wedge(origin[:2], cam_to_global[:2, 2], spec.half_fov_x + _CULL_MARGIN)
-    hits = cast_rays(origins, dirs, visible, backend=backend)
-    depth = np.where(hits.hit, hits.t * d_cam[:, 2], 0.0).astype(np.float32).reshape(H, W)
-    semantics = np.where(hits.hit, hits.occ, FREE).astype(np.uint8).reshape(H, W)
-    colour = shade(hits, origins, dirs, visible, paint_fn)
-    image = np.round(colour * 255.0).astype(np.uint8).reshape(H, W, 3)
-    return CameraRender(image, depth, semantics, hits)
+    return render_cameras([spec], ego_to_global, prims, paint_fn, backend)[0]

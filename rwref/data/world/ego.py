@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .layout import TownGeometry
-from .path import DIRS, Path, RouteNode, grid_route
+from .path import DIRS, Path, grid_route
 from .speed import SpeedProfile, simulate_speed
 
 __all__ = ["EgoTrack", "plan_ego", "pose_matrix", "EGO_FOOTPRINT"]

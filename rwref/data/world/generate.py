@@ -26,7 +26,7 @@ import numpy as np
 from ...config import OCC3D_GRID, Preset
 from ..recording import AgentState, CameraFrame, Keyframe, LidarFrame, SceneRecording
 from .agents import agents_at, spawn_agents
-from .camera_render import render_camera
+from .camera_render import render_cameras
 from .ego import plan_ego
 from .layout import TownGeometry, build_town, route_blocks
 from .lidar import MIN_RANGE, scan_lidar
@@ -107,11 +107,9 @@ def generate_scene(preset: Preset, seed: int, scene_index: int, backend: str = "
         dynamic, states = agents_at(agents, t)
         prims = PrimitiveSet.concat(town.scenery, dynamic)
         lap("other")
-        cameras = []
-        for spec in cams:
-            r = render_camera(spec, ego_to_global, prims, paint, backend)
-            cameras.append(CameraFrame(spec.name, r.image, spec.K.copy(), spec.cam_to_ego.copy(),
-                                       r.depth, r.semantics))
+        cameras = [CameraFrame(spec.name, r.image, spec.K.copy(), spec.cam_to_ego.copy(), r.depth,
+                               r.semantics)
+                   for spec, r in zip(cams, render_cameras(cams, ego_to_global, prims, paint, backend))]
         lap("cameras")
         scan = scan_lidar(ego_to_global, prims, preset.data.lidar_beams,
                           preset.data.lidar_azimuth_steps, paint, backend)

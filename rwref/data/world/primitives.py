@@ -141,34 +141,6 @@ class PrimitiveSet:
         keep_r = np.hypot(*(rc - centre_xy).T) <= radius + rrad if len(rc) else np.zeros(0, bool)
         return self.select(keep_o, keep_r)
 
-    def cull_wedge(self, apex_xy, forward_xy, half_angle: float) -> "PrimitiveSet":
-        """Keep what may reach into the bird's-eye wedge at ``apex_xy`` around ``forward_xy``.
-
-        A camera with no roll and no pitch sees only rays whose bird's-eye
-        direction lies within its horizontal half field of view, so anything
-        whose bounding circle misses that wedge cannot be hit (exact culling).
-        A circle (c, rho) meets the wedge iff the apex is inside it or the angle
-        between (c - apex) and forward is <= half_angle + asin(rho / |c - apex|).
-        """
-        apex_xy = np.asarray(apex_xy, dtype=np.float64)
-        f = np.asarray(forward_xy, dtype=np.float64)
-        f = f / np.linalg.norm(f)
-
-        def keep(centres, radii):
-            if len(centres) == 0:
-                return np.zeros(0, bool)
-            v = centres - apex_xy
-            dist = np.hypot(v[:, 0], v[:, 1])
-            inside = dist <= radii
-            cosang = (v @ f) / np.maximum(dist, 1e-12)
-            ang = np.arccos(np.clip(cosang, -1.0, 1.0))
-            margin = np.arcsin(np.clip(radii / np.maximum(dist, 1e-12), 0.0, 1.0))
-            return inside | (ang <= half_angle + margin)
-
-        oc, orad, _, _ = self.object_bounds()
-        rc, rrad = self.rect_bounds()
-        return self.select(keep(oc, orad), keep(rc, rrad))
-
     def objects_in_frame(self, T_global_to_frame: np.ndarray):
         """Boxes, cylinders and spheres moved into another frame by a yaw-only rigid transform.
 

@@ -22,17 +22,17 @@ Hit tests (all closed form):
 Ties (two primitives at exactly the same t) go to the smaller global index
 (boxes before cylinders before spheres before the ground), in both backends.
 
-Speed-up (exact, Numba kernel only): the volume primitives are visited
-nearest-first by a lower bound of their distance, key_p = max(0, |c_p - ref| -
-rho_p) (bird's-eye bounding circle (c_p, rho_p), reference point ref), and a
-ray stops as soon as key_p - |o_xy - ref| >= its best t so far: by the
-triangle inequality no later primitive can be nearer. An upward ray (d_z > 0)
-also stops once it is above the highest primitive top z_max, i.e. for
-t >= (z_max - o_z) / d_z. When all rays share one origin (a camera, the LiDAR)
-the visiting list is split by azimuth: bin b lists, nearest-first, only the
-primitives whose bounding circle reaches into the bin's azimuth sector seen
-from the origin, and each ray walks the list of its own azimuth's bin. A ray
-cannot hit a primitive outside its sector, so this is exact too.
+Speed-up (exact, Numba kernel only): each ray walks a "visiting list" of the
+volume primitives, nearest-first by a lower bound of their distance from the
+list's reference point ref, key_p = max(0, |c_p - ref| - rho_p) (bird's-eye
+bounding circle (c_p, rho_p)), and stops as soon as key_p - |o_xy - ref| >= its
+best t so far: by the triangle inequality no later primitive can be nearer.
+An upward ray (d_z > 0) also stops once it is above the highest primitive top
+z_max, i.e. for t >= (z_max - o_z) / d_z. Rays that share an origin (each
+camera, the LiDAR) get one list per azimuth sector of 2 pi / num_bins seen from
+that origin, holding only the primitives whose bounding circle reaches into
+the sector; a ray walks the list of its own sector (it cannot hit anything
+outside it, so this is exact too). Other rays share one list of everything.
 
 ``raycast_numba`` (parallel over rays) and ``raycast_numpy`` (vectorised over
 rays x primitives, the one to read) have the same signature and results.
@@ -69,25 +69,15 @@ class RayHits(NamedTuple):
         return self.prim >= 0
 
 
-def visit_lists(prims: PrimitiveSet, ref_xy, ray_dirs, num_bins: int = 1024, sectors: bool = True):
-    """The nearest-first visiting lists of the volume primitives seen from ``ref_xy``.
-
-    ray_dirs (R, 3). With ``sectors`` (only valid when every ray starts at
-    ``ref_xy``) there are ``num_bins`` azimuth sectors of width 2 pi / num_bins;
-    otherwise one list holds every primitive. Returns ray_list (R,) int64 (each
-    ray's list), list_start (L + 1,) int64 (CSR offsets), list_prim (M,) int64
-    global indices, list_key (M,) float64 keys (ascending within each list) and
-    z_max (the highest top; -inf if none). Primitives are ordered by key, then index.
-    """
-    R = len(ray_dirs)
-    centres, radii, _, z_high = prims.object_bounds()
-    z_max = float(z_high.max()) if len(z_high) else -np.inf
+def _sector_lists(centres, radii, ref_xy, num_bins):
+    """Azimuth-sector lists around one origin: (list_start (B+1,), list_prim (M,), list_key (M,))."""
     dist = np.hypot(centres[:, 0] - ref_xy[0], centres[:, 1] - ref_xy[1])
     keys = np.maximum(0.0, dist - radii)
     order = np.lexsort((np.arange(len(keys)), keys))          # by key, then by index
-    if not sectors or num_bins == 1 or len(order) == 0:
-        return (np.zeros(R, np.int64), np.array([0, len(order)], np.int64), order.astype(np.int64),
-                keys[order], z_max)
+    if num_bins == 1 or len(order) == 0:     # one list (or num_bins empty ones)
+        start = np.full(num_bins + 1, len(order), np.int64)
+        start[0] = 0
+        return start, order.astype(np.int64), keys[order]
     width = 2 * np.pi / num_bins
     phi = np.arctan2(centres[order, 1] - ref_xy[1], centres[order, 0] - ref_xy[0])
     d_o, r_o = dist[order], radii[order]
@@ -95,15 +85,51 @@ def visit_lists(prims: PrimitiveSet, ref_xy, ray_dirs, num_bins: int = 1024, sec
     half = np.where(d_o > r_o, np.arcsin(np.clip(r_o / np.maximum(d_o, 1e-12), 0, 1)) + 1e-6, np.pi)
     b0 = np.floor((phi - half + np.pi) / width).astype(np.int64)
     span = np.minimum(np.floor((phi + half + np.pi) / width).astype(np.int64) - b0 + 1, num_bins)
-    entry = np.repeat(np.arange(len(order)), span)             # rank in the global order
+    entry = np.repeat(np.arange(len(order)), span)             # rank in the nearest-first order
     first = np.repeat(np.cumsum(span) - span, span)
     bins = np.mod(np.repeat(b0, span) + np.arange(len(entry)) - first, num_bins)
     by_bin = np.lexsort((entry, bins))                          # bin-major, nearest first
-    list_prim, list_key = order[entry[by_bin]].astype(np.int64), keys[order][entry[by_bin]]
-    list_start = np.concatenate([[0], np.cumsum(np.bincount(bins, minlength=num_bins))]).astype(np.int64)
-    ray_phi = np.arctan2(ray_dirs[:, 1], ray_dirs[:, 0])
-    ray_list = np.mod(np.floor((ray_phi + np.pi) / width).astype(np.int64), num_bins)
-    return ray_list, list_start, list_prim, list_key, z_max
+    list_start = np.concatenate([[0], np.cumsum(np.bincount(bins, minlength=num_bins))])
+    return list_start.astype(np.int64), order[entry[by_bin]].astype(np.int64), keys[order][entry[by_bin]]
+
+
+def visit_lists(prims: PrimitiveSet, origins, dirs, num_bins: int = 1024, max_origins: int = 16):
+    """The visiting lists of rays (origins (R, 3), dirs (R, 3)); see the module docstring.
+
+    If the rays start from at most ``max_origins`` distinct points, each point
+    gets ``num_bins`` azimuth sectors; otherwise one list around the rays'
+    mean start holds every primitive. Returns ray_list (R,) int64 (each ray's
+    list), list_start (L + 1,) int64 (CSR offsets), list_prim (M,) int64 global
+    indices, list_key (M,) float64 (ascending within each list), list_ref (L, 2)
+    the lists' reference points, and z_max (the highest top; -inf if none).
+    """
+    R = len(origins)
+    centres, radii, _, z_high = prims.object_bounds()
+    z_max = float(z_high.max()) if len(z_high) else -np.inf
+    # Group the rays by origin. Rays come in runs (one camera after another), so find the
+    # runs first: np.unique over all R rows would sort them, which is slow.
+    run_start = np.flatnonzero(np.r_[True, np.any(origins[1:] != origins[:-1], axis=1)]) if R else []
+    if R == 0 or len(run_start) > 4 * max_origins:
+        points = np.zeros((max_origins + 1, 3))
+    else:
+        points, run_group = np.unique(origins[run_start], axis=0, return_inverse=True)
+        group = np.repeat(run_group.reshape(-1), np.diff(np.r_[run_start, R]))
+    if R == 0 or len(points) > max_origins:
+        ref = origins[:, :2].mean(axis=0) if R else np.zeros(2)
+        start, items, keys = _sector_lists(centres, radii, ref, 1)
+        return np.zeros(R, np.int64), start, items, keys, ref[None].copy(), z_max
+    width = 2 * np.pi / num_bins
+    ray_phi = np.arctan2(dirs[:, 1], dirs[:, 0])
+    ray_bin = np.mod(np.floor((ray_phi + np.pi) / width).astype(np.int64), num_bins)
+    starts, items, keys = [np.zeros(1, np.int64)], [], []
+    for g, point in enumerate(points):
+        st, it, ky = _sector_lists(centres, radii, point[:2], num_bins)
+        starts.append(st[1:] + starts[-1][-1])
+        items.append(it)
+        keys.append(ky)
+    list_ref = np.repeat(points[:, :2], num_bins, axis=0)
+    return (group * num_bins + ray_bin, np.concatenate(starts), np.concatenate(items),
+            np.concatenate(keys), list_ref, z_max)
 
 
 # ----------------------------------------------------------------------------- Numba kernel
@@ -201,7 +227,7 @@ def _ground_label(x, y, rects, first_rect):
 
 @njit(parallel=True, cache=True)
 def raycast_numba(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_list, list_start,
-                  list_prim, list_key, ref_xy, z_max):
+                  list_prim, list_key, list_ref, z_max):
     """First hits of R rays; see the module docstring. Returns (t, prim, normal)."""
     R = origins.shape[0]
     nb, nc, ns = boxes.shape[0], cylinders.shape[0], spheres.shape[0]
@@ -221,8 +247,9 @@ def raycast_numba(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_li
         t_stop = tbest
         if dz > _EPS:
             t_stop = min(t_stop, (z_max - oz) / dz)
-        shift = math.sqrt((ox - ref_xy[0]) ** 2 + (oy - ref_xy[1]) ** 2)
-        for k in range(list_start[ray_list[r]], list_start[ray_list[r] + 1]):
+        lst = ray_list[r]
+        shift = math.sqrt((ox - list_ref[lst, 0]) ** 2 + (oy - list_ref[lst, 1]) ** 2)
+        for k in range(list_start[lst], list_start[lst + 1]):
             if list_key[k] - shift >= t_stop:
                 break
             p = list_prim[k]
@@ -320,10 +347,10 @@ def _ground_labels_numpy(x, y, rects, first_rect):
 
 
 def raycast_numpy(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_list, list_start,
-                  list_prim, list_key, ref_xy, z_max):
+                  list_prim, list_key, list_ref, z_max):
     """The NumPy twin of ``raycast_numba``: test every ray against every primitive.
 
-    The visiting lists, ``ref_xy`` and ``z_max`` only drive the kernel's early
+    The visiting lists and ``z_max`` only drive the kernel's early
     exit, which never changes the answer, so the twin does not need them.
     """
     R = origins.shape[0]
@@ -377,13 +404,13 @@ def cast_rays(origins: np.ndarray, dirs: np.ndarray, prims: PrimitiveSet, t_max=
         raise ValueError("dirs: ray directions must be unit vectors")
     R = len(origins)
     t_max = np.broadcast_to(np.asarray(t_max, dtype=np.float64), (R,)).copy()
-    ref_xy = origins[:, :2].mean(axis=0) if R else np.zeros(2)
-    # Azimuth sectors are exact only when every ray starts at the same point.
-    shared = R > 0 and bool(np.all(origins == origins[0]))
-    ray_list, list_start, list_prim, list_key, z_max = visit_lists(prims, ref_xy, dirs, num_bins,
-                                                                   sectors=shared)
+    ray_list, list_start, list_prim, list_key, list_ref, z_max = visit_lists(prims, origins, dirs,
+                                                                             num_bins)
+    # The kernel does no bounds checks: make sure every ray's list exists.
+    if R and not (ray_list.min() >= 0 and ray_list.max() + 1 < len(list_start) == len(list_ref) + 1):
+        raise AssertionError("visit_lists: inconsistent visiting lists")
     args = (prims.boxes, prims.cylinders, prims.spheres, prims.rects, ray_list, list_start,
-            list_prim, list_key, ref_xy, z_max)
+            list_prim, list_key, list_ref, z_max)
     if _use_numba(backend):
         t, prim, normal = raycast_numba(origins, dirs, t_max, *args)
     else:

@@ -135,9 +135,11 @@ def test_generation_is_deterministic(scene):
 
 @pytest.mark.slow
 def test_smoke_scene_generates_fast(scene):
-    # (the ``scene`` fixture has compiled / loaded the kernels already)
-    t0 = time.perf_counter()
+    # (the ``scene`` fixture has compiled / loaded the kernels already.) CPU seconds of all
+    # threads, not wall time: never less than the wall time on an idle machine, and not
+    # inflated when other jobs share the cores.
+    t0 = time.process_time()
     rec = generate_scene(get_preset("smoke"), seed=0, scene_index=1)
-    assert time.perf_counter() - t0 < 20.0
+    assert time.process_time() - t0 < 20.0
     assert len(rec.keyframes) == get_preset("smoke").data.keyframes_per_scene
     assert rec.name == "scene-0002"

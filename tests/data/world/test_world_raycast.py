@@ -34,6 +34,9 @@ def test_ray_down_hits_ground_with_region_label(backend):
     # Oblique: from height 2 at 45 degrees down, the ground is sqrt(8) away.
     h = _one_ray((-10.0, -10.0, 2.0), (1, 0, -1), prims, backend=backend)
     assert h.t[0] == pytest.approx(np.sqrt(8.0), abs=1e-12)
+    # No volume primitive at all: every sector list exists and is empty.
+    lists = visit_lists(prims, np.zeros((3, 3)), np.eye(3), num_bins=16)
+    assert len(lists[1]) == 17 and lists[1].max() == 0 and len(lists[4]) == 16
     # Upwards: nothing.
     h = _one_ray((0.0, 0.0, 2.0), (0.3, 0, 1), prims, backend=backend)
     assert h.prim[0] == -1 and np.isinf(h.t[0]) and h.occ[0] == 17
@@ -111,12 +114,15 @@ def _random_world(rng, n=25):
     return b.build()
 
 
-@pytest.mark.parametrize("shared", [True, False])
-def test_numba_numpy_parity(rng, shared):
+@pytest.mark.parametrize("origins_kind", ["one", "three", "many"])
+def test_numba_numpy_parity(rng, origins_kind):
     prims = _random_world(rng)
     R = 600
     origins = np.tile([1.0, -2.0, 1.6], (R, 1))
-    if not shared:
+    if origins_kind == "three":           # three cameras: sector lists around each origin
+        origins[200:400, :2] += [4.0, 1.0]
+        origins[400:, :2] += [-3.0, 5.0]
+    elif origins_kind == "many":          # every ray its own origin: one shared list
         origins[:, :2] += rng.normal(scale=3.0, size=(R, 2))
     dirs = rng.normal(size=(R, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -127,12 +133,11 @@ def test_numba_numpy_parity(rng, shared):
     np.testing.assert_allclose(a.t[a.hit], b.t[b.hit], rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.normal, b.normal, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.raw, b.raw)
-    # Same answer with one visiting list (no azimuth sectors) and with the raw kernels.
-    one = cast_rays(origins, dirs, prims, backend="numba", num_bins=1)
-    np.testing.assert_array_equal(one.prim, a.prim)
-    lists = visit_lists(prims, origins[0, :2], dirs, sectors=False)
+    # Same answer with one visiting list for everything, through the raw kernels.
+    lists = visit_lists(prims, origins, dirs, max_origins=0)
+    assert len(lists[4]) == 1
     args = (origins, dirs, np.full(R, np.inf), prims.boxes, prims.cylinders, prims.spheres,
-            prims.rects, *lists[:4], origins[0, :2].copy(), lists[4])
+            prims.rects, *lists)
     t1, p1, n1 = raycast_numba(*args)
     t2, p2, n2 = raycast_numpy(*args)
     np.testing.assert_array_equal(p1, p2)
@@ -145,7 +150,9 @@ def test_azimuth_sectors_list_every_reachable_primitive(rng):
     ref = np.array([0.5, 0.5])
     phi = np.linspace(-np.pi, np.pi, 2001)
     dirs = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], 1)
-    ray_list, start, items, keys, _ = visit_lists(prims, ref, dirs, 32)
+    origins = np.tile([ref[0], ref[1], 1.6], (len(dirs), 1))
+    ray_list, start, items, keys, list_ref, _ = visit_lists(prims, origins, dirs, 32)
+    np.testing.assert_array_equal(list_ref, np.tile(ref, (32, 1)))
     centres, radii, _, _ = prims.object_bounds()
     for r in range(len(phi)):
         listed = set(items[start[ray_list[r]]:start[ray_list[r] + 1]].tolist())

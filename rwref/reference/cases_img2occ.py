@@ -1,0 +1,102 @@
+"""Reference case "img2occ_smoke" (Eq. 1-7): one Img2Occ training step in float64.
+
+The scene is the toy of ``rwref.img2occ.toy`` (seed 3): a 6 x 6 x 2 grid of 1 m
+voxels (x, y in [-3, 3], z in [0, 2]), two cameras of 20 x 16 pixels looking
+down at it, exact LiDAR-like labels on about half of the hit pixels. The model
+is the gradcheck's (feat_channels 1, vox_channels 2, mlp_hidden 2, 5 depth bins
+from 6 to 12 m; about 700 parameters), with every parameter random; every
+Gaussian-pixel pair at a labelled pixel keeps a relative margin >= 1e-3 from
+the rasterizer's thresholds (tests/img2occ/test_model.py checks it), so a
+float64 re-implementation lands on the same side of every skip and clamp.
+
+Stored:
+  input.images (V, H, W, 3) (uint8 values), input.K, input.cam_to_ego,
+  input.sem2d (255 = unlabelled), input.depth2d, input.param.<name> (every parameter),
+  input.class_weights (18,), input.depth_weight, input.depth_net_weight
+  intermediate.x (V, 5, H, W)              network input (geometry.image_tensor)
+  intermediate.encoder_out (V, C + D, H/4, W/4), intermediate.depth_probs (V, D, H/4, W/4)
+  intermediate.density_logit (X, Y, Z), intermediate.sem_logits (17, X, Y, Z),
+  intermediate.anchor_features (w, X, Y, Z), intermediate.seen_count (X, Y, Z)
+  intermediate.cam<v>.anchor_index (M,)    flat voxel indices in camera v's frustum
+  intermediate.cam<v>.opacity (M,), intermediate.cam<v>.colour (M, 18), intermediate.scale (3,)
+  intermediate.supervision_mask (V, H, W)
+  output.semantic (V, H, W, 18), output.depth (V, H, W), output.alpha (V, H, W)
+  output.loss_total, output.loss_sem, output.loss_dep, output.loss_dn (0-d)
+  cotangent.loss = 1
+  grad.<name>                              dL/d(parameter) for every parameter
+  trajectory.loss (3,)                     L before each of 3 steps of clip-to-norm-1 +
+                                           AdamW(lr 1e-3, betas (0.9, 0.999), eps 1e-8,
+                                           weight decay 0.01 on ".W" parameters)
+
+L = L_sem + 0.8 L_dep + 0.6 L_dn with class weights linspace(0.5, 2, 18)
+(``Img2OccObjective``; L_dn is rwref's auxiliary depth-distribution term).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rwref.img2occ.model import Img2OccObjective
+from rwref.img2occ.toy import toy_model
+from rwref.nn.optim import AdamW, clip_grad_norm
+
+from .registry import register
+
+SEED = 3          # the end-to-end gradcheck's scene and parameters
+
+
+def _objective(model):
+    return Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
+                            depth_net_weight=0.6)
+
+
+@register("img2occ_smoke", eqs=[1, 2, 3, 4, 5, 6, 7], seed=SEED,
+          extra_tolerances={"trajectory": (1e-7, 1e-9)})
+def img2occ_smoke_case(rng):
+    """One Img2Occ training step (toy scene, 2 cameras, 6x6x2 voxels) in float64, all
+    parameter gradients, and the loss over 3 AdamW steps."""
+    spec, model, inputs, targets, scene = toy_model(SEED)
+    obj = _objective(model)
+    values, vout, maps, cache = obj.run(inputs, targets)
+    _, grads = obj.backward(1.0, cache)
+    fcache = cache[0]
+    out = {
+        "input.images": scene.images.astype(np.float64), "input.K": scene.K,
+        "input.cam_to_ego": scene.cam_to_ego, "input.sem2d": scene.sem2d.astype(np.float64),
+        "input.depth2d": scene.depth2d.astype(np.float64),
+        "input.class_weights": np.linspace(0.5, 2.0, 18),
+        "input.depth_weight": np.array(0.8), "input.depth_net_weight": np.array(0.6),
+        "intermediate.x": inputs.x,
+        "intermediate.encoder_out": model.encoder.forward(inputs.x)[0],
+        "intermediate.depth_probs": fcache.volume.depth_probs,
+        "intermediate.density_logit": vout.density_logit, "intermediate.sem_logits": vout.sem_logits,
+        "intermediate.anchor_features": vout.features,
+        "intermediate.seen_count": vout.count.astype(np.float64),
+        "intermediate.scale": model.anchors.scales(spec.voxel_size),
+        "intermediate.supervision_mask": targets.mask.astype(np.float64),
+        "output.semantic": maps.semantic, "output.depth": maps.depth, "output.alpha": maps.alpha,
+        "output.loss_total": np.array(values.total), "output.loss_sem": np.array(values.sem),
+        "output.loss_dep": np.array(values.dep), "output.loss_dn": np.array(values.dn),
+        "cotangent.loss": np.array(1.0),
+    }
+    for v, cam in enumerate(fcache.cameras):
+        out[f"intermediate.cam{v}.anchor_index"] = cam.idx.astype(np.float64)
+        out[f"intermediate.cam{v}.opacity"] = cam.anchors.opacity
+        probs = cam.anchors.probs
+        out[f"intermediate.cam{v}.colour"] = np.concatenate([probs, np.zeros((len(probs), 1))], 1)
+    for name, value in model.params.items():
+        out[f"input.param.{name}"] = np.array(value, np.float64)
+        out[f"grad.{name}"] = np.asarray(grads[name], np.float64)
+
+    # three optimiser steps from the same start
+    opt = AdamW(model.params, lr=1e-3, weight_decay=0.01,
+                decay=lambda n: n.rsplit(".", 1)[-1] == "W")
+    traj = []
+    for _ in range(3):
+        loss, c = obj.forward(inputs, targets)
+        traj.append(float(loss))
+        _, g = obj.backward(1.0, c)
+        clip_grad_norm(g, 1.0)
+        opt.step(g)
+    out["trajectory.loss"] = np.array(traj)
+    return out

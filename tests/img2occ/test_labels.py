@@ -1,0 +1,100 @@
+"""Label generation (Occ3D labels.npz at 0.4 m) and the Occ3D-style evaluation."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from rwref.cli import main
+from rwref.config import get_preset
+from rwref.data.occ3d import (OCC3D_SHAPE, downsample_majority, gt_relpath, read_annotations,
+                              read_labels_npz)
+from rwref.img2occ.evaluate import evaluate_occ
+from rwref.img2occ.labels import MANIFEST, upsample_to_occ3d
+from rwref.img2occ.predict import load_img2occ, predict_occupancy
+from rwref.img2occ.inputs import prepare_sample
+
+
+def test_upsample_round_trip(rng):
+    coarse = rng.integers(0, 18, (5, 4, 2)).astype(np.uint8)
+    fine = upsample_to_occ3d(coarse, 4)
+    assert fine.shape == (20, 16, 8)
+    assert (fine[4:8, 0:4, 4:8] == coarse[1, 0, 1]).all()
+    np.testing.assert_array_equal(downsample_majority(fine, 4, min_occupied=1), coarse)
+
+
+@pytest.fixture(scope="module")
+def labels_dir(smoke_run, smoke_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("img2occ_labels") / "labels"
+    ckpt = os.path.join(smoke_run[0], "checkpoint.npz")
+    assert main(["labels", "generate", "--checkpoint", ckpt, "--data", smoke_data, "--out",
+                 str(out), "--no-progress"]) == 0
+    return str(out)
+
+
+def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
+    ann = read_annotations(os.path.join(smoke_data, "annotations.json"))
+    n = 0
+    model, meta = load_img2occ(os.path.join(smoke_run[0], "checkpoint.npz"))
+    from rwref.data.dataset import TinyDataset
+    ds = TinyDataset(smoke_data, get_preset("smoke"), "all")
+    for scene, samples in ann["scene_infos"].items():
+        for token in samples:
+            lab = read_labels_npz(os.path.join(labels_dir, gt_relpath(scene, token)))  # validates
+            assert lab.semantics.shape == OCC3D_SHAPE
+            np.testing.assert_array_equal(lab.mask_lidar, lab.mask_camera)
+            assert 0 < lab.mask_camera.mean() < 1
+            n += 1
+    assert n == len(ds)
+    # the file at 0.4 m down-samples back to the model's own prediction at 1.6 m
+    s = ds[0]
+    inputs, _ = prepare_sample(s, model.spec)
+    pred, _ = predict_occupancy(model, inputs, meta["options"]["threshold"])
+    name, _, rec = ds.index[0]
+    lab = read_labels_npz(os.path.join(labels_dir, gt_relpath(name, rec.token)))
+    np.testing.assert_array_equal(downsample_majority(lab.semantics, 4, min_occupied=1), pred)
+    with open(os.path.join(labels_dir, MANIFEST)) as f:
+        man = json.load(f)
+    assert man["samples"] == n and man["preset"] == "smoke"
+    assert read_annotations(os.path.join(labels_dir, "annotations.json"))["val_split"]
+
+
+def test_eval_occ_table(labels_dir, smoke_data, tmp_path, capsys):
+    md = tmp_path / "table.md"
+    assert main(["eval", "occ", "--pred", labels_dir, "--data", smoke_data, "--out-md",
+                 str(md)]) == 0
+    out = capsys.readouterr().out
+    assert "| Method | GT | mIoU | Others | barrier" in out and md.read_text().startswith("| Method")
+    res = evaluate_occ(labels_dir, smoke_data, "val")
+    assert 0 <= res["miou"] <= 1 and res["samples"] == 3
+    # the ground truth against itself is perfect on the classes it has (a wrong mask or a
+    # free class in the mean would break this)
+    gt = evaluate_occ(smoke_data, smoke_data, "all")
+    present = np.isfinite(gt["ious"][:17])
+    assert gt["miou"] == 1.0 and present.any()
+    coarse = evaluate_occ(labels_dir, smoke_data, "val", grid="preset", preset="smoke")
+    assert 0 <= coarse["miou"] <= 1
+
+
+def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, capsys):
+    broken = tmp_path / "pred"
+    shutil.copytree(labels_dir, broken)
+    ann = read_annotations(os.path.join(smoke_data, "annotations.json"))
+    scene = ann["val_split"][0]
+    token = next(iter(ann["scene_infos"][scene]))
+    os.remove(broken / gt_relpath(scene, token))
+    assert main(["eval", "occ", "--pred", str(broken), "--data", smoke_data]) == 2
+    err = capsys.readouterr().err
+    assert token in err and "missing" in err
+    assert main(["eval", "occ", "--pred", labels_dir, "--data", smoke_data, "--grid",
+                 "preset"]) == 2
+    assert "--preset" in capsys.readouterr().err
+    # a checkpoint of another model
+    bogus = tmp_path / "bogus.npz"
+    from rwref.nn.checkpoint import save_checkpoint
+    save_checkpoint(bogus, {"w": np.zeros(2)}, meta={"model": "vae"})
+    assert main(["labels", "generate", "--checkpoint", str(bogus), "--data", smoke_data,
+                 "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "not an Img2Occ checkpoint" in capsys.readouterr().err

@@ -1,0 +1,50 @@
+"""Training on the smoke preset: the loss goes down, resume is exact, bad input fails clearly."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from rwref.cli import main
+from rwref.img2occ.train import CHECKPOINT_NAME, VAL_NAME, TrainOptions, train_img2occ
+from rwref.nn.checkpoint import load_checkpoint
+
+
+def test_short_training_run_lowers_the_loss(smoke_run):
+    out, m = smoke_run
+    h = np.array(m["loss_history"])
+    assert len(h) == 12 and np.isfinite(h).all()
+    assert h[-4:].mean() < h[:4].mean() - 0.1, h
+    assert os.path.isfile(os.path.join(out, CHECKPOINT_NAME))
+    with open(os.path.join(out, VAL_NAME)) as f:
+        val = json.load(f)
+    assert list(val) == ["12"] and 0 <= val["12"]["miou"] <= 1
+
+
+def test_resume_continues_exactly(smoke_data, tmp_path):
+    opts = TrainOptions(steps=4, val_every=2, val_samples=1, checkpoint_every=1, warmup=1)
+    full = train_img2occ(smoke_data, "smoke", tmp_path / "a", opts, progress=False)
+    part = train_img2occ(smoke_data, "smoke", tmp_path / "b", opts, progress=False, stop_after=3)
+    assert part["steps"] == 3
+    rest = train_img2occ(smoke_data, "smoke", tmp_path / "b", opts, progress=False)
+    assert rest["steps"] == 4
+    assert rest["loss_history"] == full["loss_history"]
+    pa, _, ma = load_checkpoint(tmp_path / "a" / CHECKPOINT_NAME)
+    pb, _, mb = load_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)
+    for k in pa:
+        np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+    assert ma["rng"] == mb["rng"]
+
+
+def test_train_cli_and_bad_input(smoke_data, tmp_path, capsys):
+    assert main(["train", "img2occ", "--data", str(tmp_path / "nowhere"), "--preset", "smoke",
+                 "--out", str(tmp_path / "r"), "--steps", "1", "--no-progress"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    # a run folder holding a checkpoint of another preset is refused, not overwritten
+    run = tmp_path / "r2"
+    assert main(["train", "img2occ", "--data", smoke_data, "--preset", "smoke", "--out", str(run),
+                 "--steps", "1", "--val-every", "1", "--val-samples", "1", "--no-progress"]) == 0
+    assert main(["train", "img2occ", "--data", smoke_data, "--preset", "tiny", "--out", str(run),
+                 "--steps", "2", "--no-progress"]) == 2
+    assert "preset='smoke'" in capsys.readouterr().err
