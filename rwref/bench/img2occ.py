@@ -38,7 +38,8 @@ import numpy as np
 
 from .common import format_row, matmul_gflops
 
-__all__ = ["add_arguments", "run", "volume_scene", "random_batch"]
+__all__ = ["add_arguments", "run", "volume_scene", "random_batch", "splat_volume", "raymarch_volume",
+           "measure"]
 
 
 def add_arguments(parser) -> None:
@@ -143,7 +144,8 @@ def _iteration(preset_name, seed, forward_only=False):
     return t1 - t0, t2 - t1, int(maps.num_gaussians.sum()), model.num_params()
 
 
-def _splat(preset_name, seed):
+def splat_volume(preset_name: str, seed: int) -> int:
+    """Splat the Occ-like volume into the six ring cameras, forward + backward; returns N."""
     from ..config import get_preset
     from ..img2occ.anchors import FREE_CHANNEL, NUM_CHANNELS
     from ..img2occ.inputs import build_geometry
@@ -177,7 +179,8 @@ def _splat(preset_name, seed):
     return n
 
 
-def _march(preset_name, seed, samples, row_fraction=1.0):
+def raymarch_volume(preset_name: str, seed: int, samples: int, row_fraction: float = 1.0) -> int:
+    """Ray-march the same volume into the same cameras, forward + backward; returns the rows."""
     from ..config import get_preset
     from ..img2occ.model import spec_from_preset
     from ..img2occ.geometry import viewmats_from_cam_to_ego
@@ -236,12 +239,12 @@ def run(args) -> int:
                          bwd_s=tb, gaussians=ng, params=npar, peak_rss_growth_mb=rss,
                          traced_peak_mb=traced, grid="x".join(map(str, preset.grid.shape)),
                          images=f"6x{preset.images.hw[0]}x{preset.images.hw[1]}"))
-        ts, tr_s, rss_s, n = measure(lambda: _splat(name, args.seed))
+        ts, tr_s, rss_s, n = measure(lambda: splat_volume(name, args.seed))
         occ = volume_scene(preset.grid, np.random.default_rng(args.seed))[2]
         print(format_row(f"{name}: gaussian splatting fwd+bwd", seconds=ts, peak_rss_growth_mb=rss_s,
                          traced_peak_mb=tr_s, gaussians=n, occupied_fraction=occ))
         frac = 1.0 if name != "paper" else 1.0 / 16
-        tm, tr_m, rss_m, h = measure(lambda: _march(name, args.seed, samples, frac))
+        tm, tr_m, rss_m, h = measure(lambda: raymarch_volume(name, args.seed, samples, frac))
         scale = preset.images.hw[0] / h
         tag = "" if scale == 1 else f" (extrapolated x{scale:.0f} from {h} rows)"
         print(format_row(f"{name}: ray marching fwd+bwd{tag}", seconds=tm * scale,
