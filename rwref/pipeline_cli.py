@@ -37,7 +37,8 @@ def register(subparsers) -> None:
                                                "model -> all tables (resumable)")
     p.add_argument("--preset", default="tiny", choices=("smoke", "tiny", "paper"))
     p.add_argument("--data", type=Path, default=None,
-                   help="data folder (default: tiny_data/generated/<preset>; made if missing)")
+                   help="data folder (default: tiny_data/smoke for smoke, else "
+                        "tiny_data/generated/<preset>; made if missing)")
     p.add_argument("--run", type=Path, default=None, help="run folder (default: runs/<preset>)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--from", dest="from_stage", choices=STAGES, default=None,
@@ -121,8 +122,11 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
         else:
             t0 = time.perf_counter()
             if name == "data":
-                if not (data / "v1.0-mini").exists() and not any(data.glob("v1.0-*")):
+                if not any(data.glob("v1.0-*")):
                     _run(["data", "synth", "--preset", preset, "--out", d, "--seed", s])
+                    sums = _CHECKSUMS / f"{preset}_seed{seed}.sha256"
+                    if sums.exists():   # the regenerated set must be the published one
+                        _run(["data", "checksum", d, "--check", str(sums)])
                 else:
                     print(f"[pipeline] data: using the existing data set {data}")
             else:
@@ -141,9 +145,15 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
     return summary
 
 
+_TINY_DATA = Path(__file__).resolve().parents[1] / "tiny_data"
+_CHECKSUMS = _TINY_DATA / "checksums"
+
+
 def _main(args) -> int:
     root = Path.cwd()
-    data = args.data or root / "tiny_data" / "generated" / args.preset
+    default = _TINY_DATA / "smoke" if args.preset == "smoke" else \
+        _TINY_DATA / "generated" / args.preset
+    data = args.data or default
     run = args.run or root / "runs" / args.preset
     try:
         run_pipeline(args.preset, Path(data), Path(run), args.seed, args.from_stage, args.until,

@@ -24,3 +24,14 @@ def test_smoke_seed0_regenerates_byte_identical(tmp_path):
     diffs = compare_checksums(expected, dataset_checksums(out))
     assert not diffs, ("regenerated smoke set differs from tiny_data/checksums/smoke_seed0.sha256 "
                        "(library versions? see tiny_data/README.md):\n" + "\n".join(diffs[:20]))
+
+
+def test_committed_smoke_set_matches_its_checksums():
+    """tiny_data/smoke (the embedded slice) is exactly the seed-0 smoke set."""
+    root = os.path.join(os.path.dirname(CHECKSUMS), "..", "smoke")
+    if not os.path.isdir(root):
+        pytest.skip("tiny_data/smoke not present")
+    with open(CHECKSUMS) as f:
+        expected = parse_checksums(f.read(), CHECKSUMS)
+    diffs = compare_checksums(expected, dataset_checksums(root))
+    assert not diffs, "\n".join(diffs[:20])
