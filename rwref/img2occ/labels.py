@@ -51,8 +51,24 @@ def upsample_to_occ3d(classes: np.ndarray, factor: int) -> np.ndarray:
     return np.ascontiguousarray(out)
 
 
+_MASK_CACHE: dict = {}
+
+
 def camera_mask(K: np.ndarray, cam_to_ego: np.ndarray, image_hw, grid=OCC3D_GRID) -> np.ndarray:
-    """(X, Y, Z) uint8: 1 where a voxel centre is in front of and inside some camera image."""
+    """(X, Y, Z) uint8: 1 where a voxel centre is in front of and inside some camera image.
+
+    Cached by the rig (a data set's samples usually share one rig).
+    """
+    key = (np.asarray(K, np.float64).tobytes(), np.asarray(cam_to_ego, np.float64).tobytes(),
+           tuple(image_hw), grid)
+    if key not in _MASK_CACHE:
+        if len(_MASK_CACHE) > 4:
+            _MASK_CACHE.clear()
+        _MASK_CACHE[key] = _camera_mask(K, cam_to_ego, image_hw, grid)
+    return _MASK_CACHE[key].copy()
+
+
+def _camera_mask(K, cam_to_ego, image_hw, grid):
     H, W = image_hw
     pts = voxel_centres(grid).reshape(-1, 3)
     uv, z = project_points(pts, np.asarray(cam_to_ego, np.float64), np.asarray(K, np.float64))

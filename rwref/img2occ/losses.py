@@ -33,6 +33,28 @@ to the bin range), and with q = softmax(depth logits):
 Weight ``depth_net_weight`` (default 1 in training; 0 gives the paper's Eq. 7
 alone).
 
+Optional metric depth term (not in the paper either; off unless asked for).
+Pearson's r ignores the scale and offset of D, so it cannot say "this surface
+is 2 m too far". The relative error of the rendered depth does:
+
+    L_md = (1/n) sum_p |D_p - d_p| / d_p,     dD_p = sign(D_p - d_p) / (n d_p)
+
+non-differentiable at D_p = d_p (the subgradient 0 is used there).
+
+Optional ray-termination term (not in the paper; DS-NeRF's idea in splatting
+form). The compositing weights w_i = alpha_i T_i of a pixel are the
+distribution of where its ray stops. With the rendered moments A = sum w_i (the
+alpha), D = sum w_i z_i (Eq. 4) and D2 = sum w_i z_i^2 (a rendered channel whose
+colour is each Gaussian's z^2), the expected squared relative error of the
+stopping depth against the LiDAR depth d is
+
+    e_p = sum_i w_i (z_i - d)^2 / d^2 = (D2 - 2 d D + d^2 A) / d^2 >= 0,
+    L_term = (1/n) sum_p e_p,   dD2 = 1 / (n d^2),  dD = -2 / (n d),  dA = 1 / n.
+
+It is small only when the weight sits at d: it penalises the semi-transparent
+"fog" in front of a surface that Eq. 6-7 tolerate (any spread of the weights
+costs), where L_md only sees the mean. Smooth everywhere.
+
 Shapes: semantic (V, H, W, 18), depth (V, H, W), labels (V, H, W) int,
 depth_target (V, H, W), mask (V, H, W) bool, class_weights (18,) or None.
 """
@@ -49,6 +71,8 @@ from ..nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
 
 __all__ = ["semantic_nll_forward", "semantic_nll_backward", "SemanticNllCache",
            "depth_distribution_loss_forward", "depth_distribution_loss_backward",
+           "metric_depth_loss_forward", "metric_depth_loss_backward",
+           "termination_loss_forward", "termination_loss_backward",
            "img2occ_loss_forward", "img2occ_loss_backward", "Img2OccLossCache", "LossValues",
            "PROB_EPS"]
 
@@ -136,11 +160,66 @@ def depth_distribution_loss_backward(dloss, cache: DepthDistCache) -> np.ndarray
     return (g / cache.n) * (cache.q - cache.y) * labelled
 
 
+class MetricDepthCache(NamedTuple):
+    sign_over_d: np.ndarray   # (V, H, W) sign(D - d) / d at the masked pixels, 0 elsewhere
+    n: int
+
+
+def metric_depth_loss_forward(depth, depth_target, mask):
+    """L_md: mean relative absolute error of the rendered depth over the masked pixels."""
+    dims = check_array("depth", depth, ("V", "H", "W"))
+    check_shape("depth_target", depth_target, ("V", "H", "W"), dims)
+    check_shape("mask", mask, ("V", "H", "W"), dims)
+    d = np.where(mask, depth_target, 1.0).astype(depth.dtype)
+    if (d <= 0).any():
+        raise ValueError("depth_target: supervising pixels need a depth > 0")
+    err = np.where(mask, (depth - d) / d, 0.0)
+    n = int(mask.sum())
+    loss = float(np.abs(err).sum() / n) if n else 0.0
+    return depth.dtype.type(loss), MetricDepthCache((np.sign(err) / d * mask).astype(depth.dtype), n)
+
+
+def metric_depth_loss_backward(dloss, cache: MetricDepthCache) -> np.ndarray:
+    """dD = dloss sign(D - d) / (n d) at the masked pixels."""
+    g = check_scalar_cotangent("dloss", dloss)
+    return (g / max(cache.n, 1)) * cache.sign_over_d
+
+
+class TerminationCache(NamedTuple):
+    inv_d: np.ndarray      # (V, H, W) 1 / d at the masked pixels, 0 elsewhere
+    n: int
+
+
+def termination_loss_forward(depth, depth2, alpha, depth_target, mask):
+    """L_term from the rendered D, D2 = sum w z^2 and A (V, H, W) each; see above."""
+    dims = check_array("depth", depth, ("V", "H", "W"))
+    check_array("depth2", depth2, ("V", "H", "W"), dims)
+    check_array("alpha", alpha, ("V", "H", "W"), dims)
+    check_shape("depth_target", depth_target, ("V", "H", "W"), dims)
+    check_shape("mask", mask, ("V", "H", "W"), dims)
+    d = np.where(mask, depth_target, 1.0).astype(depth.dtype)
+    if (d <= 0).any():
+        raise ValueError("depth_target: supervising pixels need a depth > 0")
+    e = (depth2 - 2 * d * depth + d * d * alpha) / (d * d)
+    n = int(mask.sum())
+    loss = float(np.sum(np.where(mask, e, 0.0)) / n) if n else 0.0
+    return depth.dtype.type(loss), TerminationCache((mask / d).astype(depth.dtype), n)
+
+
+def termination_loss_backward(dloss, cache: TerminationCache):
+    """-> (ddepth, ddepth2, dalpha), each (V, H, W)."""
+    g = check_scalar_cotangent("dloss", dloss) / max(cache.n, 1)
+    inv = cache.inv_d
+    return -2 * g * inv, g * inv * inv, g * (inv > 0)
+
+
 class LossValues(NamedTuple):
     total: float
     sem: float
     dep: float
     dn: float = 0.0        # the auxiliary depth-distribution term (0 when it is off)
+    md: float = 0.0        # the optional metric depth term (0 when it is off)
+    term: float = 0.0      # the optional ray-termination term (0 when it is off)
 
 
 class Img2OccLossCache(NamedTuple):

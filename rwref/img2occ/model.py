@@ -45,13 +45,17 @@ from ..splat.render import render, render_backward
 from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
 from .encoder import STRIDE, ImageEncoder
 from .geometry import NUM_POSITIONAL
+
+Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (values ~1)
 from .lifting import DepthBins, lift_backward, lift_forward
-from .losses import (LossValues, depth_distribution_loss_backward,
-                     depth_distribution_loss_forward, img2occ_loss_backward, img2occ_loss_forward)
+from .losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
+                     img2occ_loss_backward, img2occ_loss_forward, metric_depth_loss_backward,
+                     metric_depth_loss_forward, termination_loss_backward,
+                     termination_loss_forward)
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
-           "spec_from_preset"]
+           "spec_from_preset", "Z2_SCALE"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,7 @@ class RenderedMaps(NamedTuple):
     depth: np.ndarray           # (V, H, W) Eq. 4
     alpha: np.ndarray           # (V, H, W)
     num_gaussians: np.ndarray   # (V,) Gaussians handed to the rasterizer per camera
+    depth2: np.ndarray | None = None  # (V, H, W) sum_i w_i (z_i / Z2_SCALE)^2, if asked for
 
 
 class _VolumeCache(NamedTuple):
@@ -132,6 +137,7 @@ class _ForwardCache(NamedTuple):
     volume: _VolumeCache
     cameras: tuple
     dtype: np.dtype
+    depth2: bool = False
 
 
 class Img2Occ(Module):
@@ -188,11 +194,15 @@ class Img2Occ(Module):
         return grads
 
     # ------------------------------------------------------------------ full forward
-    def forward(self, inputs, backend: str = "numba", prune: bool = True):
+    def forward(self, inputs, backend: str = "numba", prune: bool = True,
+                depth2: bool = False):
         """-> ((VolumeOutputs, RenderedMaps), cache). Renders every camera.
 
         ``prune=False`` hands every frustum Gaussian to the rasterizer, also those
         with opacity < 1/255 (same outputs and gradients; a test checks it).
+        ``depth2=True`` renders one more channel, each Gaussian's (z / Z2_SCALE)^2
+        (z its camera depth, a constant), i.e. the second moment of the ray
+        termination depth sum_i w_i z_i^2 (for ``losses.termination_loss_forward``).
         """
         vout, vcache = self.volume_forward(inputs)
         geom = inputs.geometry
@@ -204,6 +214,8 @@ class Img2Occ(Module):
         H, W = geom.image_hw
         V = geom.viewmats.shape[0]
         semantic = np.empty((V, H, W, NUM_CHANNELS), dt)
+        second = np.empty((V, H, W), dt) if depth2 else None
+        bg = np.concatenate([self.background, np.zeros(1, dt)]) if depth2 else self.background
         depth = np.empty((V, H, W), dt)
         alpha = np.empty((V, H, W), dt)
         ngauss = np.zeros(V, np.int64)
@@ -217,18 +229,26 @@ class Img2Occ(Module):
             live = o >= dt.type(ALPHA_MIN) if prune else np.ones(o.shape, bool)
             n_live = int(live.sum())
             ngauss[v] = n_live
+            if depth2:
+                z2 = (geom.z[v, idx] / Z2_SCALE) ** 2
+                col = np.concatenate([col, z2[:, None].astype(dt)], axis=1)
             out, rcache = render(geom.centres[idx[live]].astype(dt),
                                  np.broadcast_to(quat, (n_live, 4)).copy(), sc[live], o[live],
                                  col[live], geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
-                                 self.background, backend=backend)
-            semantic[v], depth[v], alpha[v] = out.semantic[0], out.depth[0], out.alpha[0]
+                                 bg, backend=backend)
+            semantic[v] = out.semantic[0, ..., :NUM_CHANNELS]
+            depth[v], alpha[v] = out.depth[0], out.alpha[0]
+            if depth2:
+                second[v] = out.semantic[0, ..., NUM_CHANNELS]
             cams.append(_CameraCache(idx, live, acache, rcache))
-        maps = RenderedMaps(semantic, depth, alpha, ngauss)
-        return (vout, maps), _ForwardCache(vcache, tuple(cams), dt)
+        maps = RenderedMaps(semantic, depth, alpha, ngauss, second)
+        return (vout, maps), _ForwardCache(vcache, tuple(cams), dt, depth2)
 
-    def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None) -> dict:
-        """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (and optionally of the
-        depth logits (V, D, H/4, W/4)) -> grads (keys == params)."""
+    def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None,
+                 dalpha=None, ddepth2=None) -> dict:
+        """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (optionally of the depth
+        logits (V, D, H/4, W/4), the alpha (V, H, W) and, after a ``depth2`` forward, the
+        second moment (V, H, W)) -> grads (keys == params)."""
         C, X, Y, Z = cache.volume.shape
         N = X * Y * Z
         dt = cache.dtype
@@ -245,10 +265,14 @@ class Img2Occ(Module):
             dcol = np.zeros((M, NUM_CHANNELS), dt)
             dsc = np.zeros((M, 3), dt)
             if cam.live.any():
-                rg = render_backward(dsemantic[v:v + 1], ddepth[v:v + 1],
-                                     np.zeros_like(ddepth[v:v + 1]), cam.render)
+                ds = dsemantic[v:v + 1]
+                if cache.depth2:
+                    d2 = np.zeros_like(ddepth[v:v + 1]) if ddepth2 is None else ddepth2[v:v + 1]
+                    ds = np.concatenate([ds, d2[..., None]], axis=-1)
+                da = np.zeros_like(ddepth[v:v + 1]) if dalpha is None else dalpha[v:v + 1]
+                rg = render_backward(ds, ddepth[v:v + 1], da, cam.render)
                 dop[cam.live] = rg.dopacities
-                dcol[cam.live] = rg.dcolors
+                dcol[cam.live] = rg.dcolors[:, :NUM_CHANNELS]   # the z^2 channel is a constant
                 dsc[cam.live] = rg.dscales
             d, g = self.anchors.backward(dop, dcol, dsc, cam.anchors)
             ddens[cam.idx] += d["ddensity"]          # idx has no repeats within a camera
@@ -266,24 +290,30 @@ class Img2Occ(Module):
 class Img2OccObjective:
     """The model and its loss as one module (for the gradcheck and the trainer).
 
-    L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn (the optional
-    auxiliary depth-distribution term of ``losses.py``; 0 = the paper's loss alone).
+    L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
+        + metric_depth_weight L_md + termination_weight L_term
+    (L_dn, L_md, L_term: the optional auxiliary terms of ``losses.py``; all 0 =
+    the paper's loss alone).
     forward(inputs, targets) -> (L, cache); backward(dL, cache) -> ({}, grads).
     ``params`` is the model's own dict (no copy).
     """
 
     def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
-                 depth_net_weight: float = 0.0, backend: str = "numba"):
+                 depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
+                 termination_weight: float = 0.0, backend: str = "numba"):
         self.model = model
         self.params = model.params
         self.class_weights = class_weights
         self.depth_weight = depth_weight
         self.depth_net_weight = float(depth_net_weight)
+        self.metric_depth_weight = float(metric_depth_weight)
+        self.termination_weight = float(termination_weight)
         self.backend = backend
 
     def run(self, inputs, targets):
         """-> (LossValues, VolumeOutputs, RenderedMaps, cache)."""
-        (vout, maps), fcache = self.model.forward(inputs, self.backend)
+        (vout, maps), fcache = self.model.forward(inputs, self.backend,
+                                                  depth2=bool(self.termination_weight))
         values, lcache = img2occ_loss_forward(maps.semantic, maps.depth, targets.labels,
                                               targets.depth, targets.mask, self.class_weights,
                                               self.depth_weight)
@@ -291,18 +321,36 @@ class Img2OccObjective:
         if self.depth_net_weight:
             l_dn, dcache = depth_distribution_loss_forward(vout.depth_logits, targets.depth_fm,
                                                            self.model.spec.bins)
-            values = LossValues(values.total + self.depth_net_weight * float(l_dn), values.sem,
-                                values.dep, float(l_dn))
-        return values, vout, maps, (fcache, lcache, dcache)
+            values = values._replace(total=values.total + self.depth_net_weight * float(l_dn),
+                                     dn=float(l_dn))
+        mcache = None
+        if self.metric_depth_weight:
+            l_md, mcache = metric_depth_loss_forward(maps.depth, targets.depth, targets.mask)
+            values = values._replace(total=values.total + self.metric_depth_weight * float(l_md),
+                                     md=float(l_md))
+        tcache = None
+        if self.termination_weight:
+            l_t, tcache = termination_loss_forward(maps.depth, maps.depth2 * Z2_SCALE ** 2,
+                                                   maps.alpha, targets.depth, targets.mask)
+            values = values._replace(total=values.total + self.termination_weight * float(l_t),
+                                     term=float(l_t))
+        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache)
 
     def forward(self, inputs, targets):
         values, _, _, cache = self.run(inputs, targets)
         return np.float64(values.total), cache
 
     def backward(self, dloss, cache):
-        fcache, lcache, dcache = cache
+        fcache, lcache, dcache, mcache, tcache = cache
         dsem, ddep = img2occ_loss_backward(dloss, lcache)
-        dlog = None
+        if mcache is not None:
+            ddep = ddep + metric_depth_loss_backward(float(dloss) * self.metric_depth_weight, mcache)
+        dlog = dalpha = ddepth2 = None
         if dcache is not None:
             dlog = depth_distribution_loss_backward(float(dloss) * self.depth_net_weight, dcache)
-        return {}, self.model.backward(dsem, ddep, fcache, dlog)
+        if tcache is not None:
+            dd, dd2, dalpha = termination_loss_backward(float(dloss) * self.termination_weight,
+                                                        tcache)
+            ddep = ddep + dd
+            ddepth2 = dd2 * Z2_SCALE ** 2
+        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2)

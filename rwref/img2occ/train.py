@@ -65,6 +65,8 @@ class TrainOptions:
     class_weights: str = "none"      # "none" | "inv_sqrt"
     depth_weight: float = 1.0
     depth_net_weight: float = 1.0    # the auxiliary depth-distribution loss (0 = Eq. 7 only)
+    metric_depth_weight: float = 0.0  # the optional metric depth loss
+    termination_weight: float = 0.0   # the optional ray-termination loss
     weight_decay: float = 0.01
     warmup: int = 10
     threshold: float = DEFAULT_THRESHOLD
@@ -140,7 +142,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
     weights = (class_weights_from_labels(train).astype(np.float32)
                if opt_.class_weights == "inv_sqrt" else None)
-    objective = Img2OccObjective(model, weights, opt_.depth_weight, opt_.depth_net_weight)
+    objective = Img2OccObjective(model, weights, opt_.depth_weight, opt_.depth_net_weight,
+                                 opt_.metric_depth_weight, opt_.termination_weight)
     peak = preset.img2occ.lr if opt_.lr is None else float(opt_.lr)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
     warmup = min(opt_.warmup, steps - 1)
@@ -169,6 +172,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
         return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
+                                     "md": values.md, "term": values.term,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])

@@ -12,7 +12,8 @@ float64 re-implementation lands on the same side of every skip and clamp.
 Stored:
   input.images (V, H, W, 3) (uint8 values), input.K, input.cam_to_ego,
   input.sem2d (255 = unlabelled), input.depth2d, input.param.<name> (every parameter),
-  input.class_weights (18,), input.depth_weight, input.depth_net_weight
+  input.class_weights (18,), input.depth_weight, input.depth_net_weight,
+  input.metric_depth_weight
   intermediate.x (V, 5, H, W)              network input (geometry.image_tensor)
   intermediate.encoder_out (V, C + D, H/4, W/4), intermediate.depth_probs (V, D, H/4, W/4)
   intermediate.density_logit (X, Y, Z), intermediate.sem_logits (17, X, Y, Z),
@@ -21,15 +22,17 @@ Stored:
   intermediate.cam<v>.opacity (M,), intermediate.cam<v>.colour (M, 18), intermediate.scale (3,)
   intermediate.supervision_mask (V, H, W)
   output.semantic (V, H, W, 18), output.depth (V, H, W), output.alpha (V, H, W)
-  output.loss_total, output.loss_sem, output.loss_dep, output.loss_dn (0-d)
+  output.loss_total, output.loss_sem, output.loss_dep, output.loss_dn, output.loss_md (0-d)
   cotangent.loss = 1
   grad.<name>                              dL/d(parameter) for every parameter
   trajectory.loss (3,)                     L before each of 3 steps of clip-to-norm-1 +
                                            AdamW(lr 1e-3, betas (0.9, 0.999), eps 1e-8,
                                            weight decay 0.01 on ".W" parameters)
 
-L = L_sem + 0.8 L_dep + 0.6 L_dn with class weights linspace(0.5, 2, 18)
-(``Img2OccObjective``; L_dn is rwref's auxiliary depth-distribution term).
+L = L_sem + 0.8 L_dep + 0.6 L_dn + 0.4 L_md with class weights linspace(0.5, 2, 18)
+(``Img2OccObjective``; L_dn and L_md are rwref's auxiliary depth-distribution and
+metric-depth terms, ``rwref/img2occ/losses.py``; every rendered depth is >= 1e-3
+relative from L_md's kink D = d).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ SEED = 3          # the end-to-end gradcheck's scene and parameters
 
 def _objective(model):
     return Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
-                            depth_net_weight=0.6)
+                            depth_net_weight=0.6, metric_depth_weight=0.4)
 
 
 @register("img2occ_smoke", eqs=[1, 2, 3, 4, 5, 6, 7], seed=SEED,
@@ -66,6 +69,7 @@ def img2occ_smoke_case(rng):
         "input.depth2d": scene.depth2d.astype(np.float64),
         "input.class_weights": np.linspace(0.5, 2.0, 18),
         "input.depth_weight": np.array(0.8), "input.depth_net_weight": np.array(0.6),
+        "input.metric_depth_weight": np.array(0.4),
         "intermediate.x": inputs.x,
         "intermediate.encoder_out": model.encoder.forward(inputs.x)[0],
         "intermediate.depth_probs": fcache.volume.depth_probs,
@@ -77,6 +81,7 @@ def img2occ_smoke_case(rng):
         "output.semantic": maps.semantic, "output.depth": maps.depth, "output.alpha": maps.alpha,
         "output.loss_total": np.array(values.total), "output.loss_sem": np.array(values.sem),
         "output.loss_dep": np.array(values.dep), "output.loss_dn": np.array(values.dn),
+        "output.loss_md": np.array(values.md),
         "cotangent.loss": np.array(1.0),
     }
     for v, cam in enumerate(fcache.cameras):

@@ -99,6 +99,13 @@ def train_run(tokens_dir, data_dir, preset_name: str, run_dir, steps: int | None
                "train_teacher_forced": teacher_forced_accuracy(model, windows),
                "copy_last_token_accuracy": float((windows.indices[:, 1:] ==
                                                   windows.indices[:, :-1]).mean())}
+    try:     # held-out teacher-forced numbers, when the token folder covers the val split
+        val = token_windows(tokens, load_sequences(_dataset(data_dir, preset, "val"), H, F))
+        metrics["val_teacher_forced"] = teacher_forced_accuracy(model, val)
+        metrics["val_copy_last_token_accuracy"] = float((val.indices[:, 1:] ==
+                                                         val.indices[:, :-1]).mean())
+    except ValueError as exc:
+        metrics["val_teacher_forced"] = f"skipped: {exc}"
     atomic_write_json(os.path.join(run_dir, METRICS_NAME), metrics)
     return metrics
 

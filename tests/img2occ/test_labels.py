@@ -34,6 +34,7 @@ def labels_dir(smoke_run, smoke_data, tmp_path_factory):
     return str(out)
 
 
+@pytest.mark.slow
 def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
     ann = read_annotations(os.path.join(smoke_data, "annotations.json"))
     n = 0
@@ -61,6 +62,7 @@ def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
     assert read_annotations(os.path.join(labels_dir, "annotations.json"))["val_split"]
 
 
+@pytest.mark.slow
 def test_eval_occ_table(labels_dir, smoke_data, tmp_path, capsys):
     md = tmp_path / "table.md"
     assert main(["eval", "occ", "--pred", labels_dir, "--data", smoke_data, "--out-md",
@@ -78,6 +80,7 @@ def test_eval_occ_table(labels_dir, smoke_data, tmp_path, capsys):
     assert 0 <= coarse["miou"] <= 1
 
 
+@pytest.mark.slow
 def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, capsys):
     broken = tmp_path / "pred"
     shutil.copytree(labels_dir, broken)

@@ -7,8 +7,10 @@ from rwref.img2occ.inputs import feature_depth
 from rwref.img2occ.lifting import DepthBins
 from rwref.img2occ.losses import (PROB_EPS, depth_distribution_loss_backward,
                                   depth_distribution_loss_forward, img2occ_loss_backward,
-                                  img2occ_loss_forward, semantic_nll_backward,
-                                  semantic_nll_forward)
+                                  img2occ_loss_forward, metric_depth_loss_backward,
+                                  metric_depth_loss_forward, semantic_nll_backward,
+                                  semantic_nll_forward, termination_loss_backward,
+                                  termination_loss_forward)
 from rwref.nn.gradcheck import assert_gradcheck
 from rwref.nn.pearson import pearson_depth_loss_forward
 
@@ -113,3 +115,48 @@ def test_depth_distribution_loss(rng):
         return {"dlogits": depth_distribution_loss_backward(dl, c)}
 
     assert_gradcheck(forward, backward, {"logits": logits})
+
+
+def test_metric_depth_loss(rng):
+    D = np.array([[[10.0, 4.0, 7.0]]])
+    d = np.array([[[8.0, 5.0, 1.0]]])
+    mask = np.array([[[True, True, False]]])
+    loss, cache = metric_depth_loss_forward(D, d, mask)
+    assert loss == pytest.approx((2 / 8 + 1 / 5) / 2)
+    np.testing.assert_allclose(metric_depth_loss_backward(1.0, cache), [[[1 / 16, -1 / 10, 0]]])
+    D = rng.uniform(1, 30, (2, 3, 4))
+    d = rng.uniform(1, 30, (2, 3, 4))
+    mask = rng.random((2, 3, 4)) < 0.7
+    assert np.abs(D - d)[mask].min() > 1e-3            # away from the kink D = d
+
+    def forward(D):
+        return metric_depth_loss_forward(D, d, mask)
+
+    def backward(dl, c):
+        return {"dD": metric_depth_loss_backward(dl, c)}
+
+    assert_gradcheck(forward, backward, {"D": D})
+
+
+def test_termination_loss_is_the_expected_squared_error(rng):
+    # one pixel whose ray stops at z = 4 with weight 0.5 and at z = 8 with weight 0.25
+    w, z, d = np.array([0.5, 0.25]), np.array([4.0, 8.0]), 5.0
+    A, D, D2 = w.sum(), (w * z).sum(), (w * z * z).sum()
+    loss, _ = termination_loss_forward(np.array([[[D]]]), np.array([[[D2]]]), np.array([[[A]]]),
+                                       np.array([[[d]]]), np.array([[[True]]]))
+    assert loss == pytest.approx(np.sum(w * (z - d) ** 2) / d ** 2)
+    # all the weight at d costs nothing
+    zero, _ = termination_loss_forward(np.array([[[d]]]), np.array([[[d * d]]]), np.array([[[1.0]]]),
+                                       np.array([[[d]]]), np.array([[[True]]]))
+    assert zero == pytest.approx(0.0, abs=1e-12)
+    D, D2, A = rng.uniform(1, 9, (2, 3, 4)), rng.uniform(1, 80, (2, 3, 4)), rng.uniform(0, 1, (2, 3, 4))
+    d, mask = rng.uniform(1, 30, (2, 3, 4)), rng.random((2, 3, 4)) < 0.7
+
+    def forward(D, D2, A):
+        return termination_loss_forward(D, D2, A, d, mask)
+
+    def backward(dl, c):
+        dd, dd2, da = termination_loss_backward(dl, c)
+        return {"dD": dd, "dD2": dd2, "dA": da}
+
+    assert_gradcheck(forward, backward, {"D": D, "D2": D2, "A": A})

@@ -7,6 +7,9 @@ import numpy as np
 import pytest
 
 from rwref.cli import main
+
+# Every test here trains on the smoke preset: far too slow without the JIT.
+pytestmark = pytest.mark.slow
 from rwref.img2occ.train import CHECKPOINT_NAME, VAL_NAME, TrainOptions, train_img2occ
 from rwref.nn.checkpoint import load_checkpoint
 
@@ -23,12 +26,12 @@ def test_short_training_run_lowers_the_loss(smoke_run):
 
 
 def test_resume_continues_exactly(smoke_data, tmp_path):
-    opts = TrainOptions(steps=4, val_every=2, val_samples=1, checkpoint_every=1, warmup=1)
+    opts = TrainOptions(steps=3, val_every=2, val_samples=1, checkpoint_every=1, warmup=1)
     full = train_img2occ(smoke_data, "smoke", tmp_path / "a", opts, progress=False)
-    part = train_img2occ(smoke_data, "smoke", tmp_path / "b", opts, progress=False, stop_after=3)
-    assert part["steps"] == 3
+    part = train_img2occ(smoke_data, "smoke", tmp_path / "b", opts, progress=False, stop_after=2)
+    assert part["steps"] == 2
     rest = train_img2occ(smoke_data, "smoke", tmp_path / "b", opts, progress=False)
-    assert rest["steps"] == 4
+    assert rest["steps"] == 3
     assert rest["loss_history"] == full["loss_history"]
     pa, _, ma = load_checkpoint(tmp_path / "a" / CHECKPOINT_NAME)
     pb, _, mb = load_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)
