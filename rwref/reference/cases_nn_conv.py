@@ -31,8 +31,8 @@ def conv2d_case(rng: np.random.Generator) -> dict:
     g = conv2d_backward(dy, cache)
     return {
         "input.x": x, "input.W": W, "input.b": b,
-        "cotangent.dy": dy,
+        "cotangent.y": dy,
         "intermediate.x_col": cache.x_col,
         "output.y": y,
-        "grad.dx": g.dx, "grad.dW": g.dW, "grad.db": g.db,
+        "grad.x": g.dx, "grad.W": g.dW, "grad.b": g.db,
     }
