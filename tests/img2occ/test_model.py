@@ -2,7 +2,16 @@
 
 import numpy as np
 import pytest
-from conftest import GRADCHECK_SEED, toy_model
+import importlib.util
+import os
+
+# Load this folder's conftest by path: `from conftest import` would pick up
+# whichever test folder's conftest was imported first (order-dependent).
+_spec = importlib.util.spec_from_file_location(
+    "_img2occ_conftest", os.path.join(os.path.dirname(__file__), "conftest.py"))
+_conftest = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_conftest)
+GRADCHECK_SEED, toy_model = _conftest.GRADCHECK_SEED, _conftest.toy_model
 
 from _margins import forward_margins
 from rwref.img2occ.anchors import FREE_CHANNEL
