@@ -1,6 +1,6 @@
 """Reference case "img2occ_smoke" (Eq. 1-7): one Img2Occ training step in float64.
 
-The scene is the toy of ``rwref.img2occ.toy`` (seed 2): a 6 x 6 x 2 grid of 1 m
+The scene is the toy of ``rwref.img2occ.toy`` (seed 3): a 6 x 6 x 2 grid of 1 m
 voxels (x, y in [-3, 3], z in [0, 2]), two cameras of 20 x 16 pixels looking
 down at it, exact LiDAR-like labels on about half of the hit pixels. The model
 is the gradcheck's (feat_channels 1, vox_channels 2, mlp_hidden 2, 5 depth bins
@@ -45,7 +45,7 @@ from rwref.nn.optim import AdamW, clip_grad_norm
 
 from .registry import register
 
-SEED = 2          # the end-to-end gradcheck's scene and parameters
+SEED = 3          # the end-to-end gradcheck's scene and parameters
 
 
 def _objective(model):
