@@ -35,7 +35,12 @@ def test_executes(path, tmp_path):
     try:
         client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                          resources={"metadata": {"path": str(tmp_path)}})
-        client.execute()
+        client.execute()   # raises CellExecutionError when any cell's assert fails
+        ran = [c for c in nb.cells if c.cell_type == "code"]
+        assert ran and all(c.get("execution_count") is not None for c in ran), \
+            f"{path.name}: not every code cell was executed"
+        errors = [o for c in ran for o in c.get("outputs", []) if o.get("output_type") == "error"]
+        assert not errors, f"{path.name}: error outputs {errors[:1]}"
     finally:
         os.environ.clear()
         os.environ.update(env_before)
