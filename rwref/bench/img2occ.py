@@ -1,7 +1,7 @@
 """``rwref bench img2occ``: Img2Occ training-iteration cost and the Table 5 claim made concrete.
 
 Part 1, the training iteration (forward + backward of the whole model and the
-Eq. 7 loss, all six cameras) at the ``tiny`` and ``paper`` presets, on random
+training loss of ``TrainOptions()``, all six cameras) at the ``tiny`` and ``paper`` presets, on random
 images and random sparse labels, with the model at initialisation: every
 frustum Gaussian is alive (opacity ~0.12), the worst case for the rasterizer
 (training prunes free voxels as their opacity falls below 1/255). ``paper``
@@ -130,11 +130,12 @@ def volume_scene(grid, rng, n_boxes: int = 40):
 
 def _iteration(preset_name, seed, forward_only=False):
     from ..config import get_preset
-    from ..img2occ.model import Img2Occ, Img2OccObjective
+    from ..img2occ.model import Img2Occ
+    from ..img2occ.train import TrainOptions, objective_from_options
     preset = get_preset(preset_name)
     spec, inputs, targets = random_batch(preset, np.random.default_rng(seed))
     model = Img2Occ(np.random.default_rng(seed), spec)
-    obj = Img2OccObjective(model)
+    obj = objective_from_options(model, TrainOptions())      # rwref's training objective
     t0 = time.perf_counter()
     values, _, maps, cache = obj.run(inputs, targets)
     t1 = time.perf_counter()

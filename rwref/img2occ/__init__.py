@@ -1,1 +1,18 @@
+"""Img2Occ (paper §III-A, Eq. 1-7): six camera images -> 3D semantic occupancy, trained with
+2D labels only through Gaussian splatting, and 3D label generation.
 
+    geometry.py   voxel centres, projections, frusta, network input
+    encoder.py    the image CNN (context features + depth logits at stride 4)
+    lifting.py    2D -> 3D: depth-weighted bilinear lifting, averaged over cameras
+    voxel_head.py 3D convolutions -> density, semantics, per-anchor scales
+    anchors.py    anchors -> per-camera Gaussians (opacity, class probabilities, scale)
+    model.py      the whole forward/backward, rendering through rwref.splat; the objective
+    losses.py     Eq. 6-7 and rwref's auxiliary terms
+    inputs.py     sample -> inputs and 2D targets (with checks)
+    train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
+    calibrate.py  the occupancy threshold from 2D labels
+    predict.py    occupancy from a checkpoint;  labels.py  Occ3D labels.npz writer
+    evaluate.py   Occ3D-style mIoU (Table 1);  raymarch.py  the NeRF-style baseline (Table 5)
+    toy.py        a tiny scene for gradchecks, reference outputs and demos
+    cli.py        rwref train img2occ / labels generate / eval occ
+"""

@@ -7,8 +7,14 @@ Forward (2D or 3D; x (B, C_in, *S)):
     y = silu(n) = n sigmoid(n)
 
 Backward, in reverse: dn = silu'(n) dy, (da, dgamma, dbeta) = GN^T(dn),
-(dx, dW) = conv^T(da). Each step is the op's own backward in ``rwref.nn``.
-Smooth everywhere (no non-differentiable points).
+(dx, dW) = conv^T(da). Each step is the op's own backward in ``rwref.nn``, except
+that the convolution's goes through :func:`conv_backward`: the same maths as
+``rwref.nn.conv2d.conv2d_backward`` / ``conv3d_backward``, with the weight
+gradient computed as dW = (x_col dy_mat^T)^T instead of dy_mat x_col^T. The
+product has M = C_out, N = C_in k^3 small and K = B X Y Z huge; OpenBLAS runs
+it ~20x faster in this orientation (measured: 0.55 s vs 0.03 s CPU for
+16 x 80000 x 432). It can also skip dx when the input needs no gradient (the
+images). Smooth everywhere (no non-differentiable points).
 """
 
 from __future__ import annotations
@@ -18,12 +24,40 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.activations import silu_backward, silu_forward
+from ..nn.checks import check_array
+from ..nn.im2col import channels_to_rows, conv_input_grad, conv_output_size
 from ..nn.conv2d import Conv2d
 from ..nn.conv3d import Conv3d
 from ..nn.group_norm import GroupNorm
 from ..nn.module import Module, prefix_grads
 
-__all__ = ["norm_groups", "ConvNormAct", "ConvNormActCache"]
+__all__ = ["norm_groups", "ConvNormAct", "ConvNormActCache", "conv_backward",
+           "conv_module_backward"]
+
+
+def conv_backward(dy: np.ndarray, cache, need_dx: bool = True):
+    """(dx or None, dW, db or None) of a Conv2dCache / Conv3dCache (see module docstring).
+
+    dy (B, C_out, *out) -> dx (B, C, *S), dW like W, db (C_out,).
+    """
+    x_col, W, x_shape, stride, padding, has_bias = cache
+    out = conv_output_size("x", x_shape[2:], W.shape[2:], stride, padding)
+    check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
+    dy = dy.astype(W.dtype, copy=False)
+    dy_mat = channels_to_rows(dy)                                  # (C_out, B prod(out))
+    dW = (x_col @ dy_mat.T).T.reshape(W.shape)
+    dx = conv_input_grad(dy, W, x_shape, stride, padding) if need_dx else None
+    db = dy.sum(axis=(0,) + tuple(range(2, dy.ndim))) if has_bias else None
+    return dx, np.ascontiguousarray(dW), db
+
+
+def conv_module_backward(module, dy, cache, need_dx: bool = True):
+    """``Conv2d`` / ``Conv3d`` module backward through :func:`conv_backward`."""
+    dx, dW, db = conv_backward(dy, cache, need_dx)
+    grads = {"W": dW}
+    if "b" in module.params:
+        grads["b"] = db
+    return {"dx": dx}, grads
 
 
 def norm_groups(channels: int) -> int:
@@ -62,9 +96,10 @@ class ConvNormAct(Module):
         y, c_act = silu_forward(n)
         return y, ConvNormActCache(c_conv, c_norm, c_act)
 
-    def backward(self, dy, cache: ConvNormActCache):
+    def backward(self, dy, cache: ConvNormActCache, need_dx: bool = True):
+        """-> ({"dx": dx or None}, grads). ``need_dx=False`` skips the input gradient."""
         dn = silu_backward(dy, cache.act).dx
         d_norm, g_norm = self.norm.backward(dn, cache.norm)
-        d_conv, g_conv = self.conv.backward(d_norm["dx"], cache.conv)
+        d_conv, g_conv = conv_module_backward(self.conv, d_norm["dx"], cache.conv, need_dx)
         grads = {**prefix_grads("conv", g_conv), **prefix_grads("norm", g_norm)}
         return {"dx": d_conv["dx"]}, grads

@@ -32,11 +32,20 @@ def register(subparsers, groups) -> None:
     t.add_argument("--lr", type=float, default=None, help="peak learning rate")
     t.add_argument("--val-every", type=int, default=50, help="validate every K steps")
     t.add_argument("--val-samples", type=int, default=8, help="val samples per validation")
-    t.add_argument("--class-weights", default="none", choices=("none", "inv_sqrt"))
+    t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))
     t.add_argument("--depth-weight", type=float, default=1.0, help="weight of L_dep in Eq. 7")
-    t.add_argument("--depth-net-weight", type=float, default=1.0,
-                   help="weight of the auxiliary depth-distribution loss (0: Eq. 7 only)")
-    t.add_argument("--threshold", type=float, default=0.5, help="occupancy threshold on the opacity")
+    t.add_argument("--paper-loss", action="store_true",
+                   help="Eq. 7 alone: no auxiliary terms, no class weights")
+    t.add_argument("--depth-net-weight", type=float, default=None,
+                   help="weight of the auxiliary depth-distribution loss L_dn")
+    t.add_argument("--sem2d-weight", type=float, default=None,
+                   help="weight of the auxiliary 2D semantic loss L_s2d")
+    t.add_argument("--threshold", type=float, default=None,
+                   help="occupancy threshold on the opacity (default: calibrated from 2D labels)")
+    t.add_argument("--metric-depth-weight", type=float, default=None,
+                   help="weight of the optional metric depth loss L_md")
+    t.add_argument("--termination-weight", type=float, default=None,
+                   help="weight of the optional ray-termination loss L_term")
     t.add_argument("--checkpoint-every", type=int, default=25)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
@@ -49,7 +58,7 @@ def register(subparsers, groups) -> None:
     g.add_argument("--out", required=True)
     g.add_argument("--split", default="all", choices=("train", "val", "all"))
     g.add_argument("--threshold", type=float, default=None,
-                   help="occupancy threshold (default: the one the model was trained with)")
+                   help="occupancy threshold (default: the run's calibration.json, else 0.5)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=cmd_labels)
     lab.set_defaults(func=lambda args: (lab.print_help(), 0)[1])
@@ -75,9 +84,15 @@ def cmd_train(args) -> int:
     from .train import TrainOptions, train_img2occ
     opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
                         val_samples=args.val_samples, class_weights=args.class_weights,
-                        depth_weight=args.depth_weight, depth_net_weight=args.depth_net_weight,
-                        threshold=args.threshold,
+                        depth_weight=args.depth_weight, threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every)
+    if args.paper_loss:
+        opts.class_weights = "none"
+        opts.depth_net_weight = opts.metric_depth_weight = 0.0
+        opts.termination_weight = opts.sem2d_weight = 0.0
+    for name in ("depth_net_weight", "metric_depth_weight", "termination_weight", "sem2d_weight"):
+        if getattr(args, name) is not None:
+            setattr(opts, name, getattr(args, name))
     try:
         m = train_img2occ(args.data, args.preset, args.out, opts, progress=not args.no_progress)
     except (ValueError, FileNotFoundError, TypeError) as exc:

@@ -32,7 +32,7 @@ from ..nn.checks import check_array
 from ..nn.conv2d import Conv2d
 from ..nn.module import Module, prefix_grads
 from ..nn.upsample import upsample_nearest2d_backward, upsample_nearest2d_forward
-from .blocks import ConvNormAct
+from .blocks import ConvNormAct, conv_module_backward
 
 __all__ = ["ImageEncoder", "EncoderCache", "STRIDE", "IN_CHANNELS"]
 
@@ -84,10 +84,12 @@ class ImageEncoder(Module):
         f, c_out = self.out.forward(m + up[:, :, :h4, :w4])
         return f, EncoderCache(c_stem, c_down, c_mid, c_c1, c_c2, c_up, c_out, (h4, w4))
 
-    def backward(self, dfeatures, cache: EncoderCache):
-        """dfeatures (V, w + D, H/4, W/4) -> ({"dx": (V, 5, H, W)}, grads)."""
+    def backward(self, dfeatures, cache: EncoderCache, need_dx: bool = True):
+        """dfeatures (V, w + D, H/4, W/4) -> ({"dx": (V, 5, H, W) or None}, grads).
+
+        ``need_dx=False`` (the model: images are data) skips the input gradient."""
         grads = {}
-        d_out, g = self.out.backward(dfeatures, cache.out)
+        d_out, g = conv_module_backward(self.out, dfeatures, cache.out)
         grads.update(prefix_grads("out", g))
         dsum = d_out["dx"]                                   # d(m + u)
         h4, w4 = cache.hw4
@@ -106,6 +108,6 @@ class ImageEncoder(Module):
         dd = dm + d["dx"]                                    # residual: m = d + mid(d)
         d, g = self.down.backward(dd, cache.down)
         grads.update(prefix_grads("down", g))
-        d, g = self.stem.backward(d["dx"], cache.stem)
+        d, g = self.stem.backward(d["dx"], cache.stem, need_dx)
         grads.update(prefix_grads("stem", g))
         return {"dx": d["dx"]}, grads

@@ -57,6 +57,7 @@ class Img2OccTargets(NamedTuple):
     depth: np.ndarray         # (V, H, W) float, 0 where unlabelled
     mask: np.ndarray          # (V, H, W) bool, the supervising pixels
     depth_fm: np.ndarray      # (V, H/4, W/4) nearest supervising depth per feature pixel, 0 = none
+    sem_fm: np.ndarray        # (V, H/4, W/4) int64 class of that nearest point, IGNORE = none
 
 
 def check_cameras(spec, images, K, cam_to_ego) -> None:
@@ -139,17 +140,31 @@ def prepare_targets(spec, sem2d, depth2d, K, cam_to_ego, dtype=np.float32) -> Im
     mask[v_idx[inside], i_idx[inside], j_idx[inside]] = True
     labels = np.where(mask, sem2d, IGNORE).astype(np.int64)
     depth = np.where(mask, depth2d, 0).astype(dtype)
-    return Img2OccTargets(labels, depth, mask, feature_depth(depth, mask))
+    depth_fm, sem_fm = feature_targets(depth, labels, mask)
+    return Img2OccTargets(labels, depth, mask, depth_fm, sem_fm)
+
+
+def feature_targets(depth: np.ndarray, labels: np.ndarray, mask: np.ndarray,
+                    stride: int = STRIDE):
+    """(V, H, W) -> (depth_fm, sem_fm) (V, H/s, W/s): the nearest supervising point inside
+    each s x s block (depth 0 and class IGNORE where the block has none). BEVDepth's rule:
+    the front-most point is the one the pixel sees. Targets of the auxiliary losses."""
+    V, H, W = depth.shape
+    h, w = H // stride, W // stride
+    blocks = lambda a: a.reshape(V, h, stride, w, stride).transpose(0, 1, 3, 2, 4).reshape(
+        V, h, w, stride * stride)                                   # noqa: E731
+    d = blocks(np.where(mask, depth, np.inf))
+    k = np.argmin(d, axis=-1)[..., None]
+    near = np.take_along_axis(d, k, axis=-1)[..., 0]
+    cls = np.take_along_axis(blocks(labels), k, axis=-1)[..., 0]
+    found = np.isfinite(near)
+    return (np.where(found, near, 0).astype(depth.dtype),
+            np.where(found, cls, IGNORE).astype(np.int64))
 
 
 def feature_depth(depth: np.ndarray, mask: np.ndarray, stride: int = STRIDE) -> np.ndarray:
-    """(V, H, W) -> (V, H/s, W/s): the nearest supervising depth inside each s x s block
-    (0 where the block has none), the target of the depth distribution (BEVDepth's rule:
-    the front-most point is the one the pixel sees)."""
-    V, H, W = depth.shape
-    big = np.where(mask, depth, np.inf).reshape(V, H // stride, stride, W // stride, stride)
-    near = big.min(axis=(2, 4))
-    return np.where(np.isfinite(near), near, 0).astype(depth.dtype)
+    """The depth part of :func:`feature_targets`."""
+    return feature_targets(depth, np.zeros(depth.shape, np.int64), mask, stride)[0]
 
 
 def prepare_sample(sample, spec, dtype=np.float32):

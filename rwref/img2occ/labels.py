@@ -19,6 +19,10 @@ Masks. There is no LiDAR at inference, so ``mask_lidar`` is set equal to
 of some camera (z > 0.1 m) and projects inside its image: a frustum test, not
 Occ3D's occlusion-aware ray casting (docs/paper-notes.md).
 
+Threshold: ``threshold`` if given, else the run's calibrated one
+(RUN_DIR/calibration.json beside the checkpoint, chosen from 2D labels by
+``calibrate.py``), else 0.5.
+
 Every file is written atomically (``rwref.nn.atomic``); annotations.json is
 written last, so a folder with an annotations.json is complete.
 """
@@ -34,7 +38,7 @@ from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
 from ..nn.atomic import atomic_write_json
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
-from .predict import load_img2occ, predict_occupancy
+from .predict import DEFAULT_THRESHOLD, load_img2occ, predict_occupancy
 
 __all__ = ["upsample_to_occ3d", "camera_mask", "generate_labels", "MANIFEST"]
 
@@ -82,9 +86,15 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     from tqdm import tqdm
 
     from ..data.dataset import TinyDataset
+    from .train import read_threshold
     model, meta = load_img2occ(checkpoint)
     preset = get_preset(meta["preset"])
-    thr = float(meta.get("options", {}).get("threshold", 0.5) if threshold is None else threshold)
+    thr = threshold
+    if thr is None:
+        thr = read_threshold(os.path.dirname(os.path.abspath(os.fspath(checkpoint))))
+    if thr is None:
+        thr = meta.get("options", {}).get("threshold") or DEFAULT_THRESHOLD
+    thr = float(thr)
     ds = TinyDataset(data_root, preset, split)
     factor = int(round(model.spec.voxel_size / OCC3D_GRID.voxel_size))
     if (tuple(n * factor for n in model.spec.grid.shape) != OCC3D_GRID.shape

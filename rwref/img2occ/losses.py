@@ -55,6 +55,14 @@ It is small only when the weight sits at d: it penalises the semi-transparent
 "fog" in front of a surface that Eq. 6-7 tolerate (any spread of the weights
 costs), where L_md only sees the mean. Smooth everywhere.
 
+Optional auxiliary 2D semantic term (not in the paper). A 1x1 convolution maps
+the encoder's context features to 17 class logits per feature pixel; its
+cross-entropy against the class of the nearest supervising LiDAR point in the
+pixel's 4 x 4 block (``inputs.feature_targets``; blocks without a point are
+ignored), with the same class weights, is L_s2d (``rwref.nn.cross_entropy``).
+It teaches the image encoder semantics directly, as the pretrained Swin of the
+paper would bring them; the lifted features then carry the class to the voxels.
+
 Shapes: semantic (V, H, W, 18), depth (V, H, W), labels (V, H, W) int,
 depth_target (V, H, W), mask (V, H, W) bool, class_weights (18,) or None.
 """
@@ -220,6 +228,7 @@ class LossValues(NamedTuple):
     dn: float = 0.0        # the auxiliary depth-distribution term (0 when it is off)
     md: float = 0.0        # the optional metric depth term (0 when it is off)
     term: float = 0.0      # the optional ray-termination term (0 when it is off)
+    s2d: float = 0.0       # the optional auxiliary 2D semantic term (0 when it is off)
 
 
 class Img2OccLossCache(NamedTuple):

@@ -5,11 +5,22 @@ The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
     [f, l]   = ImageEncoder(x)                  context (V, C, H/4, W/4), depth logits (V, D, ..)
     q        = softmax(l) over the D depth bins (per feature pixel)
     vol      = lift(f, q; voxel centres, K, cam_to_ego)        (C + 1, X*Y*Z)      lifting.py
-    (density, sem, h) = VoxelHead([vol, positional])           (X,Y,Z), (17,X,Y,Z), (w,X,Y,Z)
+               (vol[C] = e, the depth evidence: the averaged probability of the voxel's depth)
+    (head, sem, h) = VoxelHead([vol, positional])              (X,Y,Z), (17,X,Y,Z), (w,X,Y,Z)
+    density  = head + gamma log(e + 0.01)                      the evidence prior (below)
     per camera v, for the anchors n in its frustum:                                 anchors.py
         (o_vn, s_vn, sigma) = AnchorDecoder(density_n, sem_n, h_n, mu_n - c_v)
         (S_v, D_v, A_v) = render(mu, identity rotations, sigma, o_v, s_v; E_v, K_v)   Eq. 1-5
     L = L_sem(S, labels) + L_dep(D, depth labels)                                   Eq. 6-7
+
+The evidence prior. A voxel at the depth where the depth distributions of the
+cameras that see it peak is likely a surface; e is that probability (scaled so a
+uniform distribution gives 1). Adding gamma log(e + 0.01) (gamma learnable,
+starting at 1) to the head's density logit lets the geometry follow the depth
+net from the first steps: at initialisation q is uniform, e = 1 and the prior
+is ~0; as L_dn and the rendering losses sharpen q, voxels off the predicted
+surfaces get a logit ~4.6 lower (free) and those on it up to log D higher.
+Backward: dgamma = sum ddensity log(e + eps), de = gamma ddensity / (e + eps).
 
 Gaussians whose opacity for camera v is below 1/255 cannot pass the
 compositor's alpha test (alpha <= o), so they are not handed to ``render`` at
@@ -38,15 +49,19 @@ import numpy as np
 
 from ..config import GridConfig, Preset
 from ..nn.checks import check_array
+from ..nn.conv2d import Conv2d
+from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
 from ..nn.module import Module, prefix_grads
 from ..nn.softmax import stable_softmax
 from ..splat.composite_numpy import ALPHA_MIN
 from ..splat.render import render, render_backward
 from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
-from .encoder import STRIDE, ImageEncoder
+from .blocks import conv_module_backward
+from .encoder import ImageEncoder
 from .geometry import NUM_POSITIONAL
 
 Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (values ~1)
+EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
 from .losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
                      img2occ_loss_backward, img2occ_loss_forward, metric_depth_loss_backward,
@@ -105,9 +120,11 @@ def spec_from_preset(preset: Preset) -> ModelSpec:
 class VolumeOutputs(NamedTuple):
     density_logit: np.ndarray   # (X, Y, Z)
     sem_logits: np.ndarray      # (17, X, Y, Z)
+    scale_logits: np.ndarray    # (3, X, Y, Z) per-anchor log-scale modifiers
     features: np.ndarray        # (w, X, Y, Z)
     count: np.ndarray           # (X, Y, Z) cameras that see each voxel
     depth_logits: np.ndarray    # (V, D, H/4, W/4) the lifting's depth distribution logits
+    sem2d_logits: np.ndarray    # (V, 17, H/4, W/4) the auxiliary 2D semantic head
 
 
 class RenderedMaps(NamedTuple):
@@ -124,6 +141,8 @@ class _VolumeCache(NamedTuple):
     lift: tuple
     head: tuple
     shape: tuple
+    log_e: np.ndarray           # (X, Y, Z) log(evidence + EVIDENCE_EPS)
+    sem2d: tuple                # Conv2dCache of the auxiliary 2D semantic head
 
 
 class _CameraCache(NamedTuple):
@@ -151,6 +170,9 @@ class Img2Occ(Module):
         self.add("head", VoxelHead(rng, spec.feat_channels + 1 + NUM_POSITIONAL,
                                    spec.vox_channels, dtype))
         self.add("anchors", AnchorDecoder(rng, spec.vox_channels, spec.mlp_hidden, dtype))
+        self.params["prior_gain"] = np.ones(1, dtype)       # gamma of the evidence prior
+        # auxiliary 2D semantics from the context features (trained by L_s2d, losses.py)
+        self.add("sem2d", Conv2d(rng, spec.feat_channels, NUM_SEM_CLASSES, 1, dtype=dtype))
         self.background = np.zeros(NUM_CHANNELS, self.dtype)
         self.background[FREE_CHANNEL] = 1.0       # "free / sky" where nothing is hit
 
@@ -171,25 +193,40 @@ class Img2Occ(Module):
         pos = geom.positional.copy()
         pos[-1] = seen                               # the "seen by" channel (see geometry.py)
         x3 = np.concatenate([vol.reshape(C, X, Y, Z), pos.astype(vol.dtype)], axis=0)[None]
-        (dens, sem, feat), c_head = self.head.forward(x3)
-        out = VolumeOutputs(dens, sem, feat, count.reshape(X, Y, Z), enc[:, Cf:])
-        return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z))
+        (dens_head, sem, scl, feat), c_head = self.head.forward(x3)
+        # the depth-evidence prior: density_logit = head + gamma log(e + eps)
+        log_e = np.log(vol[C - 1].reshape(X, Y, Z) + EVIDENCE_EPS)
+        dens = dens_head + self.params["prior_gain"][0] * log_e
+        s2d, c_s2d = self.sem2d.forward(np.ascontiguousarray(enc[:, :Cf]))
+        out = VolumeOutputs(dens, sem, scl, feat, count.reshape(X, Y, Z), enc[:, Cf:], s2d)
+        return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z), log_e, c_s2d)
 
-    def volume_backward(self, ddensity, dsem, dfeatures, cache: _VolumeCache,
-                        ddepth_logits=None) -> dict:
+    def volume_backward(self, ddensity, dsem, dscale, dfeatures, cache: _VolumeCache,
+                        ddepth_logits=None, dsem2d=None) -> dict:
         """Cotangents of VolumeOutputs (``ddepth_logits`` optional) -> grads of encoder. and head."""
         grads = {}
-        d, g = self.head.backward(ddensity, dsem, dfeatures, cache.head)
+        d, g = self.head.backward(ddensity, dsem, dscale, dfeatures, cache.head)
         grads.update(prefix_grads("head", g))
         C, X, Y, Z = cache.shape
-        dvol = np.ascontiguousarray(d["dx"][0, :C].reshape(C, X * Y * Z))
+        gamma = self.params["prior_gain"][0]
+        grads["prior_gain"] = np.array([np.sum(ddensity * cache.log_e)], ddensity.dtype)
+        dvol = np.array(d["dx"][0, :C].reshape(C, X * Y * Z))
+        # d log(e + eps) / de = 1 / (e + eps) = exp(-log_e)
+        dvol[C - 1] += (gamma * ddensity * np.exp(-cache.log_e)).reshape(-1)
         lg = lift_backward(dvol, cache.lift)
         q, dq = cache.depth_probs, lg.ddepth_probs
         dlogits = q * (dq - np.sum(q * dq, axis=1, keepdims=True))     # softmax^T
         if ddepth_logits is not None:
             dlogits = dlogits + ddepth_logits
-        _, g = self.encoder.backward(np.concatenate([lg.dfeatures, dlogits], axis=1),
-                                     cache.encoder)
+        dctx = lg.dfeatures
+        if dsem2d is None:
+            dsem2d = np.zeros(cache.sem2d.x_shape[:1] + (NUM_SEM_CLASSES,)
+                              + cache.sem2d.x_shape[2:], dctx.dtype)
+        d, g = conv_module_backward(self.sem2d, dsem2d, cache.sem2d)
+        grads.update(prefix_grads("sem2d", g))
+        dctx = dctx + d["dx"]
+        _, g = self.encoder.backward(np.concatenate([dctx, dlogits], axis=1),
+                                     cache.encoder, need_dx=False)
         grads.update(prefix_grads("encoder", g))
         return grads
 
@@ -210,6 +247,7 @@ class Img2Occ(Module):
         N = vout.density_logit.size
         dens = vout.density_logit.reshape(N)
         sem = vout.sem_logits.reshape(NUM_SEM_CLASSES, N).T
+        scl = vout.scale_logits.reshape(3, N).T
         feat = vout.features.reshape(vout.features.shape[0], N).T
         H, W = geom.image_hw
         V = geom.viewmats.shape[0]
@@ -224,17 +262,18 @@ class Img2Occ(Module):
         for v in range(V):
             idx = np.nonzero(geom.frustum[v])[0]
             rel = (geom.centres[idx] - geom.cam_centres[v]).astype(dt)
-            (o, col, sc), acache = self.anchors.forward(dens[idx], sem[idx], feat[idx], rel,
-                                                        self.spec.voxel_size)
+            (o, col, sc), acache = self.anchors.forward(dens[idx], sem[idx], scl[idx], feat[idx],
+                                                        rel, self.spec.voxel_size)
             live = o >= dt.type(ALPHA_MIN) if prune else np.ones(o.shape, bool)
             n_live = int(live.sum())
             ngauss[v] = n_live
-            if depth2:
-                z2 = (geom.z[v, idx] / Z2_SCALE) ** 2
+            col = col[live]
+            if depth2:                   # each Gaussian's camera z (a constant), squared and scaled
+                z2 = (geom.z[v, idx[live]] / Z2_SCALE) ** 2
                 col = np.concatenate([col, z2[:, None].astype(dt)], axis=1)
             out, rcache = render(geom.centres[idx[live]].astype(dt),
                                  np.broadcast_to(quat, (n_live, 4)).copy(), sc[live], o[live],
-                                 col[live], geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
+                                 col, geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
                                  bg, backend=backend)
             semantic[v] = out.semantic[0, ..., :NUM_CHANNELS]
             depth[v], alpha[v] = out.depth[0], out.alpha[0]
@@ -245,7 +284,7 @@ class Img2Occ(Module):
         return (vout, maps), _ForwardCache(vcache, tuple(cams), dt, depth2)
 
     def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None,
-                 dalpha=None, ddepth2=None) -> dict:
+                 dalpha=None, ddepth2=None, dsem2d=None) -> dict:
         """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (optionally of the depth
         logits (V, D, H/4, W/4), the alpha (V, H, W) and, after a ``depth2`` forward, the
         second moment (V, H, W)) -> grads (keys == params)."""
@@ -257,6 +296,7 @@ class Img2Occ(Module):
                     finite=False)
         ddens = np.zeros(N, dt)
         dsem = np.zeros((N, NUM_SEM_CLASSES), dt)
+        dscl = np.zeros((N, 3), dt)
         dfeat = np.zeros((N, w), dt)
         agrads = None
         for v, cam in enumerate(cache.cameras):
@@ -277,12 +317,14 @@ class Img2Occ(Module):
             d, g = self.anchors.backward(dop, dcol, dsc, cam.anchors)
             ddens[cam.idx] += d["ddensity"]          # idx has no repeats within a camera
             dsem[cam.idx] += d["dsem"]
+            dscl[cam.idx] += d["dscale_logits"]
             dfeat[cam.idx] += d["dfeatures"]
             agrads = g if agrads is None else {k: agrads[k] + g[k] for k in g}
         grads = self.volume_backward(ddens.reshape(X, Y, Z),
                                      np.ascontiguousarray(dsem.T).reshape(NUM_SEM_CLASSES, X, Y, Z),
+                                     np.ascontiguousarray(dscl.T).reshape(3, X, Y, Z),
                                      np.ascontiguousarray(dfeat.T).reshape(w, X, Y, Z),
-                                     cache.volume, ddepth_logits)
+                                     cache.volume, ddepth_logits, dsem2d)
         grads.update(prefix_grads("anchors", agrads))
         return grads
 
@@ -291,16 +333,17 @@ class Img2OccObjective:
     """The model and its loss as one module (for the gradcheck and the trainer).
 
     L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
-        + metric_depth_weight L_md + termination_weight L_term
-    (L_dn, L_md, L_term: the optional auxiliary terms of ``losses.py``; all 0 =
-    the paper's loss alone).
+        + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
+    (L_dn, L_md, L_term, L_s2d: the optional auxiliary terms of ``losses.py``;
+    all 0 = the paper's loss alone).
     forward(inputs, targets) -> (L, cache); backward(dL, cache) -> ({}, grads).
     ``params`` is the model's own dict (no copy).
     """
 
     def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
                  depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
-                 termination_weight: float = 0.0, backend: str = "numba"):
+                 termination_weight: float = 0.0, sem2d_weight: float = 0.0,
+                 backend: str = "numba"):
         self.model = model
         self.params = model.params
         self.class_weights = class_weights
@@ -308,6 +351,7 @@ class Img2OccObjective:
         self.depth_net_weight = float(depth_net_weight)
         self.metric_depth_weight = float(metric_depth_weight)
         self.termination_weight = float(termination_weight)
+        self.sem2d_weight = float(sem2d_weight)
         self.backend = backend
 
     def run(self, inputs, targets):
@@ -334,14 +378,20 @@ class Img2OccObjective:
                                                    maps.alpha, targets.depth, targets.mask)
             values = values._replace(total=values.total + self.termination_weight * float(l_t),
                                      term=float(l_t))
-        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache)
+        scache = None
+        if self.sem2d_weight:
+            w = None if self.class_weights is None else np.asarray(self.class_weights)[:NUM_SEM_CLASSES]
+            l_s, scache = cross_entropy_nd_forward(vout.sem2d_logits, targets.sem_fm, 255, w)
+            values = values._replace(total=values.total + self.sem2d_weight * float(l_s),
+                                     s2d=float(l_s))
+        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache)
 
     def forward(self, inputs, targets):
         values, _, _, cache = self.run(inputs, targets)
         return np.float64(values.total), cache
 
     def backward(self, dloss, cache):
-        fcache, lcache, dcache, mcache, tcache = cache
+        fcache, lcache, dcache, mcache, tcache, scache = cache
         dsem, ddep = img2occ_loss_backward(dloss, lcache)
         if mcache is not None:
             ddep = ddep + metric_depth_loss_backward(float(dloss) * self.metric_depth_weight, mcache)
@@ -353,4 +403,7 @@ class Img2OccObjective:
                                                         tcache)
             ddep = ddep + dd
             ddepth2 = dd2 * Z2_SCALE ** 2
-        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2)
+        ds2d = None
+        if scache is not None:
+            ds2d = cross_entropy_nd_backward(float(dloss) * self.sem2d_weight, scache).dlogits
+        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d)

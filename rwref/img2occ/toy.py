@@ -21,8 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..data.classes import FREE, OCC3D_PALETTE
-from .geometry import voxel_centres
-from .inputs import Img2OccInputs, Img2OccTargets, prepare_inputs, prepare_targets
+from .inputs import prepare_inputs, prepare_targets
 from .model import ModelSpec
 
 __all__ = ["ToyScene", "make_toy_scene", "toy_spec", "toy_inputs", "toy_rig", "toy_model"]
@@ -168,8 +167,10 @@ def toy_model(seed: int, spec: ModelSpec | None = None):
     """(spec, model, inputs, targets) in float64 with every parameter non-trivial.
 
     The model's usual initialisation zeroes the attribute MLP's output layer and
-    sets the density bias to -2; here those get random values too (N(0, 0.3) and
-    N(-1, 0.5)), so that a gradient check or a reference case sees every path.
+    sets the density bias to -2, the evidence prior's gain to 1 and the head's
+    scale outputs to zero; here those get random values too (N(0, 0.3),
+    N(-1, 0.5), U(0.5, 1.5), N(0, 0.3)), so that a gradient check or a reference
+    case sees every path.
     The default ``spec`` is small (about 700 parameters).
     """
     from .model import Img2Occ
@@ -182,4 +183,6 @@ def toy_model(seed: int, spec: ModelSpec | None = None):
     p["anchors.mlp2.W"][...] = rng.normal(0, 0.3, p["anchors.mlp2.W"].shape)
     p["anchors.mlp2.b"][...] = rng.normal(0, 0.3, p["anchors.mlp2.b"].shape)
     p["head.out.b"][...] = rng.normal(-1, 0.5, p["head.out.b"].shape)
+    p["prior_gain"][...] = rng.uniform(0.5, 1.5, 1)
+    p["head.out.W"][18:] = rng.normal(0, 0.3, p["head.out.W"][18:].shape)   # per-anchor scales
     return spec, model, inputs, targets, scene

@@ -14,8 +14,11 @@ history and the generator's state).
 
 Validation runs every ``val_every`` steps on a fixed, evenly spaced subset of the
 val split: the predicted occupancy (``predict.py``) against the 3D ground truth
-at the preset grid inside mask_camera, Occ3D mIoU. The 3D labels are never used
-for training. The run is cut into chunks of ``val_every`` steps; each chunk ends
+at the preset grid inside mask_camera, Occ3D mIoU. The occupancy threshold is
+first chosen on two training samples from their 2D labels (``calibrate.py``);
+the final choice (four samples) is written to RUN_DIR/calibration.json, which
+``rwref labels generate`` reads. The 3D labels are never used for training or
+for the threshold. The run is cut into chunks of ``val_every`` steps; each chunk ends
 with a checkpoint, so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
 resumed run overwrites rather than duplicates them).
@@ -44,12 +47,15 @@ from ..nn.optim import AdamW, CosineSchedule
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
 from .model import Img2Occ, Img2OccObjective, spec_from_preset
-from .predict import DEFAULT_THRESHOLD, MODEL_TAG, predict_occupancy
+from .calibrate import calibrate_threshold
+from .predict import MODEL_TAG, predict_occupancy
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME"]
+           "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME", "CALIBRATION_NAME", "read_threshold",
+           "objective_from_options"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
+CALIBRATION_NAME = "calibration.json"
 VAL_NAME = "val_history.json"
 METRICS_NAME = "metrics.json"
 
@@ -62,14 +68,16 @@ class TrainOptions:
     val_every: int = 50
     val_samples: int = 8
     checkpoint_every: int = 25
-    class_weights: str = "none"      # "none" | "inv_sqrt"
-    depth_weight: float = 1.0
-    depth_net_weight: float = 1.0    # the auxiliary depth-distribution loss (0 = Eq. 7 only)
-    metric_depth_weight: float = 0.0  # the optional metric depth loss
-    termination_weight: float = 0.0   # the optional ray-termination loss
+    class_weights: str = "inv_sqrt"  # "none" | "inv_sqrt"
+    depth_weight: float = 1.0        # L_dep of Eq. 7
+    # rwref's auxiliary terms (losses.py); all 0 (and class_weights "none") = Eq. 7 alone
+    depth_net_weight: float = 1.0    # L_dn, the lifting's depth distribution
+    metric_depth_weight: float = 0.0  # L_md, the rendered depth's relative error
+    termination_weight: float = 3.0   # L_term, the spread of the ray termination
+    sem2d_weight: float = 1.0        # L_s2d, 2D semantics of the image features
     weight_decay: float = 0.01
     warmup: int = 10
-    threshold: float = DEFAULT_THRESHOLD
+    threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
 
 
 def _decays(name: str) -> bool:
@@ -109,6 +117,21 @@ def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
             "iou_geometry": float(iou_geo), "samples": len(indices)}
 
 
+def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=None):
+    """The training objective of ``opts`` (class weights passed in, or none)."""
+    return Img2OccObjective(model, class_weights, opts.depth_weight, opts.depth_net_weight,
+                            opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight)
+
+
+def read_threshold(run_dir):
+    """The calibrated threshold of a finished run (RUN_DIR/calibration.json), or None."""
+    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return float(json.load(f)["threshold"])
+
+
 def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,
                   progress: bool = True, stop_after: int | None = None, log=print,
                   train_set=None, val_set=None) -> dict:
@@ -142,8 +165,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
     weights = (class_weights_from_labels(train).astype(np.float32)
                if opt_.class_weights == "inv_sqrt" else None)
-    objective = Img2OccObjective(model, weights, opt_.depth_weight, opt_.depth_net_weight,
-                                 opt_.metric_depth_weight, opt_.termination_weight)
+    objective = objective_from_options(model, opt_, weights)
     peak = preset.img2occ.lr if opt_.lr is None else float(opt_.lr)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
     warmup = min(opt_.warmup, steps - 1)
@@ -172,7 +194,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
         return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
-                                     "md": values.md, "term": values.term,
+                                     "md": values.md, "term": values.term, "s2d": values.s2d,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])
@@ -187,16 +209,30 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
             budget -= chunk
         loop.run(step_fn, rng, stop_after=chunk)
         if n_val and (loop.step % opt_.val_every == 0 or loop.step == steps):
-            res = validate(model, val, val_idx, opt_.threshold)
+            tau = opt_.threshold
+            if tau is None:
+                tau, _ = calibrate_threshold(model, train, num_samples=2)
+            res = validate(model, val, val_idx, tau)
+            res["threshold"] = tau
             val_hist[str(loop.step)] = res
             atomic_write_json(val_path, val_hist)
             if progress:
                 log(f"[img2occ] step {loop.step}/{steps}: loss {loop.history[-1]:.4f}  "
                     f"val mIoU {100 * res['miou']:.2f}  geometry IoU "
-                    f"{100 * res['iou_geometry']:.2f} ({res['samples']} samples)")
+                    f"{100 * res['iou_geometry']:.2f} at threshold {tau:g} "
+                    f"({res['samples']} samples)")
+    calib_path = os.path.join(out_dir, CALIBRATION_NAME)
+    if loop.step == steps:                   # finished: choose the labels' threshold
+        if opt_.threshold is None:
+            tau, scores = calibrate_threshold(model, train, num_samples=4)
+        else:
+            tau, scores = float(opt_.threshold), {}
+        atomic_write_json(calib_path, {"threshold": tau, "scores": scores, "step": loop.step,
+                                       "rule": "first hit within one voxel of the LiDAR depth"})
     metrics = {"preset": preset_name, "steps": loop.step, "total_steps": steps,
                "loss_history": loop.history, "val": val_hist,
                "seconds_per_step_this_run": timing["seconds"] / max(timing["steps"], 1),
-               "checkpoint": os.path.abspath(ckpt), "options": asdict(opt_)}
+               "checkpoint": os.path.abspath(ckpt), "options": asdict(opt_),
+               "threshold": read_threshold(out_dir)}
     atomic_write_json(os.path.join(out_dir, METRICS_NAME), metrics)
     return metrics

@@ -8,11 +8,13 @@ x (1, C + P, X, Y, Z). With w = vox_channels and ConvNormAct = conv3d -> GN -> S
     h2 = h1 + ConvNormAct(w -> w, 3x3x3)(h1)                             (residual)
     c  = ConvNormAct(w -> w, 3x3x3)(ConvNormAct(w -> w, 3x3x3, stride 2)(h2))  (X/2, Y/2, Z/2)
     h  = h2 + crop(upsample_nearest_x2(c))                               (anchor features)
-    o  = Conv1x1x1(w -> 1 + 17)(h)
+    o  = Conv1x1x1(w -> 1 + 17 + 3)(h)
 
     density_logit = o[0]        (X, Y, Z)       opacity and occupancy come from it
     sem_logits    = o[1:18]     (17, X, Y, Z)   classes 0..16 (free is not a class here:
                                                  a free voxel is a transparent one)
+    scale_logits  = o[18:21]    (3, X, Y, Z)    per-anchor log-scale modifiers (``anchors.py``;
+                                                 their weights start at 0)
     features      = h           (w, X, Y, Z)    the anchors' features (``anchors.py``)
 
 The first layer is pointwise: it mixes the lifted features, the depth evidence
@@ -36,11 +38,12 @@ from ..nn.checks import check_array
 from ..nn.conv3d import Conv3d
 from ..nn.module import Module, prefix_grads
 from ..nn.upsample import upsample_nearest3d_backward, upsample_nearest3d_forward
-from .blocks import ConvNormAct
+from .blocks import ConvNormAct, conv_module_backward
 
-__all__ = ["VoxelHead", "VoxelHeadCache", "NUM_SEM_CLASSES", "DENSITY_BIAS_INIT"]
+__all__ = ["VoxelHead", "VoxelHeadCache", "NUM_SEM_CLASSES", "NUM_OUT", "DENSITY_BIAS_INIT"]
 
 NUM_SEM_CLASSES = 17       # Occ3D classes 0..16 (17 = free is expressed by transparency)
+NUM_OUT = 1 + NUM_SEM_CLASSES + 3   # density, semantics, log-scale modifiers
 DENSITY_BIAS_INIT = -2.0
 
 
@@ -66,12 +69,13 @@ class VoxelHead(Module):
         self.add("conv2", ConvNormAct(rng, 3, w, w, 3, 1, 1, dtype))
         self.add("coarse1", ConvNormAct(rng, 3, w, w, 3, 2, 1, dtype))
         self.add("coarse2", ConvNormAct(rng, 3, w, w, 3, 1, 1, dtype))
-        self.add("out", Conv3d(rng, w, 1 + NUM_SEM_CLASSES, 1, dtype=dtype))
+        self.add("out", Conv3d(rng, w, NUM_OUT, 1, dtype=dtype))
         self.params["out.b"][0] = DENSITY_BIAS_INIT
+        self.params["out.W"][1 + NUM_SEM_CLASSES:] = 0.0       # scales start as the global one
 
     def forward(self, x):
         """x (1, C + P, X, Y, Z) -> ((density_logit (X,Y,Z), sem_logits (17,X,Y,Z),
-        features (w,X,Y,Z)), VoxelHeadCache)."""
+        scale_logits (3,X,Y,Z), features (w,X,Y,Z)), VoxelHeadCache)."""
         check_array("volume", x, (1, self.in_channels, "X", "Y", "Z"))
         X, Y, Z = x.shape[2:]
         h1, c1 = self.conv1.forward(x)
@@ -82,18 +86,21 @@ class VoxelHead(Module):
         up, cup = upsample_nearest3d_forward(k2, 2)
         h = h2 + up[:, :, :X, :Y, :Z]
         o, cout = self.out.forward(h)
-        outs = (o[0, 0], o[0, 1:], h[0])
+        k = 1 + NUM_SEM_CLASSES
+        outs = (o[0, 0], o[0, 1:k], o[0, k:], h[0])
         return outs, VoxelHeadCache(c1, c2, ck1, ck2, cup, cout, (X, Y, Z))
 
-    def backward(self, ddensity, dsem, dfeatures, cache: VoxelHeadCache):
-        """Cotangents (X,Y,Z), (17,X,Y,Z), (w,X,Y,Z) -> ({"dx": (1, C+P, X,Y,Z)}, grads)."""
+    def backward(self, ddensity, dsem, dscale, dfeatures, cache: VoxelHeadCache):
+        """Cotangents (X,Y,Z), (17,X,Y,Z), (3,X,Y,Z), (w,X,Y,Z) -> ({"dx": (1, C+P, X,Y,Z)},
+        grads)."""
         X, Y, Z = cache.shape
         check_array("ddensity", ddensity, (X, Y, Z), finite=False)
         check_array("dsem", dsem, (NUM_SEM_CLASSES, X, Y, Z), finite=False)
+        check_array("dscale", dscale, (3, X, Y, Z), finite=False)
         check_array("dfeatures", dfeatures, (self.vox_channels, X, Y, Z), finite=False)
         grads = {}
-        do = np.concatenate([ddensity[None], dsem], axis=0)[None]
-        d, g = self.out.backward(do, cache.out)
+        do = np.concatenate([ddensity[None], dsem, dscale], axis=0)[None]
+        d, g = conv_module_backward(self.out, do, cache.out)
         grads.update(prefix_grads("out", g))
         dh = d["dx"] + dfeatures[None]
         up_shape = tuple(2 * s for s in cache.up.x_shape[2:])

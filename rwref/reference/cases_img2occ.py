@@ -1,6 +1,6 @@
 """Reference case "img2occ_smoke" (Eq. 1-7): one Img2Occ training step in float64.
 
-The scene is the toy of ``rwref.img2occ.toy`` (seed 3): a 6 x 6 x 2 grid of 1 m
+The scene is the toy of ``rwref.img2occ.toy`` (seed 1): a 6 x 6 x 2 grid of 1 m
 voxels (x, y in [-3, 3], z in [0, 2]), two cameras of 20 x 16 pixels looking
 down at it, exact LiDAR-like labels on about half of the hit pixels. The model
 is the gradcheck's (feat_channels 1, vox_channels 2, mlp_hidden 2, 5 depth bins
@@ -13,7 +13,7 @@ Stored:
   input.images (V, H, W, 3) (uint8 values), input.K, input.cam_to_ego,
   input.sem2d (255 = unlabelled), input.depth2d, input.param.<name> (every parameter),
   input.class_weights (18,), input.depth_weight, input.depth_net_weight,
-  input.metric_depth_weight
+  input.metric_depth_weight, input.termination_weight, input.sem2d_weight
   intermediate.x (V, 5, H, W)              network input (geometry.image_tensor)
   intermediate.encoder_out (V, C + D, H/4, W/4), intermediate.depth_probs (V, D, H/4, W/4)
   intermediate.density_logit (X, Y, Z), intermediate.sem_logits (17, X, Y, Z),
@@ -22,17 +22,18 @@ Stored:
   intermediate.cam<v>.opacity (M,), intermediate.cam<v>.colour (M, 18), intermediate.scale (3,)
   intermediate.supervision_mask (V, H, W)
   output.semantic (V, H, W, 18), output.depth (V, H, W), output.alpha (V, H, W)
-  output.loss_total, output.loss_sem, output.loss_dep, output.loss_dn, output.loss_md (0-d)
+  output.loss_total, output.loss_sem, output.loss_dep, output.loss_dn, output.loss_md,
+  output.loss_term, output.loss_s2d (0-d)
   cotangent.loss = 1
   grad.<name>                              dL/d(parameter) for every parameter
   trajectory.loss (3,)                     L before each of 3 steps of clip-to-norm-1 +
                                            AdamW(lr 1e-3, betas (0.9, 0.999), eps 1e-8,
                                            weight decay 0.01 on ".W" parameters)
 
-L = L_sem + 0.8 L_dep + 0.6 L_dn + 0.4 L_md with class weights linspace(0.5, 2, 18)
-(``Img2OccObjective``; L_dn and L_md are rwref's auxiliary depth-distribution and
-metric-depth terms, ``rwref/img2occ/losses.py``; every rendered depth is >= 1e-3
-relative from L_md's kink D = d).
+L = L_sem + 0.8 L_dep + 0.6 L_dn + 0.4 L_md + 0.7 L_term + 0.5 L_s2d with class
+weights linspace(0.5, 2, 18) (``Img2OccObjective``; L_dn, L_md, L_term, L_s2d are
+rwref's auxiliary terms, ``rwref/img2occ/losses.py``; every rendered depth is
+>= 1e-3 relative from L_md's kink D = d).
 """
 
 from __future__ import annotations
@@ -45,12 +46,13 @@ from rwref.nn.optim import AdamW, clip_grad_norm
 
 from .registry import register
 
-SEED = 3          # the end-to-end gradcheck's scene and parameters
+SEED = 1          # the end-to-end gradcheck's scene and parameters
 
 
 def _objective(model):
     return Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
-                            depth_net_weight=0.6, metric_depth_weight=0.4)
+                            depth_net_weight=0.6, metric_depth_weight=0.4,
+                            termination_weight=0.7, sem2d_weight=0.5)
 
 
 @register("img2occ_smoke", eqs=[1, 2, 3, 4, 5, 6, 7], seed=SEED,
@@ -69,7 +71,8 @@ def img2occ_smoke_case(rng):
         "input.depth2d": scene.depth2d.astype(np.float64),
         "input.class_weights": np.linspace(0.5, 2.0, 18),
         "input.depth_weight": np.array(0.8), "input.depth_net_weight": np.array(0.6),
-        "input.metric_depth_weight": np.array(0.4),
+        "input.metric_depth_weight": np.array(0.4), "input.termination_weight": np.array(0.7),
+        "input.sem2d_weight": np.array(0.5),
         "intermediate.x": inputs.x,
         "intermediate.encoder_out": model.encoder.forward(inputs.x)[0],
         "intermediate.depth_probs": fcache.volume.depth_probs,
@@ -81,7 +84,8 @@ def img2occ_smoke_case(rng):
         "output.semantic": maps.semantic, "output.depth": maps.depth, "output.alpha": maps.alpha,
         "output.loss_total": np.array(values.total), "output.loss_sem": np.array(values.sem),
         "output.loss_dep": np.array(values.dep), "output.loss_dn": np.array(values.dn),
-        "output.loss_md": np.array(values.md),
+        "output.loss_md": np.array(values.md), "output.loss_term": np.array(values.term),
+        "output.loss_s2d": np.array(values.s2d),
         "cotangent.loss": np.array(1.0),
     }
     for v, cam in enumerate(fcache.cameras):

@@ -16,7 +16,10 @@ For every validation window (H = 5 history frames, F = 6 future frames):
 
 Baselines in the same run: Copy&Paste (the last observed true occupancy, repeated) and
 constant velocity (the last observed displacement, rotated into the current frame,
-repeated along a straight line: the paper's baseline). We add constant velocity *and*
+repeated along a straight line: the paper's baseline). Two diagnostic rows isolate the
+tokenizer's share of the error: "Copy&Paste in token space" decodes the last observed
+*tokens* (what a world model that only copied would score), and "tokenizer ceiling"
+decodes the *true* future tokens (the best any forecast in this token space can do). We add constant velocity *and*
 yaw rate (the last step repeated in each step's own frame, i.e. a circular arc): our
 model's waypoints are composed the same way (``trajectory.py``), so this row shows what
 the model adds beyond extrapolating the last step. An extra row decodes the *true* future tokens: the tokenizer's own ceiling
@@ -87,6 +90,7 @@ def evaluate_world(model, seqs, sources: dict, batch: int = 4, max_windows: int 
     scores = {name: OccupancyScores(F) for name in names}
     scores["copy"] = OccupancyScores(F)
     scores["oracle"] = OccupancyScores(F)
+    scores["token_copy"] = OccupancyScores(F)
     plans = {name: [] for name in names}
     plans["cv"], plans["cvyaw"], gt_plan, boxes = [], [], [], []
     for s in tqdm(range(0, n, batch), disable=not progress, desc="eval world"):
@@ -115,9 +119,11 @@ def evaluate_world(model, seqs, sources: dict, batch: int = 4, max_windows: int 
                 true = np.stack([tokens.frames(w.sample_tokens[H:]) for w in wins]).astype(np.int64)
                 rec = decode_frames(decoder, true.reshape((-1,) + true.shape[2:]))
                 rec = rec.reshape((len(wins), F) + rec.shape[1:])
+                last = decode_frames(decoder, idx[:, H - 1])
                 for b, w in enumerate(wins):
                     for k in range(F):
                         scores["oracle"].update(k, w.occ[H + k], rec[b, k], w.mask_camera[H + k])
+                        scores["token_copy"].update(k, w.occ[H + k], last[b], w.mask_camera[H + k])
     gt = np.stack(gt_plan)
     planning = {}
     for name in list(names) + ["cv", "cvyaw"]:
@@ -151,6 +157,10 @@ def format_tables(results: dict, input_labels: dict) -> str:
             rows.append({"method": "rwref world model", "input": input_labels.get(name, name),
                          "aux": "None", "miou": _at_seconds(f[name][conv]["miou"]),
                          "iou": _at_seconds(f[name][conv]["iou"])})
+        rows.append({"method": "(Copy&Paste in token space: last tokens, decoded)",
+                     "input": "3D-Occ", "aux": "-",
+                     "miou": _at_seconds(f["token_copy"][conv]["miou"]),
+                     "iou": _at_seconds(f["token_copy"][conv]["iou"])})
         rows.append({"method": "(tokenizer ceiling: true future tokens)", "input": "3D-Occ",
                      "aux": "-", "miou": _at_seconds(f["oracle"][conv]["miou"]),
                      "iou": _at_seconds(f["oracle"][conv]["iou"])})

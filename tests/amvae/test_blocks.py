@@ -73,13 +73,14 @@ def test_spatial_attention_gradcheck(rng):
 
 
 def test_encoder_decoder_shapes_and_gradcheck(rng):
-    enc = _randomise(Encoder2D(rng, 4, (2, 3), n_down=2, latent_channels=2, attention=True,
+    # two levels (odd sizes: the decoder crops 4 -> 3 and 6 -> 5), widths 1 -> 2 (1x1 skips)
+    enc = _randomise(Encoder2D(rng, 4, (1, 2), n_down=2, latent_channels=2, attention=True,
                                max_groups=1, dtype=np.float64), rng)
     x = rng.standard_normal((1, 4, 5, 6))
     s, _ = enc.forward(x)
     assert s.shape == (1, 2, 2, 2)
     assert_gradcheck_module(enc, {"x": x}, tol="model")
-    dec = _randomise(Decoder2D(rng, 2, (2, 3), n_down=2, out_channels=4, attention=True,
+    dec = _randomise(Decoder2D(rng, 2, (1, 2), n_down=2, out_channels=4, attention=True,
                                max_groups=1, dtype=np.float64), rng)
     f, _ = dec.forward(s, (5, 6))
     assert f.shape == (1, 4, 5, 6)

@@ -35,8 +35,7 @@ def forward_margins(model, inputs, targets) -> dict:
         if idx.size == 0:
             continue
         o = o_all[cam.live]
-        sigma = model.anchors.scales(model.spec.voxel_size)
-        scales = np.broadcast_to(sigma, (idx.size, 3)).astype(np.float64)
+        scales = cam.anchors.sigma[cam.live].astype(np.float64)
         quats = np.tile([1.0, 0, 0, 0], (idx.size, 1))
         proj, _ = project_forward(geom.centres[idx], quats, scales, geom.viewmats[v], geom.Ks[v],
                                   W, H)

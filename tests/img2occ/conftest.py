@@ -13,7 +13,7 @@ from rwref.img2occ.toy import toy_model as _toy_model  # noqa: E402
 # The seed of the end-to-end gradcheck: its scene and parameters keep every
 # Gaussian-pixel pair of the labelled pixels >= 1e-3 (relative) from the
 # rasterizer's thresholds (test_model.py asserts this before checking).
-GRADCHECK_SEED = 3
+GRADCHECK_SEED = 1
 
 
 def toy_model(seed: int = GRADCHECK_SEED, spec=None):

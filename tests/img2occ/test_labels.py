@@ -49,15 +49,18 @@ def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
             assert 0 < lab.mask_camera.mean() < 1
             n += 1
     assert n == len(ds)
+    with open(os.path.join(labels_dir, MANIFEST)) as f:
+        man = json.load(f)
+    # the run's calibrated threshold is the default
+    with open(os.path.join(smoke_run[0], "calibration.json")) as f:
+        assert man["threshold"] == json.load(f)["threshold"]
     # the file at 0.4 m down-samples back to the model's own prediction at 1.6 m
     s = ds[0]
     inputs, _ = prepare_sample(s, model.spec)
-    pred, _ = predict_occupancy(model, inputs, meta["options"]["threshold"])
+    pred, _ = predict_occupancy(model, inputs, man["threshold"])
     name, _, rec = ds.index[0]
     lab = read_labels_npz(os.path.join(labels_dir, gt_relpath(name, rec.token)))
     np.testing.assert_array_equal(downsample_majority(lab.semantics, 4, min_occupied=1), pred)
-    with open(os.path.join(labels_dir, MANIFEST)) as f:
-        man = json.load(f)
     assert man["samples"] == n and man["preset"] == "smoke"
     assert read_annotations(os.path.join(labels_dir, "annotations.json"))["val_split"]
 

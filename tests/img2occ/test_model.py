@@ -90,8 +90,8 @@ def test_model_spec_round_trip():
 
 @pytest.mark.slow
 def test_end_to_end_gradcheck_on_every_parameter():
-    """Both loss terms (Eq. 6-7) and the three auxiliary terms (depth distribution, metric
-    depth, ray termination), back through
+    """Both loss terms (Eq. 6-7) and the four auxiliary terms (depth distribution, metric
+    depth, ray termination, 2D semantics), back through
     rendering (Eq. 1-5), anchors, head, lifting and encoder to every parameter, float64,
     every entry."""
     import numba
@@ -106,9 +106,9 @@ def test_end_to_end_gradcheck_on_every_parameter():
     try:
         obj = Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
                                depth_net_weight=0.6, metric_depth_weight=0.4,
-                               termination_weight=0.7)
+                               termination_weight=0.7, sem2d_weight=0.5)
         values, _, maps, _ = obj.run(inputs, targets)
-        assert values.dn > 0 and values.md > 0 and values.term > 0   # every term is in play
+        assert min(values.dn, values.md, values.term, values.s2d) > 0    # every term is in play
         err = np.abs(maps.depth - targets.depth)[targets.mask] / targets.depth[targets.mask]
         assert err.min() > 1e-3                            # away from L_md's kink
         rep = gradcheck_module(obj, {"inputs": inputs, "targets": targets}, wrt_inputs=[],

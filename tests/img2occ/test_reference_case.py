@@ -16,7 +16,7 @@ def test_img2occ_reference_case():
     grads = {k[len("grad."):] for k in a if k.startswith("grad.")}
     assert params == grads and len(params) > 30
     total = a["output.loss_sem"] + 0.8 * a["output.loss_dep"] + 0.6 * a["output.loss_dn"] \
-        + 0.4 * a["output.loss_md"]
+        + 0.4 * a["output.loss_md"] + 0.7 * a["output.loss_term"] + 0.5 * a["output.loss_s2d"]
     np.testing.assert_allclose(a["output.loss_total"], total)
     np.testing.assert_allclose(a["trajectory.loss"][0], a["output.loss_total"])
     assert a["trajectory.loss"][2] < a["trajectory.loss"][0]      # AdamW steps lower the loss

@@ -72,7 +72,7 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
     text = open(md).read()
     for row in ("| Copy&Paste | 3D-Occ |", "| rwref world model | 3D-Occ |",
                 "| rwref world model | Camera |", "| Constant velocity | - |", "ST-P3",
-                "Occ3D convention"):
+                "Occ3D convention", "Copy&Paste in token space"):
         assert row in text, row
     res = json.load(open(str(tmp_path / "results.json")))
     assert res["windows"] == 2 and res["future"] == 6
