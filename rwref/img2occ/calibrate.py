@@ -14,8 +14,9 @@ of the ground. We pick the threshold the way a LiDAR would judge the labels:
     tau* = argmax score (the smallest tau on ties).
 
 Only the 2D LiDAR depths of the training split are used, the same labels as
-training. ``rwref train img2occ`` stores tau* in RUN_DIR/metrics.json and in
-the checkpoint's meta; ``rwref labels generate`` uses it unless told otherwise.
+training. ``rwref train img2occ`` writes tau* to RUN_DIR/calibration.json (and
+copies it into RUN_DIR/metrics.json); ``rwref labels generate`` reads
+calibration.json beside the checkpoint unless ``--threshold`` is given.
 
 Shapes: opacity (X, Y, Z), seen (X, Y, Z) bool, K (V, 3, 3), cam_to_ego
 (V, 4, 4), depth / mask (V, H, W).

@@ -30,10 +30,10 @@ to the bin range), and with q = softmax(depth logits):
 
     L_dn = -(1/n) sum_pixels sum_b y_b log q_b,     dlogits = (q - y) / n
 
-Weight ``depth_net_weight`` (default 1 in training; 0 gives the paper's Eq. 7
-alone).
+Weight ``depth_net_weight`` (default 1 in training). Eq. 7 alone needs this and
+every other auxiliary weight at 0 and no class weights (``--paper-loss``).
 
-Optional metric depth term (not in the paper either; off unless asked for).
+Metric depth term (not in the paper either; off by default, weight 0).
 Pearson's r ignores the scale and offset of D, so it cannot say "this surface
 is 2 m too far". The relative error of the rendered depth does:
 
@@ -41,8 +41,8 @@ is 2 m too far". The relative error of the rendered depth does:
 
 non-differentiable at D_p = d_p (the subgradient 0 is used there).
 
-Optional ray-termination term (not in the paper; DS-NeRF's idea in splatting
-form). The compositing weights w_i = alpha_i T_i of a pixel are the
+Ray-termination term (not in the paper; on by default with weight 3; DS-NeRF's
+idea in splatting form). The compositing weights w_i = alpha_i T_i of a pixel are the
 distribution of where its ray stops. With the rendered moments A = sum w_i (the
 alpha), D = sum w_i z_i (Eq. 4) and D2 = sum w_i z_i^2 (a rendered channel whose
 colour is each Gaussian's z^2), the expected squared relative error of the
@@ -55,7 +55,7 @@ It is small only when the weight sits at d: it penalises the semi-transparent
 "fog" in front of a surface that Eq. 6-7 tolerate (any spread of the weights
 costs), where L_md only sees the mean. Smooth everywhere.
 
-Optional auxiliary 2D semantic term (not in the paper). A 1x1 convolution maps
+Auxiliary 2D semantic term (not in the paper; on by default with weight 1). A 1x1 convolution maps
 the encoder's context features to 17 class logits per feature pixel; its
 cross-entropy against the class of the nearest supervising LiDAR point in the
 pixel's 4 x 4 block (``inputs.feature_targets``; blocks without a point are
@@ -226,9 +226,9 @@ class LossValues(NamedTuple):
     sem: float
     dep: float
     dn: float = 0.0        # the auxiliary depth-distribution term (0 when it is off)
-    md: float = 0.0        # the optional metric depth term (0 when it is off)
-    term: float = 0.0      # the optional ray-termination term (0 when it is off)
-    s2d: float = 0.0       # the optional auxiliary 2D semantic term (0 when it is off)
+    md: float = 0.0        # the metric depth term (0 when it is off)
+    term: float = 0.0      # the ray-termination term (0 when it is off)
+    s2d: float = 0.0       # the auxiliary 2D semantic term (0 when it is off)
 
 
 class Img2OccLossCache(NamedTuple):

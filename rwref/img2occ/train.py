@@ -3,9 +3,13 @@
     result = train_img2occ("data/tiny", "tiny", "runs/img2occ", steps=300, seed=0)
 
 One step: draw a training sample with the run's ``np.random.Generator``, render
-all six cameras, L = L_sem + L_dep (Eq. 6-7) + depth_net_weight L_dn (the
-auxiliary depth-distribution loss on the same 2D LiDAR depths, ``losses.py``;
-``depth_net_weight=0`` trains with Eq. 7 alone), backward to every parameter, clip
+all six cameras, and take the default objective
+
+    L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 3 L_term + 1 L_s2d   (rwref's auxiliary
+        terms on the same 2D labels, ``losses.py``; L_sem class-weighted "inv_sqrt")
+
+(``--paper-loss`` / every auxiliary weight 0 and class_weights "none" is Eq. 7
+alone), backward to every parameter, clip
 the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
 a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
 progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
@@ -23,7 +27,7 @@ with a checkpoint, so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
 resumed run overwrites rather than duplicates them).
 
-Optional: class weights for L_sem ("inv_sqrt": w_c = 1 / sqrt(frequency of class
+Class weights for L_sem (the default "inv_sqrt": w_c = 1 / sqrt(frequency of class
 c among the labelled pixels of up to 32 training samples), normalised to mean 1
 over the classes present and clipped to [0.25, 4]). Adjacent-frame labels for
 static classes come from the data: ``rwref data labels2d DIR --aggregate K``

@@ -86,11 +86,15 @@ class TrainLoop:
         """Load the checkpoint if one exists (and matches the model). True if resumed."""
         if self.checkpoint_path is None or not os.path.exists(self.checkpoint_path):
             return False
-        params, optim_state, meta = load_checkpoint(self.checkpoint_path, dict(self.params))
+        # The identity (model, variant, preset) is checked before the parameter shapes:
+        # a checkpoint of another variant must be named as such, not reported as a
+        # puzzling shape mismatch of some parameter.
+        _, _, meta = load_checkpoint(self.checkpoint_path)
         for key in ("model", "variant", "preset"):
             if key in self.meta and meta.get(key) != self.meta[key]:
                 raise ValueError(f"checkpoint {self.checkpoint_path} was made for {key}="
                                  f"{meta.get(key)!r}, this run has {key}={self.meta[key]!r}")
+        params, optim_state, meta = load_checkpoint(self.checkpoint_path, dict(self.params))
         for name, value in params.items():
             self.params[name][...] = value       # in place: module views stay valid
         self.optimizer.load_state_dict(optim_state)

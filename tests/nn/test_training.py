@@ -54,3 +54,19 @@ def test_checkpoint_from_another_model_is_rejected(tmp_path):
     other.meta = {"model": "other"}
     with pytest.raises(ValueError, match="model='toy'"):
         other.run(f2, r2)
+
+
+def test_another_variant_is_named_before_any_shape_mismatch(tmp_path):
+    """A checkpoint of another variant has other parameter shapes too; the error must
+    name the variant (what the user got wrong), not the first mismatching array."""
+    params = {"w": np.zeros(3)}
+    loop = TrainLoop(params, AdamW(params, lr=0.05), lambda s: 0.05, str(tmp_path / "ck.npz"),
+                     total_steps=4, checkpoint_every=2, meta={"model": "toy", "variant": "a"},
+                     progress=False)
+    loop.run(lambda step, rng: (1.0, {"w": np.ones(3)}, {}), np.random.default_rng(0))
+    other = {"w": np.zeros(5)}                        # the other variant's shapes
+    loop_b = TrainLoop(other, AdamW(other, lr=0.05), lambda s: 0.05, str(tmp_path / "ck.npz"),
+                       total_steps=4, checkpoint_every=2, meta={"model": "toy", "variant": "b"},
+                       progress=False)
+    with pytest.raises(ValueError, match="variant='a', this run has variant='b'"):
+        loop_b.try_resume(np.random.default_rng(0))
