@@ -9,12 +9,9 @@ Forward (2D or 3D; x (B, C_in, *S)):
 Backward, in reverse: dn = silu'(n) dy, (da, dgamma, dbeta) = GN^T(dn),
 (dx, dW) = conv^T(da). Each step is the op's own backward in ``rwref.nn``, except
 that the convolution's goes through :func:`conv_backward`: the same maths as
-``rwref.nn.conv2d.conv2d_backward`` / ``conv3d_backward``, with the weight
-gradient computed as dW = (x_col dy_mat^T)^T instead of dy_mat x_col^T. The
-product has M = C_out, N = C_in k^3 small and K = B X Y Z huge; OpenBLAS runs
-it ~20x faster in this orientation (measured: 0.55 s vs 0.03 s CPU for
-16 x 80000 x 432). It can also skip dx when the input needs no gradient (the
-images). Smooth everywhere (no non-differentiable points).
+``rwref.nn.conv2d.conv2d_backward`` / ``conv3d_backward`` (the weight gradient
+through ``rwref.nn.im2col.weight_grad``), except that it can skip dx when the
+input needs no gradient (the images). Smooth everywhere (no non-differentiable points).
 """
 
 from __future__ import annotations
@@ -25,7 +22,7 @@ import numpy as np
 
 from ..nn.activations import silu_backward, silu_forward
 from ..nn.checks import check_array
-from ..nn.im2col import channels_to_rows, conv_input_grad, conv_output_size
+from ..nn.im2col import channels_to_rows, conv_input_grad, conv_output_size, weight_grad
 from ..nn.conv2d import Conv2d
 from ..nn.conv3d import Conv3d
 from ..nn.group_norm import GroupNorm
@@ -45,10 +42,10 @@ def conv_backward(dy: np.ndarray, cache, need_dx: bool = True):
     check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
     dy = dy.astype(W.dtype, copy=False)
     dy_mat = channels_to_rows(dy)                                  # (C_out, B prod(out))
-    dW = (x_col @ dy_mat.T).T.reshape(W.shape)
+    dW = weight_grad(dy_mat, x_col).reshape(W.shape)
     dx = conv_input_grad(dy, W, x_shape, stride, padding) if need_dx else None
     db = dy.sum(axis=(0,) + tuple(range(2, dy.ndim))) if has_bias else None
-    return dx, np.ascontiguousarray(dW), db
+    return dx, dW, db
 
 
 def conv_module_backward(module, dy, cache, need_dx: bool = True):

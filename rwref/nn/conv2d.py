@@ -40,7 +40,7 @@ import numpy as np
 
 from .checks import check_array
 from .im2col import (as_ntuple, channels_to_rows, conv_input_grad, conv_output_size, im2col,
-                     rows_to_channels)
+                     rows_to_channels, weight_grad)
 from .module import Module, init_uniform_fan_in
 
 __all__ = ["conv2d_forward", "conv2d_backward", "conv2d_input_grad", "Conv2dCache",
@@ -112,8 +112,8 @@ def conv2d_backward(dy: np.ndarray, cache: Conv2dCache) -> Conv2dGrads:
     check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
     dy = dy.astype(W.dtype, copy=False)
     dy_mat = channels_to_rows(dy)                                     # (C_out, B H' W')
-    # x_col.T is a transposed view of a contiguous matrix: BLAS reads it as is.
-    dW = (dy_mat @ x_col.T).reshape(W.shape)
+    # dy_mat @ x_col^T, in the orientation BLAS runs fastest (see weight_grad).
+    dW = weight_grad(dy_mat, x_col).reshape(W.shape)
     dx = conv2d_input_grad(dy, W, x_shape, stride, padding)
     db = dy.sum(axis=(0, 2, 3)) if has_bias else None
     return Conv2dGrads(dx, dW, db)

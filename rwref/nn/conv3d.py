@@ -27,7 +27,7 @@ import numpy as np
 
 from .checks import check_array
 from .im2col import (as_ntuple, channels_to_rows, conv_input_grad, conv_output_size, im2col,
-                     rows_to_channels)
+                     rows_to_channels, weight_grad)
 from .module import Module, init_uniform_fan_in
 
 __all__ = ["conv3d_forward", "conv3d_backward", "Conv3dCache", "Conv3dGrads", "Conv3d"]
@@ -81,7 +81,7 @@ def conv3d_backward(dy: np.ndarray, cache: Conv3dCache) -> Conv3dGrads:
     check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
     dy = dy.astype(W.dtype, copy=False)
     dy_mat = channels_to_rows(dy)                                     # (C_out, B X'Y'Z')
-    dW = (dy_mat @ x_col.T).reshape(W.shape)
+    dW = weight_grad(dy_mat, x_col).reshape(W.shape)              # dy_mat @ x_col^T
     # dx = col2im(W_mat^T @ dy_mat); for stride 1 in the flipped-kernel form
     # (see rwref.nn.im2col.conv_input_grad).
     dx = conv_input_grad(dy, W, x_shape, stride, padding)

@@ -36,7 +36,7 @@ import numpy as np
 
 from .checks import check_array
 from .conv2d import conv2d_input_grad
-from .im2col import as_ntuple, channels_to_rows, im2col, rows_to_channels
+from .im2col import as_ntuple, channels_to_rows, im2col, rows_to_channels, weight_grad
 from .module import Module, init_uniform_fan_in
 
 __all__ = ["conv_transpose2d_forward", "conv_transpose2d_backward", "conv_transpose2d_output_size",
@@ -110,7 +110,7 @@ def conv_transpose2d_backward(dy: np.ndarray, cache: ConvTranspose2dCache) -> Co
     dy_col = im2col(dy, tuple(W.shape[2:]), stride, padding)         # (C_out kh kw, B H W)
     dx = rows_to_channels(np.ascontiguousarray(W.reshape(C_in, -1)) @ dy_col,
                           x_shape[0], x_shape[2:])                   # conv2d(dy, W)
-    dW = (x_mat @ dy_col.T).reshape(W.shape)
+    dW = weight_grad(x_mat, dy_col).reshape(W.shape)              # x_mat @ dy_col^T
     db = dy.sum(axis=(0, 2, 3)) if has_bias else None
     return ConvTranspose2dGrads(dx, dW, db)
 

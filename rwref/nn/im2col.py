@@ -29,7 +29,8 @@ over pixels. Padding positions are dropped at the end (they are constants, so
 no gradient flows to them).
 
 ``conv_input_grad`` is the whole x-gradient of a convolution,
-col2im(W_mat^T @ dy_mat), with a faster equivalent form for stride 1.
+col2im(W_mat^T @ dy_mat), with a faster equivalent form for stride 1;
+``weight_grad`` is the weight-gradient GEMM dy_mat @ x_col^T.
 
 These functions are linear and piecewise-free: no non-differentiable points.
 The n-d versions serve 2D (x (B, C, H, W)) and 3D (x (B, C, X, Y, Z)) alike;
@@ -47,8 +48,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 from .checks import check_array
 
 __all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im", "conv_input_grad",
-           "channels_to_rows", "rows_to_channels", "im2col_2d", "col2im_2d", "im2col_3d",
-           "col2im_3d"]
+           "weight_grad", "channels_to_rows", "rows_to_channels", "im2col_2d", "col2im_2d",
+           "im2col_3d", "col2im_3d"]
 
 
 def as_ntuple(name: str, value, n: int, minimum: int) -> tuple:
@@ -168,6 +169,22 @@ def conv_input_grad(dy: np.ndarray, W: np.ndarray, x_shape: tuple, stride: tuple
         return rows_to_channels(W_flip @ dy_col, x_shape[0], x_shape[2:])
     dx_col = np.ascontiguousarray(W.reshape(C_out, -1).T) @ channels_to_rows(dy)
     return col2im(dx_col, x_shape, kernel, stride, padding)
+
+
+def weight_grad(dy_mat: np.ndarray, x_col: np.ndarray) -> np.ndarray:
+    """dW_mat = dy_mat @ x_col^T: (C_out, N) x (K, N) -> (C_out, K), unchecked.
+
+    Both operands are short and very wide (N = B * prod(out) is tens of
+    thousands, C_out and K are tens to hundreds), so this GEMM sums over its
+    long axis. It is computed as (x_col @ dy_mat^T)^T, the same products and
+    sums, because OpenBLAS (multi-threaded) handles that orientation far
+    better: measured on 2 cores with another process busy, dy_mat @ x_col.T
+    took ~700 ms at C_out=32, K=576, N=40000, while x_col @ dy_mat.T took
+    ~15-35 ms; single-threaded it is still ~1.15-1.6x faster. The product
+    comes out transposed (column-major); one small copy (C_out * K entries)
+    makes it C-contiguous again, like the parameter it is the gradient of.
+    """
+    return np.ascontiguousarray((x_col @ dy_mat.T).T)
 
 
 def channels_to_rows(a: np.ndarray) -> np.ndarray:

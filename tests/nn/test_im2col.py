@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from rwref.nn.gradcheck import assert_gradcheck
-from rwref.nn.im2col import col2im_2d, col2im_3d, conv_input_grad, im2col_2d, im2col_3d
+from rwref.nn.im2col import (col2im_2d, col2im_3d, conv_input_grad, im2col_2d, im2col_3d,
+                             weight_grad)
 
 
 def naive_im2col(x, kernel, stride, padding):
@@ -120,3 +121,15 @@ def test_stride1_input_grad_equals_col2im_form(rng, shape, kernel, padding):
     got = conv_input_grad(dy, W, shape, stride, padding)
     assert got.shape == shape
     assert np.allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_weight_grad_is_dy_times_x_col_transposed(rng, dtype):
+    # weight_grad computes dy_mat @ x_col^T as (x_col @ dy_mat^T)^T (faster in
+    # OpenBLAS); same products and sums, so equal up to round-off, same dtype.
+    dy_mat = rng.standard_normal((5, 300)).astype(dtype)
+    x_col = rng.standard_normal((18, 300)).astype(dtype)
+    got = weight_grad(dy_mat, x_col)
+    assert got.shape == (5, 18) and got.dtype == dtype and got.flags.c_contiguous
+    tol = 1e-12 if dtype == np.float64 else 1e-4
+    assert np.allclose(got, dy_mat @ x_col.T, rtol=tol, atol=tol)
