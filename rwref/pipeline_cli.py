@@ -122,6 +122,10 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
         else:
             t0 = time.perf_counter()
             if name == "data":
+                if data.is_dir() and any(data.iterdir()) and not any(data.glob("v1.0-*")):
+                    raise SystemExit(f"pipeline: {data} exists but is not a data set (no v1.0-* "
+                                     f"table folder); point --data at one made by `rwref data "
+                                     f"synth`, or at a folder that does not exist yet")
                 if not any(data.glob("v1.0-*")):
                     _run(["data", "synth", "--preset", preset, "--out", d, "--seed", s])
                     sums = _CHECKSUMS / f"{preset}_seed{seed}.sha256"
@@ -137,8 +141,15 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
             done.write_text(json.dumps({"seconds": timings[name]}) + "\n")
         if until and name == until:
             break
-    summary = {"preset": preset, "data": str(data), "run": str(run), "stage_seconds": timings,
+    # every finished stage's time, including those of earlier (resumed) invocations
+    recorded = {name: json.loads((marks / f"{name}.done").read_text())["seconds"]
+                for name in STAGES if (marks / f"{name}.done").exists()}
+    summary = {"preset": preset, "data": str(data), "run": str(run), "seed": seed,
+               "stage_seconds": recorded, "total_seconds": round(sum(recorded.values()), 1),
+               "this_invocation_seconds": timings,
                "tables": sorted(str(p) for p in tables.iterdir())}
+    from rwref.nn.atomic import atomic_write_json
+    atomic_write_json(run / "pipeline_summary.json", summary)
     print(f"[pipeline] finished; tables in {tables}")
     for path in sorted(tables.glob("*.md")):
         print(f"\n## {path.name}\n{path.read_text()}")

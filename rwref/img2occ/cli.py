@@ -15,7 +15,10 @@ checkpoint of another model) ends with a one-line error and exit code 2.
 
 from __future__ import annotations
 
+import os
 import sys
+
+import numpy as np
 
 from ..config import PRESETS
 
@@ -71,7 +74,8 @@ def register(subparsers, groups) -> None:
                    help="compare at 0.4 m (occ3d) or down-sampled to --preset's grid")
     e.add_argument("--preset", default=None, choices=sorted(PRESETS))
     e.add_argument("--method", default="rwref Img2Occ", help="the table row's name")
-    e.add_argument("--out-md", default=None, help="also write the table to this file")
+    e.add_argument("--out-md", default=None,
+                   help="also write the table to this file (and the numbers to a .json beside it)")
     e.set_defaults(func=cmd_eval)
 
 
@@ -115,7 +119,7 @@ def cmd_labels(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from ..nn.atomic import atomic_write_text
+    from ..nn.atomic import atomic_write_json, atomic_write_text
     from .evaluate import evaluate_occ, table_markdown
     try:
         res = evaluate_occ(args.pred, args.data, args.split, args.grid, args.preset)
@@ -128,4 +132,10 @@ def cmd_eval(args) -> int:
     print(md)
     if args.out_md:
         atomic_write_text(args.out_md, md + "\n")
+        # absent classes have IoU NaN; JSON has no NaN, so they are written as null
+        ious = [None if not np.isfinite(x) else float(x) for x in res["ious"]]
+        atomic_write_json(os.path.splitext(args.out_md)[0] + ".json",
+                          {"method": label, "split": args.split, "grid": args.grid,
+                           "samples": res["samples"], "miou": float(res["miou"]),
+                           "iou_per_class": ious, "confusion": res["conf"].tolist()})
     return 0

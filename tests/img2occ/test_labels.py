@@ -74,6 +74,12 @@ def test_eval_occ_table(labels_dir, smoke_data, tmp_path, capsys):
     assert "| Method | GT | mIoU | Others | barrier" in out and md.read_text().startswith("| Method")
     res = evaluate_occ(labels_dir, smoke_data, "val")
     assert 0 <= res["miou"] <= 1 and res["samples"] == 3
+    # the JSON beside the table holds the same numbers, absent classes as null
+    saved = json.loads((tmp_path / "table.json").read_text())
+    assert saved["samples"] == 3 and saved["miou"] == pytest.approx(res["miou"], abs=1e-12)
+    for ours, theirs in zip(saved["iou_per_class"], res["ious"]):
+        assert (ours is None) == (not np.isfinite(theirs))
+    assert np.array_equal(np.array(saved["confusion"]), res["conf"])
     # the ground truth against itself is perfect on the classes it has (a wrong mask or a
     # free class in the mean would break this)
     gt = evaluate_occ(smoke_data, smoke_data, "all")
