@@ -47,97 +47,64 @@ class TemporalAttentionCache(NamedTuple):
     scale: float
 
 
-# Both kernels run the (position, head) pairs in chunks, one chunk per prange
-# iteration, so the small scratch arrays are allocated once per chunk, not once
-# per pair. Every inner loop runs over a contiguous axis of length d or T, which
-# LLVM vectorises: the score row S[a, :] is built from a transposed copy of k
-# (kt[f, c]), and out[a, :] = sum_c P[a, c] v[c, :] accumulates whole rows of v.
-_PAIRS_PER_CHUNK = 64
-
-
 @numba.njit(parallel=True, cache=True, fastmath=True)
 def _forward_kernel(q, k, v, scale, zero, out, P):
     # ``zero`` carries the input dtype, so float32 inputs accumulate in float32
     # (vectorisable) and float64 inputs in float64.
     B, H, T, d = q.shape
-    n_pairs = B * H
-    n_chunks = (n_pairs + _PAIRS_PER_CHUNK - 1) // _PAIRS_PER_CHUNK
-    for chunk in numba.prange(n_chunks):
-        kt = np.empty((d, T), dtype=q.dtype)
-        row = np.empty(T, dtype=q.dtype)
-        for bh in range(chunk * _PAIRS_PER_CHUNK, min(n_pairs, (chunk + 1) * _PAIRS_PER_CHUNK)):
-            b = bh // H
-            h = bh % H
-            for c in range(T):
+    for bh in numba.prange(B * H):
+        b = bh // H
+        h = bh % H
+        for a in range(T):
+            m = -np.inf
+            for c in range(a + 1):          # causal: keys 0..a
+                s = zero
                 for f in range(d):
-                    kt[f, c] = k[b, h, c, f]
-            for a in range(T):
-                n = a + 1                            # causal: keys 0..a
-                for c in range(n):
-                    row[c] = zero
-                for f in range(d):
-                    qf = q[b, h, a, f] * scale
-                    for c in range(n):
-                        row[c] += qf * kt[f, c]
-                m = row[0]
-                for c in range(1, n):
-                    if row[c] > m:
-                        m = row[c]
-                total = zero
-                for c in range(n):
-                    e = np.exp(row[c] - m)
-                    row[c] = e
-                    total += e
-                inv = 1 / total
-                for f in range(d):
-                    out[b, h, a, f] = zero
-                for c in range(n):
-                    p = row[c] * inv
-                    P[b, h, a, c] = p
-                    for f in range(d):
-                        out[b, h, a, f] += p * v[b, h, c, f]
-                for c in range(n, T):
-                    P[b, h, a, c] = zero
+                    s += q[b, h, a, f] * k[b, h, c, f]
+                s *= scale
+                P[b, h, a, c] = s
+                if s > m:
+                    m = s
+            total = zero
+            for c in range(a + 1):
+                e = np.exp(P[b, h, a, c] - m)
+                P[b, h, a, c] = e
+                total += e
+            inv = 1 / total
+            for c in range(a + 1):
+                P[b, h, a, c] *= inv
+            for c in range(a + 1, T):
+                P[b, h, a, c] = zero
+            for f in range(d):
+                acc = zero
+                for c in range(a + 1):
+                    acc += P[b, h, a, c] * v[b, h, c, f]
+                out[b, h, a, f] = acc
 
 
 @numba.njit(parallel=True, cache=True, fastmath=True)
 def _backward_kernel(dout, q, k, v, P, scale, zero, dq, dk, dv):
     B, H, T, d = q.shape
-    n_pairs = B * H
-    n_chunks = (n_pairs + _PAIRS_PER_CHUNK - 1) // _PAIRS_PER_CHUNK
-    for chunk in numba.prange(n_chunks):
-        vt = np.empty((d, T), dtype=q.dtype)
-        dS = np.empty(T, dtype=q.dtype)
-        for bh in range(chunk * _PAIRS_PER_CHUNK, min(n_pairs, (chunk + 1) * _PAIRS_PER_CHUNK)):
-            b = bh // H
-            h = bh % H
-            for c in range(T):
+    for bh in numba.prange(B * H):
+        b = bh // H
+        h = bh % H
+        dS = np.zeros(T, dtype=q.dtype)
+        for a in range(T):
+            # dP[a, c] = dout_a . v_c and its P-weighted row sum
+            rowsum = zero
+            for c in range(a + 1):
+                s = zero
                 for f in range(d):
-                    vt[f, c] = v[b, h, c, f]
-                    # the outputs are zeroed here, pair by pair in parallel and while the
-                    # rows are in cache, instead of by np.zeros before the call
-                    dq[b, h, c, f] = zero
-                    dk[b, h, c, f] = zero
-                    dv[b, h, c, f] = zero
-            for a in range(T):
-                n = a + 1
-                # dP[a, c] = dout_a . v_c, built as a row like the forward's scores
-                for c in range(n):
-                    dS[c] = zero
+                    s += dout[b, h, a, f] * v[b, h, c, f]
+                dS[c] = s
+                rowsum += P[b, h, a, c] * s
+            for c in range(a + 1):
+                pac = P[b, h, a, c]
+                g = pac * (dS[c] - rowsum) * scale
                 for f in range(d):
-                    g = dout[b, h, a, f]
-                    for c in range(n):
-                        dS[c] += g * vt[f, c]
-                rowsum = zero
-                for c in range(n):
-                    rowsum += P[b, h, a, c] * dS[c]
-                for c in range(n):
-                    pac = P[b, h, a, c]
-                    g = pac * (dS[c] - rowsum) * scale
-                    for f in range(d):
-                        dq[b, h, a, f] += g * k[b, h, c, f]
-                        dk[b, h, c, f] += g * q[b, h, a, f]
-                        dv[b, h, c, f] += pac * dout[b, h, a, f]
+                    dq[b, h, a, f] += g * k[b, h, c, f]
+                    dk[b, h, c, f] += g * q[b, h, a, f]
+                    dv[b, h, c, f] += pac * dout[b, h, a, f]
 
 
 def _check(q, k, v):
@@ -165,7 +132,7 @@ def temporal_attention_backward(dout, cache: TemporalAttentionCache) -> Attentio
     q, k, v, P, scale = cache
     check_array("dout", dout, q.shape, finite=False)
     dout = np.ascontiguousarray(dout, dtype=q.dtype)
-    dq, dk, dv = np.empty_like(q), np.empty_like(k), np.empty_like(v)   # zeroed in the kernel
+    dq, dk, dv = np.zeros_like(q), np.zeros_like(k), np.zeros_like(v)
     _backward_kernel(dout, q, k, v, P, q.dtype.type(scale), q.dtype.type(0), dq, dk, dv)
     return AttentionGrads(dq, dk, dv)
 

@@ -12,7 +12,7 @@ def _qkv(rng, shape, dtype=np.float64):
     return tuple(rng.standard_normal(shape).astype(dtype) for _ in range(3))
 
 
-@pytest.mark.parametrize("shape", [(1, 1, 1, 3), (3, 2, 5, 4), (7, 3, 11, 8)])
+@pytest.mark.parametrize("shape", [(1, 1, 1, 3), (3, 2, 5, 4), (7, 3, 11, 8), (16, 2, 15, 16)])
 @pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-12), (np.float32, 1e-5)])
 def test_parity_with_numpy_twin(rng, shape, dtype, tol):
     q, k, v = _qkv(rng, shape, dtype)
