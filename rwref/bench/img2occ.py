@@ -58,29 +58,47 @@ def _rss_mb() -> float:
 
 
 def _child(conn, fn):
-    base = _rss_mb()
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    out = fn()
-    dt = time.perf_counter() - t0
-    _, traced = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    conn.send((dt, traced / 1e6, peak - base, out))
-    conn.close()
+    try:
+        # Warm the rasterizer kernels up here, in the child: a parent that had run
+        # them would have started Numba's OpenMP threads, and GNU OpenMP aborts a
+        # child forked after that ("fork() called from a process already using GNU
+        # OpenMP"). The JIT / cache load stays outside the timing and the baselines.
+        _warm_up_numba()
+        base = _rss_mb()
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        out = fn()
+        dt = time.perf_counter() - t0
+        _, traced = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        conn.send((dt, traced / 1e6, peak - base, out))
+    except BaseException as exc:          # report it to the parent instead of hanging it
+        conn.send(exc)
+    finally:
+        conn.close()
 
 
 def measure(fn):
     """(seconds, traced peak MB, peak RSS growth MB, fn's return) of ``fn()`` in a forked child.
 
-    tracemalloc slows NumPy allocation a little; the time includes that.
+    tracemalloc slows NumPy allocation a little; the time includes that. A child
+    that fails raises here (with its exception, or its exit code if it died).
     """
     ctx = mp.get_context("fork")
     a, b = ctx.Pipe(duplex=False)
     p = ctx.Process(target=_child, args=(b, fn))
     p.start()
-    res = a.recv()
+    b.close()              # no write end left in the parent: a dead child gives EOF, not a hang
+    try:
+        res = a.recv()
+    except EOFError:
+        p.join()
+        raise RuntimeError(f"the measurement process died (exit code {p.exitcode}) before "
+                           f"reporting") from None
     p.join()
+    if isinstance(res, BaseException):
+        raise RuntimeError(f"the measurement process failed: {res!r}") from res
     return res
 
 
@@ -211,8 +229,8 @@ def raymarch_volume(preset_name: str, seed: int, samples: int, row_fraction: flo
 
 
 def _warm_up_numba() -> None:
-    """Compile (or load) the rasterizer kernels once in the parent, so that the forked
-    children inherit them and no measurement includes the JIT."""
+    """Compile (or load from Numba's cache) and run the rasterizer kernels once, so that
+    no measurement includes the JIT (called in each measurement child, see _child)."""
     from ..splat.render import render, render_backward
     f = np.float32
     out, cache = render(np.array([[0, 0, 5.0]], f), np.array([[1, 0, 0, 0]], f),
@@ -225,7 +243,6 @@ def _warm_up_numba() -> None:
 
 def run(args) -> int:
     from ..config import get_preset
-    _warm_up_numba()
     presets = ["tiny"] if args.quick else [p.strip() for p in args.presets.split(",") if p.strip()]
     samples = 64 if args.quick else args.samples
     print(format_row("machine", matmul_f32_gflops=matmul_gflops(1024 if args.quick else 2048,
