@@ -120,7 +120,8 @@ def cmd_eval(args) -> int:
                                                        args.split)
             r = evaluate_reconstruction(model, cache[meta["preset"]])
             r.update(checkpoint=os.path.abspath(path), preset=meta["preset"],
-                     setting=_setting(meta), split=args.split, steps=meta.get("step"))
+                     setting=_setting(meta), split=args.split, steps=meta.get("step"),
+                     seed=meta.get("seed"))
             results.append(r)
             print(f"{path}: {r['variant']} {r['setting']} Occ3D mIoU (mask_camera) "
                   f"{100 * r['miou_occ3d']:.2f}  OccWorld mIoU {100 * r['miou_occworld']:.2f} "

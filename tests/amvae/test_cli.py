@@ -73,6 +73,7 @@ def test_eval_two_checkpoints_prints_table6(runs, data_root, tmp_path, capsys):
     for r in res:
         assert 0 <= r["miou_occ3d"] <= 1 and 0 <= r["iou_occworld"] <= 1
         assert len(r["iou_per_class"]) == 18 and r["setting"] == "(25^2, 16, 32)"
+        assert r["seed"] == 1          # the runs fixture trains with --seed 1
 
 
 def test_eval_variant_mismatch(runs, data_root, capsys):
