@@ -139,8 +139,16 @@ def _at_seconds(per_step: list) -> dict:
     return {s: per_step[2 * s - 1] for s in SECONDS}
 
 
+def _at_step(values: dict, step: int):
+    """values[step]; results read back from their JSON file have the step as a string."""
+    return values[step] if step in values else values[str(step)]
+
+
 def format_tables(results: dict, input_labels: dict) -> str:
-    """Markdown in the layout of Tables 2 and 3. ``input_labels``: source name -> row label."""
+    """Markdown in the layout of Tables 2 and 3. ``input_labels``: source name -> row label.
+
+    ``results`` is what ``evaluate_world`` returns, or the same read back from the
+    JSON file ``rwref eval world`` writes."""
     names = results["inputs"]
     out = [f"# World model evaluation ({results['windows']} windows, {results['history']} history "
            f"-> {results['future']} future frames at 2 Hz)", ""]
@@ -173,7 +181,8 @@ def format_tables(results: dict, input_labels: dict) -> str:
                                  ("cvyaw", "Constant velocity + yaw rate", "-")] + \
                 [(n, "rwref world model", input_labels.get(n, n)) for n in names]:
             rows.append({"method": label, "input": inp, "aux": "None",
-                         "l2": {s: p[name]["l2"][conv][2 * s] for s in SECONDS},
-                         "collision": {s: p[name]["collision"][conv][2 * s] for s in SECONDS}})
+                         "l2": {s: _at_step(p[name]["l2"][conv], 2 * s) for s in SECONDS},
+                         "collision": {s: _at_step(p[name]["collision"][conv], 2 * s)
+                                       for s in SECONDS}})
         out += [f"## {title}", "", planning_table(rows, convention=conv), ""]
     return "\n".join(out)

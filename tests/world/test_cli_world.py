@@ -82,6 +82,9 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
     assert res["forecast"]["camera"] == res["forecast"]["3d-occ"]
     l2 = res["planning"]["3d-occ"]["l2"]["single"]
     assert set(l2) == {"2", "4", "6"} and all(v >= 0 for v in l2.values())
+    # the tables can be rebuilt from the JSON alone (string step keys and all)
+    from rwref.world.evaluate import format_tables
+    assert format_tables(res, {"3d-occ": "3D-Occ", "camera": "Camera"}).strip() == text.strip()
 
 
 def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
