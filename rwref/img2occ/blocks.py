@@ -7,11 +7,9 @@ Forward (2D or 3D; x (B, C_in, *S)):
     y = silu(n) = n sigmoid(n)
 
 Backward, in reverse: dn = silu'(n) dy, (da, dgamma, dbeta) = GN^T(dn),
-(dx, dW) = conv^T(da). Each step is the op's own backward in ``rwref.nn``, except
-that the convolution's goes through :func:`conv_backward`: the same maths as
-``rwref.nn.conv2d.conv2d_backward`` / ``conv3d_backward`` (the weight gradient
-through ``rwref.nn.im2col.weight_grad``), except that it can skip dx when the
-input needs no gradient (the images). Smooth everywhere (no non-differentiable points).
+(dx, dW) = conv^T(da). Each step is the op's own backward in ``rwref.nn``; the
+convolution's can skip dx when the input needs no gradient (the images).
+Smooth everywhere (no non-differentiable points).
 """
 
 from __future__ import annotations
@@ -21,10 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.activations import silu_backward, silu_forward
-from ..nn.checks import check_array
-from ..nn.im2col import channels_to_rows, conv_input_grad, conv_output_size, weight_grad
-from ..nn.conv2d import Conv2d
-from ..nn.conv3d import Conv3d
+from ..nn.conv2d import Conv2d, conv2d_backward
+from ..nn.conv3d import Conv3d, conv3d_backward
 from ..nn.group_norm import GroupNorm
 from ..nn.module import Module, prefix_grads
 
@@ -33,28 +29,19 @@ __all__ = ["norm_groups", "ConvNormAct", "ConvNormActCache", "conv_backward",
 
 
 def conv_backward(dy: np.ndarray, cache, need_dx: bool = True):
-    """(dx or None, dW, db or None) of a Conv2dCache / Conv3dCache (see module docstring).
+    """(dx or None, dW, db or None) of a Conv2dCache / Conv3dCache: ``rwref.nn``'s own
+    conv2d / conv3d backward, with the input gradient skipped when ``need_dx`` is False.
 
     dy (B, C_out, *out) -> dx (B, C, *S), dW like W, db (C_out,).
     """
-    x_col, W, x_shape, stride, padding, has_bias = cache
-    out = conv_output_size("x", x_shape[2:], W.shape[2:], stride, padding)
-    check_array("dy", dy, (x_shape[0], W.shape[0]) + out, finite=False)
-    dy = dy.astype(W.dtype, copy=False)
-    dy_mat = channels_to_rows(dy)                                  # (C_out, B prod(out))
-    dW = weight_grad(dy_mat, x_col).reshape(W.shape)
-    dx = conv_input_grad(dy, W, x_shape, stride, padding) if need_dx else None
-    db = dy.sum(axis=(0,) + tuple(range(2, dy.ndim))) if has_bias else None
-    return dx, dW, db
+    backward = conv2d_backward if len(cache.x_shape) == 4 else conv3d_backward
+    g = backward(dy, cache, need_dx)
+    return g.dx, g.dW, g.db
 
 
 def conv_module_backward(module, dy, cache, need_dx: bool = True):
-    """``Conv2d`` / ``Conv3d`` module backward through :func:`conv_backward`."""
-    dx, dW, db = conv_backward(dy, cache, need_dx)
-    grads = {"W": dW}
-    if "b" in module.params:
-        grads["b"] = db
-    return {"dx": dx}, grads
+    """``Conv2d`` / ``Conv3d`` module backward, optionally without the input gradient."""
+    return module.backward(dy, cache, need_dx)
 
 
 def norm_groups(channels: int) -> int:

@@ -105,7 +105,8 @@ def conv2d_input_grad(dy: np.ndarray, W: np.ndarray, x_shape: tuple, stride: tup
     return conv_input_grad(dy, W, x_shape, stride, padding)
 
 
-def conv2d_backward(dy: np.ndarray, cache: Conv2dCache) -> Conv2dGrads:
+def conv2d_backward(dy: np.ndarray, cache: Conv2dCache,
+                    need_dx: bool = True) -> Conv2dGrads:
     """dy (B, C_out, H', W') -> Conv2dGrads(dx (B, C, H, W), dW like W, db (C_out,) or None)."""
     x_col, W, x_shape, stride, padding, has_bias = cache
     out = conv_output_size("x", x_shape[2:], W.shape[2:], stride, padding)
@@ -114,7 +115,8 @@ def conv2d_backward(dy: np.ndarray, cache: Conv2dCache) -> Conv2dGrads:
     dy_mat = channels_to_rows(dy)                                     # (C_out, B H' W')
     # dy_mat @ x_col^T, in the orientation BLAS runs fastest (see weight_grad).
     dW = weight_grad(dy_mat, x_col).reshape(W.shape)
-    dx = conv2d_input_grad(dy, W, x_shape, stride, padding)
+    # need_dx=False skips the input gradient (the input is data, e.g. images): dx None
+    dx = conv2d_input_grad(dy, W, x_shape, stride, padding) if need_dx else None
     db = dy.sum(axis=(0, 2, 3)) if has_bias else None
     return Conv2dGrads(dx, dW, db)
 
@@ -136,8 +138,8 @@ class Conv2d(Module):
         return conv2d_forward(x, self.params["W"], self.params.get("b"), self.stride,
                               self.padding)
 
-    def backward(self, dy, cache):
-        g = conv2d_backward(dy, cache)
+    def backward(self, dy, cache, need_dx: bool = True):
+        g = conv2d_backward(dy, cache, need_dx)
         grads = {"W": g.dW}
         if "b" in self.params:
             grads["b"] = g.db

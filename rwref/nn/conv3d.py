@@ -73,7 +73,8 @@ def conv3d_forward(x: np.ndarray, W: np.ndarray, b: np.ndarray | None = None, st
     return y, Conv3dCache(x_col, W, tuple(x.shape), stride, padding, b is not None)
 
 
-def conv3d_backward(dy: np.ndarray, cache: Conv3dCache) -> Conv3dGrads:
+def conv3d_backward(dy: np.ndarray, cache: Conv3dCache,
+                    need_dx: bool = True) -> Conv3dGrads:
     """dy (B, C_out, X', Y', Z') -> Conv3dGrads(dx like x, dW like W, db (C_out,) or None)."""
     x_col, W, x_shape, stride, padding, has_bias = cache
     kernel = tuple(W.shape[2:])
@@ -84,7 +85,7 @@ def conv3d_backward(dy: np.ndarray, cache: Conv3dCache) -> Conv3dGrads:
     dW = weight_grad(dy_mat, x_col).reshape(W.shape)              # dy_mat @ x_col^T
     # dx = col2im(W_mat^T @ dy_mat); for stride 1 in the flipped-kernel form
     # (see rwref.nn.im2col.conv_input_grad).
-    dx = conv_input_grad(dy, W, x_shape, stride, padding)
+    dx = conv_input_grad(dy, W, x_shape, stride, padding) if need_dx else None  # None: skipped
     db = dy.sum(axis=(0, 2, 3, 4)) if has_bias else None
     return Conv3dGrads(dx, dW, db)
 
@@ -107,8 +108,8 @@ class Conv3d(Module):
         return conv3d_forward(x, self.params["W"], self.params.get("b"), self.stride,
                               self.padding)
 
-    def backward(self, dy, cache):
-        g = conv3d_backward(dy, cache)
+    def backward(self, dy, cache, need_dx: bool = True):
+        g = conv3d_backward(dy, cache, need_dx)
         grads = {"W": g.dW}
         if "b" in self.params:
             grads["b"] = g.db
