@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .runtime import tune_allocator
+    tune_allocator()      # reuse freed memory instead of re-faulting it (rwref/runtime.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -55,7 +55,7 @@ from .checks import check_array, check_in_range
 from .cross_entropy import check_labels, check_scalar_cotangent
 
 __all__ = ["lovasz_softmax_forward", "lovasz_softmax_backward", "LovaszCache", "LovaszGrads",
-           "lovasz_grad_sorted", "lovasz_class_terms"]
+           "lovasz_grad_sorted", "lovasz_class_terms", "descending_order"]
 
 
 class LovaszCache(NamedTuple):
@@ -82,6 +82,31 @@ def lovasz_grad_sorted(fg_sorted: np.ndarray) -> np.ndarray:
     return g
 
 
+def descending_order(e: np.ndarray) -> np.ndarray:
+    """``np.argsort(-e, kind="stable")`` for errors e >= 0 (M,): descending, ties by index.
+
+    The sort is the Lovász loss's main cost (one per class over every voxel of
+    the batch, M ~ 10^6). NumPy's stable sort of floats is a timsort, slow on
+    the heavy-tailed errors of a confident model; its default sort of 64-bit
+    integers is a vectorised quicksort, many times faster but not stable. For
+    float32 errors both are had at once: a non-negative float32's bit pattern
+    is ordered like the float, so the 64-bit key
+
+        key[n] = (0xFFFFFFFF - bits(e[n])) << 32  |  n
+
+    sorts ascending exactly as (-e[n], n) does, and every key is distinct, so
+    any sort gives the one stable order. Float64 errors (the gradchecks) keep
+    the plain stable argsort. ``tests/nn/test_lovasz.py`` checks both agree.
+    """
+    if e.dtype == np.float32 and e.size < 2 ** 32:
+        bits = np.ascontiguousarray(e).view(np.uint32)
+        key = (np.uint64(0xFFFFFFFF) - bits.astype(np.uint64)) << np.uint64(32)
+        key |= np.arange(e.size, dtype=np.uint64)
+        key.sort()
+        return (key & np.uint64(0xFFFFFFFF)).astype(np.intp)
+    return np.argsort(-e, kind="stable")
+
+
 def lovasz_class_terms(probs: np.ndarray, labels: np.ndarray):
     """Per-class values and the pieces of the backward, for kept entries only.
 
@@ -99,7 +124,7 @@ def lovasz_class_terms(probs: np.ndarray, labels: np.ndarray):
         if m == 0:
             continue
         e = np.abs(fg - probs[:, c])
-        order = np.argsort(-e, kind="stable")      # descending; equal errors keep index order
+        order = descending_order(e)                # descending; equal errors keep index order
         g = lovasz_grad_sorted(fg[order])
         losses[c] = np.dot(e[order], g)
         errors[:, c] = e

@@ -71,15 +71,18 @@ def _forward_kernel(q, k, v, scale, zero, out, P):
                 P[b, h, a, c] = e
                 total += e
             inv = 1 / total
+            # out_a = sum_c P[a, c] v_c as AXPYs over the feature axis: each
+            # inner loop runs along contiguous memory and has no reduction, so
+            # it vectorises (a dot over c would stride through v).
+            for f in range(d):
+                out[b, h, a, f] = zero
             for c in range(a + 1):
-                P[b, h, a, c] *= inv
+                p = P[b, h, a, c] * inv
+                P[b, h, a, c] = p
+                for f in range(d):
+                    out[b, h, a, f] += p * v[b, h, c, f]
             for c in range(a + 1, T):
                 P[b, h, a, c] = zero
-            for f in range(d):
-                acc = zero
-                for c in range(a + 1):
-                    acc += P[b, h, a, c] * v[b, h, c, f]
-                out[b, h, a, f] = acc
 
 
 @numba.njit(parallel=True, cache=True, fastmath=True)
@@ -88,6 +91,14 @@ def _backward_kernel(dout, q, k, v, P, scale, zero, dq, dk, dv):
     for bh in numba.prange(B * H):
         b = bh // H
         h = bh % H
+        # The gradients arrive uninitialised (np.empty): zeroing them here, one
+        # (position, head) block per thread, is one pass less than np.zeros_like
+        # and touches the fresh pages in parallel.
+        for a in range(T):
+            for f in range(d):
+                dq[b, h, a, f] = zero
+                dk[b, h, a, f] = zero
+                dv[b, h, a, f] = zero
         dS = np.zeros(T, dtype=q.dtype)
         for a in range(T):
             # dP[a, c] = dout_a . v_c and its P-weighted row sum
@@ -132,7 +143,7 @@ def temporal_attention_backward(dout, cache: TemporalAttentionCache) -> Attentio
     q, k, v, P, scale = cache
     check_array("dout", dout, q.shape, finite=False)
     dout = np.ascontiguousarray(dout, dtype=q.dtype)
-    dq, dk, dv = np.zeros_like(q), np.zeros_like(k), np.zeros_like(v)
+    dq, dk, dv = np.empty_like(q), np.empty_like(k), np.empty_like(v)   # zeroed in the kernel
     _backward_kernel(dout, q, k, v, P, q.dtype.type(scale), q.dtype.type(0), dq, dk, dv)
     return AttentionGrads(dq, dk, dv)
 

@@ -167,3 +167,38 @@ def test_reference_case_agrees_with_brute_force():
     assert a["input.probs"].shape == (12, 4) and a["intermediate.present"][3] == 0.0
     ref = lovasz_brute(a["input.probs"], labels, "present", int(a["input.ignore_index"]))
     assert float(a["output.loss"]) == pytest.approx(ref, abs=1e-14)
+
+
+def test_descending_order_is_the_stable_argsort_with_many_ties():
+    # Float32 errors take the packed-key sort; it must give exactly the order of
+    # np.argsort(-e, kind="stable"), ties broken by index, including exact zeros
+    # and exact ones (a saturated softmax) that recur thousands of times.
+    from rwref.nn.lovasz import descending_order
+    rng = np.random.default_rng(7)
+    e = rng.choice(np.float32([0.0, 1.0, 0.5, 0.25, 1e-7, 0.999]), size=20000)
+    e[::7] = rng.random(e[::7].size).astype(np.float32)
+    np.testing.assert_array_equal(descending_order(e), np.argsort(-e, kind="stable"))
+    # A wrong tie-break (a plain, unstable argsort) does not pass this check.
+    assert not np.array_equal(np.argsort(-e, kind="quicksort"), np.argsort(-e, kind="stable"))
+    e64 = e.astype(np.float64)
+    np.testing.assert_array_equal(descending_order(e64), descending_order(e))
+    assert descending_order(np.zeros(0, np.float32)).shape == (0,)
+
+
+def test_float32_loss_and_gradient_unchanged_by_the_fast_sort(rng):
+    # The whole op on a large float32 batch (the fast path) against the same op
+    # with the sort forced to NumPy's stable argsort.
+    import rwref.nn.lovasz as lov
+    n, c = 30000, 5
+    probs = rng.dirichlet(np.ones(c) * 0.3, size=n).astype(np.float32)
+    probs = np.round(probs, 2)                     # many exact ties
+    labels = rng.integers(0, c, size=n)
+    loss_fast, cache_fast = lov.lovasz_softmax_forward(np.clip(probs, 0, 1), labels)
+    original = lov.descending_order
+    try:
+        lov.descending_order = lambda e: np.argsort(-e, kind="stable")
+        loss_ref, cache_ref = lov.lovasz_softmax_forward(np.clip(probs, 0, 1), labels)
+    finally:
+        lov.descending_order = original
+    assert loss_fast == loss_ref
+    np.testing.assert_array_equal(cache_fast.gamma, cache_ref.gamma)

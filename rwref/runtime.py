@@ -1,0 +1,62 @@
+"""Process-wide settings applied once by the ``rwref`` command (not on import).
+
+glibc's allocator and our working set
+-------------------------------------
+A training step allocates and frees the same large temporaries again and again
+(im2col matrices, activations, their gradients: 1-30 MB each). By default
+glibc serves such blocks with ``mmap`` once they pass a threshold, and gives
+memory back to the kernel (``munmap``, heap trimming) as soon as it is freed.
+Every step then starts on fresh pages: the kernel must fault in and zero each
+4 KiB page again. Measured on the tiny AM-VAE step (2 cores,
+``rwref train vae --preset tiny --steps 12``): 14.6 s of the 64.5 s run were
+spent in the kernel; with the settings below, 3.4 s, and the step went from
+1.92 s to 1.65 s (docs/performance.md).
+
+:func:`tune_allocator` asks glibc (``mallopt``) to
+
+* serve blocks up to 32 MiB (the largest threshold glibc accepts on 64-bit)
+  from the heap instead of ``mmap``: ``M_MMAP_THRESHOLD``;
+* keep up to 1 GiB of freed memory at the top of the heap instead of trimming
+  it: ``M_TRIM_THRESHOLD``;
+* grow the heap in steps of 64 MiB: ``M_TOP_PAD`` (fewer ``brk`` calls).
+
+Freed memory is reused, not returned, so the resident size stays near its peak
+for the life of the process, which for a training or evaluation run is what we
+want. The same can be had without code through the environment variables
+``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` and ``MALLOC_TOP_PAD_``.
+On a C library without ``mallopt`` (macOS, musl) nothing changes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+__all__ = ["tune_allocator", "ALLOCATOR_SETTINGS"]
+
+# mallopt parameter numbers from glibc's <malloc.h>.
+_M_TRIM_THRESHOLD = -1
+_M_TOP_PAD = -2
+_M_MMAP_THRESHOLD = -3
+
+MIB = 1 << 20
+ALLOCATOR_SETTINGS = {"M_MMAP_THRESHOLD": 32 * MIB, "M_TRIM_THRESHOLD": 1024 * MIB,
+                      "M_TOP_PAD": 64 * MIB}
+_PARAMS = {"M_MMAP_THRESHOLD": _M_MMAP_THRESHOLD, "M_TRIM_THRESHOLD": _M_TRIM_THRESHOLD,
+           "M_TOP_PAD": _M_TOP_PAD}
+
+
+def tune_allocator() -> dict:
+    """Apply :data:`ALLOCATOR_SETTINGS` with glibc's ``mallopt``.
+
+    Returns ``{setting: accepted}``; empty when the C library has no
+    ``mallopt``. Safe to call more than once.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return {}
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    return {name: bool(mallopt(_PARAMS[name], value)) for name, value in ALLOCATOR_SETTINGS.items()}
