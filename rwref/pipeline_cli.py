@@ -14,7 +14,15 @@
 Every stage writes ``RUN/stages/<name>.done`` when it finishes and is skipped
 when that marker exists; the training stages also resume from their own
 checkpoints, so an interrupted pipeline continues where it stopped when the
-same command is run again. ``--from STAGE`` re-runs from a stage on.
+same command is run again. ``--from STAGE`` re-runs a stage and every stage
+that depends on it; ``--until STAGE`` runs a stage and only what it needs.
+
+With ``--jobs 2`` (the default on a machine with two or more cores) the camera
+branch (img2occ, labels, occ) and the tokenizer branch (vae, tokens, world) run
+side by side, one thread each, as separate ``rwref`` processes whose output goes
+to ``RUN/logs/<stage>.log``; ``rwref/pipeline_schedule.py`` explains the graph
+and the thread plan. ``--jobs 1`` runs the stages one after another in this
+process, with every core each.
 """
 
 from __future__ import annotations
@@ -22,9 +30,14 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
+
+from rwref.pipeline_schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
+                                     descendants, threads_for)
 
 __all__ = ["STAGES", "register", "run_pipeline", "camera_view"]
 
@@ -44,6 +57,8 @@ def register(subparsers) -> None:
     p.add_argument("--from", dest="from_stage", choices=STAGES, default=None,
                    help="re-run this stage and every later one")
     p.add_argument("--until", choices=STAGES, default=None, help="stop after this stage")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="stages run side by side (default: 2 with >= 2 cores, else 1)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_main)
 
@@ -78,15 +93,115 @@ def _run(argv: list[str]) -> None:
         raise SystemExit(f"pipeline: `rwref {' '.join(argv)}` failed with exit code {rc}")
 
 
+def _data_stage(preset: str, data: Path, seed: int) -> None:
+    """Synthesise the data set if the folder has none (and check it against the
+    published checksums); refuse a non-empty folder that is not a data set."""
+    d, s = str(data), str(seed)
+    if data.is_dir() and any(data.iterdir()) and not any(data.glob("v1.0-*")):
+        raise SystemExit(f"pipeline: {data} exists but is not a data set (no v1.0-* "
+                         f"table folder); point --data at one made by `rwref data "
+                         f"synth`, or at a folder that does not exist yet")
+    if not any(data.glob("v1.0-*")):          # also when the folder does not exist yet
+        _run(["data", "synth", "--preset", preset, "--out", d, "--seed", s])
+        sums = _CHECKSUMS / f"{preset}_seed{seed}.sha256"
+        if sums.exists():   # the regenerated set must be the published one
+            _run(["data", "checksum", d, "--check", str(sums)])
+    else:
+        print(f"[pipeline] data: using the existing data set {data}")
+
+
+def _tail(path: Path, lines: int) -> str:
+    text = path.read_text(errors="replace").splitlines() if path.exists() else []
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dict, logs: Path,
+                      before, finished, progress: bool) -> None:
+    """Run ``todo`` as separate ``rwref`` processes, ``jobs`` at a time (see
+    rwref/pipeline_schedule.py); each writes its output to ``logs/<stage>.log``."""
+    from tqdm import tqdm
+    logs.mkdir(parents=True, exist_ok=True)
+    procs = {}                                   # stage -> (Popen, log file, t0, threads)
+    bar = tqdm(total=len(todo), desc="pipeline", unit="stage", disable=not progress)
+
+    def start(name):
+        before(name)
+        threads = threads_for(name, jobs, cores)
+        env = dict(os.environ)
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                    "NUMBA_NUM_THREADS"):
+            env[var] = str(threads)
+        env["PYTHONUNBUFFERED"] = "1"
+        log = open(logs / f"{name}.log", "w")
+        argv = commands[name]
+        print(f"$ rwref {' '.join(argv)}   [{threads} thread(s), log {logs / (name + '.log')}]",
+              flush=True)
+        proc = subprocess.Popen([sys.executable, "-m", "rwref.cli"] + argv, stdout=log,
+                                stderr=subprocess.STDOUT, env=env)
+        procs[name] = (proc, log, time.perf_counter(), threads)
+        bar.set_postfix_str("running: " + ", ".join(sorted(procs)))
+
+    def wait():
+        while True:
+            for name, (proc, log, t0, threads) in list(procs.items()):
+                if proc.poll() is not None:
+                    log.close()
+                    del procs[name]
+                    seconds = round(time.perf_counter() - t0, 1)
+                    ok = proc.returncode == 0
+                    if ok:
+                        finished(name, seconds, threads)
+                        print(f"[pipeline] {name}: finished in {seconds} s\n"
+                              f"{_tail(logs / (name + '.log'), 2)}", flush=True)
+                    else:
+                        print(f"[pipeline] {name}: FAILED (exit code {proc.returncode}); the end "
+                              f"of {logs / (name + '.log')}:\n{_tail(logs / (name + '.log'), 20)}",
+                              file=sys.stderr, flush=True)
+                    bar.update(1)
+                    bar.set_postfix_str("running: " + (", ".join(sorted(procs)) or "-"))
+                    return name, ok
+            time.sleep(0.5)
+
+    try:
+        StageScheduler(todo, done, jobs).run(start, wait)
+    except RuntimeError as failed:
+        raise SystemExit(f"pipeline: stage {failed} failed; see {logs / (str(failed) + '.log')} "
+                         f"(re-run the same command to resume)") from None
+    except KeyboardInterrupt:
+        # A terminal's Ctrl-C reaches the children too; a signal sent to this
+        # process alone does not, so pass it on and let them save and stop.
+        for proc, log, _, _ in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc, log, _, _ in procs.values():
+            try:
+                proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            log.close()
+        raise
+    finally:
+        bar.close()
+
+
 def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: str | None = None,
-                 until: str | None = None, progress: bool = True) -> dict:
+                 until: str | None = None, progress: bool = True, jobs: int | None = None) -> dict:
+    cores = available_cores()
+    jobs = (2 if cores >= 2 else 1) if jobs is None else int(jobs)
+    if jobs < 1:
+        raise SystemExit(f"pipeline: --jobs must be >= 1, got {jobs}")
     run.mkdir(parents=True, exist_ok=True)
     marks = run / "stages"
     marks.mkdir(exist_ok=True)
     if from_stage:
-        for name in STAGES[STAGES.index(from_stage):]:
+        again = {"data"} | set(DEPENDS) if from_stage == "data" else descendants(from_stage)
+        for name in again:
             (marks / f"{name}.done").unlink(missing_ok=True)
-    quiet = [] if progress else ["--no-progress"]
+    wanted = set(STAGES) if until is None else \
+        ({"data"} if until == "data" else {"data"} | ancestors(until))
+    # Side by side, each stage is a separate process writing to its log file,
+    # so only the pipeline's own bar is drawn.
+    quiet = [] if progress and jobs == 1 else ["--no-progress"]
     tables = run / "tables"
     tables.mkdir(exist_ok=True)
     d, s = str(data), str(seed)
@@ -115,38 +230,47 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
                    "--split", "val", "--out-md", str(tables / "tables2_3_forecast_plan.md")] + quiet,
     }
     timings = {}
-    for name in STAGES:
-        done = marks / f"{name}.done"
-        if done.exists():
-            print(f"[pipeline] {name}: done earlier, skipped ({done})")
-        else:
+    wall0 = time.perf_counter()
+    if not (marks / "data.done").exists():
+        t0 = time.perf_counter()
+        _data_stage(preset, data, seed)
+        timings["data"] = round(time.perf_counter() - t0, 1)
+        (marks / "data.done").write_text(json.dumps({"seconds": timings["data"]}) + "\n")
+    else:
+        print(f"[pipeline] data: done earlier, skipped ({marks / 'data.done'})")
+    done = {name for name in DEPENDS if (marks / f"{name}.done").exists()}
+    for name in sorted(done & wanted, key=STAGES.index):
+        print(f"[pipeline] {name}: done earlier, skipped ({marks / f'{name}.done'})")
+    todo = (wanted - {"data"}) - done
+
+    def before(name):
+        if name == "camtok":
+            camera_view(data, run / "labels", run / "camera_data")
+
+    def finished(name, seconds, threads):
+        timings[name] = seconds
+        (marks / f"{name}.done").write_text(json.dumps({"seconds": seconds,
+                                                         "threads": threads}) + "\n")
+
+    if jobs == 1:
+        for name in [n for n in STAGES if n in todo]:
             t0 = time.perf_counter()
-            if name == "data":
-                if data.is_dir() and any(data.iterdir()) and not any(data.glob("v1.0-*")):
-                    raise SystemExit(f"pipeline: {data} exists but is not a data set (no v1.0-* "
-                                     f"table folder); point --data at one made by `rwref data "
-                                     f"synth`, or at a folder that does not exist yet")
-                if not any(data.glob("v1.0-*")):
-                    _run(["data", "synth", "--preset", preset, "--out", d, "--seed", s])
-                    sums = _CHECKSUMS / f"{preset}_seed{seed}.sha256"
-                    if sums.exists():   # the regenerated set must be the published one
-                        _run(["data", "checksum", d, "--check", str(sums)])
-                else:
-                    print(f"[pipeline] data: using the existing data set {data}")
-            else:
-                if name == "camtok":
-                    camera_view(data, run / "labels", run / "camera_data")
-                _run(commands[name])
-            timings[name] = round(time.perf_counter() - t0, 1)
-            done.write_text(json.dumps({"seconds": timings[name]}) + "\n")
-        if until and name == until:
-            break
+            before(name)
+            _run(commands[name])
+            finished(name, round(time.perf_counter() - t0, 1), cores)
+    else:
+        _run_side_by_side(todo, done, jobs, cores, commands, run / "logs", before, finished,
+                          progress)
+    wall = round(time.perf_counter() - wall0, 1)
     # every finished stage's time, including those of earlier (resumed) invocations
     recorded = {name: json.loads((marks / f"{name}.done").read_text())["seconds"]
                 for name in STAGES if (marks / f"{name}.done").exists()}
     summary = {"preset": preset, "data": str(data), "run": str(run), "seed": seed,
+               "jobs": jobs,
+               # the sum of the stage times; with jobs > 1 stages overlap, and the
+               # time this invocation took is wall_seconds
                "stage_seconds": recorded, "total_seconds": round(sum(recorded.values()), 1),
-               "this_invocation_seconds": timings,
+               "this_invocation_seconds": timings, "wall_seconds": wall,
                "tables": sorted(str(p) for p in tables.iterdir())}
     from rwref.nn.atomic import atomic_write_json
     atomic_write_json(run / "pipeline_summary.json", summary)
@@ -168,7 +292,7 @@ def _main(args) -> int:
     run = args.run or root / "runs" / args.preset
     try:
         run_pipeline(args.preset, Path(data), Path(run), args.seed, args.from_stage, args.until,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, jobs=args.jobs)
     except SystemExit as e:
         print(e, file=sys.stderr)
         return 1

@@ -24,7 +24,7 @@ COMMITTED = ROOT / "docs" / "results" / "smoke"
 def smoke_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("pipeline") / "run"
     rc = main(["pipeline", "--preset", "smoke", "--data", str(SMOKE_DATA), "--run", str(run),
-               "--no-progress"])
+               "--no-progress", "--jobs", "2"])
     assert rc == 0
     return run
 
@@ -41,6 +41,15 @@ def test_every_stage_finishes_and_writes_its_tables(smoke_run):
     assert set(summary["stage_seconds"]) == set(STAGES)
     assert summary["total_seconds"] == pytest.approx(sum(summary["stage_seconds"].values()),
                                                      abs=0.5)
+    # two cores: the camera and tokenizer branches ran side by side, each stage as
+    # its own process with its own log, so the wall time is below the stage sum
+    assert summary["jobs"] == 2
+    assert 0 < summary["wall_seconds"] < summary["total_seconds"]
+    for name in set(STAGES) - {"data"}:
+        assert (smoke_run / "logs" / f"{name}.log").is_file(), name
+    threads = {name: json.loads((smoke_run / "stages" / f"{name}.done").read_text())["threads"]
+               for name in set(STAGES) - {"data"}}
+    assert threads["vae"] == 1 and threads["img2occ"] == 1 and threads["tables"] == 2
     md = (tables / "tables2_3_forecast_plan.md").read_text()
     for row in ("| Copy&Paste | 3D-Occ |", "| rwref world model | Camera |",
                 "| Constant velocity | - |"):
@@ -91,3 +100,42 @@ def test_a_folder_that_is_not_a_data_set_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "not_data" in err and "no v1.0-*" in err and "rwref data synth" in err
     assert not (tmp_path / "run" / "stages" / "data.done").exists()
+
+
+@pytest.mark.slow
+def test_jobs_1_runs_in_process_and_until_runs_only_what_a_stage_needs(tmp_path, capsys):
+    run = tmp_path / "run"
+    rc = main(["pipeline", "--preset", "smoke", "--data", str(SMOKE_DATA), "--run", str(run),
+               "--until", "vae_eval", "--jobs", "1", "--no-progress"])
+    assert rc == 0
+    finished = {p.stem for p in (run / "stages").glob("*.done")}
+    assert finished == {"data", "vae", "vae_eval"}     # not img2occ: vae_eval does not need it
+    assert not (run / "logs").exists()                 # in-process: output went to stdout
+    assert "$ rwref train vae" in capsys.readouterr().out
+    summary = json.loads((run / "pipeline_summary.json").read_text())
+    assert summary["jobs"] == 1
+    assert json.loads((run / "stages" / "vae.done").read_text())["threads"] >= 1
+
+
+def test_bad_jobs_is_refused(tmp_path, capsys):
+    rc = main(["pipeline", "--preset", "smoke", "--data", str(SMOKE_DATA), "--run",
+               str(tmp_path / "run"), "--jobs", "0", "--no-progress"])
+    assert rc == 1
+    assert "--jobs must be >= 1" in capsys.readouterr().err
+
+
+def test_a_failing_stage_side_by_side_names_its_log(tmp_path, capsys):
+    """img2occ marked done without its checkpoint: labels fails in its own process;
+    the pipeline says which stage failed, shows the end of its log and stops."""
+    run = tmp_path / "run"
+    (run / "stages").mkdir(parents=True)
+    for name in ("data", "img2occ"):
+        (run / "stages" / f"{name}.done").write_text('{"seconds": 0.0}\n')
+    rc = main(["pipeline", "--preset", "smoke", "--data", str(SMOKE_DATA), "--run", str(run),
+               "--until", "occ", "--jobs", "2", "--no-progress"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "stage labels failed" in err and str(run / "logs" / "labels.log") in err
+    assert "checkpoint" in err                       # the tail of the log says what is missing
+    assert not (run / "stages" / "labels.done").exists()
+    assert not (run / "stages" / "occ.done").exists()  # never started after the failure

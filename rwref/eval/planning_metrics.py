@@ -78,11 +78,26 @@ def _inside_box(cx, cy, length, width, yaw, px=_CX, py=_CY):
 
 def rasterize_boxes(boxes: np.ndarray) -> np.ndarray:
     """(200, 200) bool BEV occupancy of boxes (M, 5) = [cx, cy, width, length, yaw]
-    in the ego frame (nuScenes size order: width across, length along the heading)."""
+    in the ego frame (nuScenes size order: width across, length along the heading).
+
+    A cell is inside a box when its centre is (``_inside_box``). Only the cells
+    within the box's half-diagonal of its centre can be, so each box tests just
+    that square window of the grid (a few dozen cells instead of 40 000); the
+    result is the same as testing every cell (``tests/eval/test_planning_metrics.py``).
+    """
     grid = np.zeros((BEV_CELLS, BEV_CELLS), bool)
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    half_extent = BEV_CELLS * BEV_RES / 2
     for cx, cy, w, l, yaw in boxes:
-        grid |= _inside_box(cx, cy, l, w, yaw)
+        reach = 0.5 * np.hypot(l, w) + BEV_RES            # one cell of margin
+        # cell i has its centre at (i + 0.5) * BEV_RES - half_extent
+        lo = np.floor((np.array([cx, cy]) - reach + half_extent) / BEV_RES - 0.5).astype(int)
+        hi = np.ceil((np.array([cx, cy]) + reach + half_extent) / BEV_RES - 0.5).astype(int) + 1
+        lo, hi = np.clip(lo, 0, BEV_CELLS), np.clip(hi, 0, BEV_CELLS)
+        if (hi <= lo).any():
+            continue                                      # entirely off the grid
+        win = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
+        grid[win] |= _inside_box(cx, cy, l, w, yaw, _CX[win], _CY[win])
     return grid
 
 

@@ -55,3 +55,23 @@ def test_bad_trajectories():
         l2_metrics(np.zeros((6, 2)), np.zeros((6, 2)))
     with pytest.raises(ValueError, match="non-finite"):
         l2_metrics(np.full((1, 6, 2), np.nan), np.zeros((1, 6, 2)))
+
+
+def test_windowed_rasterisation_equals_testing_every_cell():
+    # rasterize_boxes tests only a window around each box; the full-grid test of
+    # every cell centre must give the same cells, also for boxes that hang off
+    # the grid's edge, lie entirely outside it, or are tiny / long and rotated.
+    from rwref.eval.planning_metrics import _CX, _CY, _inside_box
+    rng = np.random.default_rng(3)
+    boxes = np.column_stack([rng.uniform(-60, 60, 300), rng.uniform(-60, 60, 300),
+                             rng.uniform(0.1, 3.0, 300), rng.uniform(0.1, 18.0, 300),
+                             rng.uniform(-np.pi, np.pi, 300)])
+    boxes[:4, :2] = [[49.9, 0.0], [-49.9, 49.9], [75.0, 0.0], [0.0, -51.0]]
+    full = np.zeros((200, 200), bool)
+    for cx, cy, w, l, yaw in boxes:
+        full |= _inside_box(cx, cy, l, w, yaw, _CX, _CY)
+    np.testing.assert_array_equal(rasterize_boxes(boxes), full)
+    for box in boxes[:40]:                            # and one box at a time
+        one = _inside_box(box[0], box[1], box[3], box[2], box[4], _CX, _CY)
+        np.testing.assert_array_equal(rasterize_boxes(box[None]), one)
+    assert rasterize_boxes(np.zeros((0, 5))).sum() == 0
