@@ -19,10 +19,11 @@ that depends on it; ``--until STAGE`` runs a stage and only what it needs.
 
 With ``--jobs 2`` (the default on a machine with two or more cores) the camera
 branch (img2occ, labels, occ) and the tokenizer branch (vae, tokens, world) run
-side by side, one thread each, as separate ``rwref`` processes whose output goes
-to ``RUN/logs/<stage>.log``; ``rwref/pipeline_schedule.py`` explains the graph
-and the thread plan. ``--jobs 1`` runs the stages one after another in this
-process, with every core each.
+side by side, one thread each, as separate ``rwref`` processes whose output
+goes to ``RUN/logs/<stage>.log`` (``tail -f`` one to follow its progress bar);
+``rwref/pipeline_schedule.py`` explains the graph and the thread plan.
+``--jobs 1`` runs the stages one after another in this process, with every
+core each.
 """
 
 from __future__ import annotations
@@ -124,6 +125,13 @@ def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dic
     procs = {}                                   # stage -> (Popen, log file, t0, threads)
     bar = tqdm(total=len(todo), desc="pipeline", unit="stage", disable=not progress)
 
+    def say(text):
+        # above the bar when it is drawn, else a plain line
+        if progress:
+            bar.write(text)
+        else:
+            print(text, flush=True)
+
     def start(name):
         before(name)
         threads = threads_for(name, jobs, cores)
@@ -132,10 +140,12 @@ def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dic
                     "NUMBA_NUM_THREADS"):
             env[var] = str(threads)
         env["PYTHONUNBUFFERED"] = "1"
+        # A stage's progress bar goes to its log (`tail -f` it); one update every
+        # 15 s keeps the file small.
+        env.setdefault("TQDM_MININTERVAL", "15")
         log = open(logs / f"{name}.log", "w")
         argv = commands[name]
-        print(f"$ rwref {' '.join(argv)}   [{threads} thread(s), log {logs / (name + '.log')}]",
-              flush=True)
+        say(f"$ rwref {' '.join(argv)}   [{threads} thread(s), log {logs / (name + '.log')}]")
         proc = subprocess.Popen([sys.executable, "-m", "rwref.cli"] + argv, stdout=log,
                                 stderr=subprocess.STDOUT, env=env)
         procs[name] = (proc, log, time.perf_counter(), threads)
@@ -151,8 +161,8 @@ def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dic
                     ok = proc.returncode == 0
                     if ok:
                         finished(name, seconds, threads)
-                        print(f"[pipeline] {name}: finished in {seconds} s\n"
-                              f"{_tail(logs / (name + '.log'), 2)}", flush=True)
+                        say(f"[pipeline] {name}: finished in {seconds} s\n"
+                            f"{_tail(logs / (name + '.log'), 2)}")
                     else:
                         print(f"[pipeline] {name}: FAILED (exit code {proc.returncode}); the end "
                               f"of {logs / (name + '.log')}:\n{_tail(logs / (name + '.log'), 20)}",
@@ -199,9 +209,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
             (marks / f"{name}.done").unlink(missing_ok=True)
     wanted = set(STAGES) if until is None else \
         ({"data"} if until == "data" else {"data"} | ancestors(until))
-    # Side by side, each stage is a separate process writing to its log file,
-    # so only the pipeline's own bar is drawn.
-    quiet = [] if progress and jobs == 1 else ["--no-progress"]
+    quiet = [] if progress else ["--no-progress"]
     tables = run / "tables"
     tables.mkdir(exist_ok=True)
     d, s = str(data), str(seed)

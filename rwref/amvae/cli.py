@@ -36,6 +36,9 @@ def register(subparsers, groups) -> None:
     t.add_argument("--downsample", type=int, default=None, help="grid -> latent factor (power of 2)")
     t.add_argument("--latent-channels", type=int, default=None, help="G D channels per latent cell")
     t.add_argument("--codebook-size", type=int, default=None, help="K (every codebook)")
+    t.add_argument("--groups", type=int, default=None,
+                   help="G code indices per latent cell (split between the passes of an "
+                        "air-mask variant); D stays the preset's unless --latent-channels")
     t.add_argument("--attention", action="store_true", help="spatial attention at latent resolution")
     t.add_argument("--restart-dead", type=int, default=0, metavar="EVERY",
                    help="restart dead codes every EVERY steps (default 0: off)")
@@ -74,7 +77,8 @@ def _fail(command: str, exc: Exception) -> int:
 def cmd_train(args) -> int:
     from .train import train_tokenizer
     overrides = {k: v for k, v in (("downsample", args.downsample),
-                                   ("codebook_size", args.codebook_size)) if v is not None}
+                                   ("codebook_size", args.codebook_size),
+                                   ("groups", args.groups)) if v is not None}
     if args.attention:
         overrides["attention"] = True
     try:

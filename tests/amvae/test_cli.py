@@ -153,3 +153,22 @@ def test_dead_code_restart_is_optional(data_root, tmp_path):
     moved = np.abs(plain.params["codebook"] - restarted.params["codebook"]).max(axis=1) > 1e-3
     assert moved.any() and not moved.all()
     assert any(log["codebook.dead"] >= 1 for log in m["usage_log_this_run"][1:])
+
+
+def test_groups_flag_gives_each_pass_more_codes(data_root, tmp_path):
+    """--groups 4 on the AM-VAE: two code indices per pass and cell (four in all),
+    each of the preset's D channels, and tokens with G = 4 columns."""
+    rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
+               "--groups", "4", "--out", str(tmp_path / "g4"), "--steps", "1", "--no-progress"])
+    assert rc == 0
+    m = json.loads((tmp_path / "g4" / "metrics.json").read_text())
+    assert m["tokenizer"]["groups"] == 4 and m["tokenizer"]["code_dim"] == 8   # smoke D = 8
+    rc = main(["tokens", "export", "--checkpoint", str(tmp_path / "g4" / "checkpoint.npz"),
+               "--data", data_root, "--out", str(tmp_path / "tok")])
+    assert rc == 0
+    t = load_tokens(tmp_path / "tok" / "scene-0001.npz")
+    assert t["indices"].ndim == 4 and t["indices"].shape[1] == 4      # (frames, G, h, w)
+    # an odd G cannot be split between the air and non-air passes
+    rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
+               "--groups", "3", "--out", str(tmp_path / "g3"), "--steps", "1", "--no-progress"])
+    assert rc != 0
