@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 
@@ -53,5 +54,21 @@ def atomic_write_text(path, text: str) -> None:
             f.write(text)
 
 
+def _strict(obj):
+    """Non-finite floats -> None, so that the file is strict JSON (a NaN or an
+    Infinity token is not JSON; JavaScript's JSON.parse and many readers refuse it).
+    A metric that is undefined (an IoU of a class absent from both prediction and
+    ground truth) is then ``null``, as in ``rwref eval occ``'s files."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
 def atomic_write_json(path, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=1, sort_keys=False) + "\n")
+    """Write ``obj`` as strict JSON (NaN and +-inf become null), atomically."""
+    atomic_write_text(path, json.dumps(_strict(obj), indent=1, sort_keys=False,
+                                       allow_nan=False) + "\n")
