@@ -139,3 +139,34 @@ def test_a_failing_stage_side_by_side_names_its_log(tmp_path, capsys):
     assert "checkpoint" in err                       # the tail of the log says what is missing
     assert not (run / "stages" / "labels.done").exists()
     assert not (run / "stages" / "occ.done").exists()  # never started after the failure
+
+
+@pytest.mark.slow
+def test_ctrl_c_side_by_side_stops_every_stage_and_the_same_command_resumes(tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: the pipeline and its
+    running stages stop (exit 130, no marker for the interrupted stages), and the same
+    command then finishes the run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "rwref.cli", "pipeline", "--preset", "smoke", "--data",
+           str(SMOKE_DATA), "--run", str(run), "--jobs", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)        # its own group, like a terminal job
+    deadline = time.time() + 120
+    while not (run / "logs" / "img2occ.log").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)                                       # both first stages are running
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 130, out
+    assert "interrupted" in out
+    done = {p.stem for p in (run / "stages").glob("*.done")}
+    assert "tables" not in done and "img2occ" not in done, done
+    # the same command resumes and completes every stage
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert {p.stem for p in (run / "stages").glob("*.done")} == set(STAGES)

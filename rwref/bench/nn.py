@@ -1,4 +1,5 @@
-"""conv2d and attention forward+backward at tokenizer / world-model shapes.
+"""conv2d and attention forward+backward at tokenizer / world-model shapes, and the
+Lovász sort (packed keys against the stable argsort, same run).
 
 Prints time, GFLOP/s, peak traced memory and the ratio against the machine's
 float32 matmul GFLOP/s measured in the same run (the yardstick: a conv that
@@ -38,5 +39,7 @@ def run(args) -> int:
     print(format_row(f"attention {positions}x8 heads T=15 d=16 causal", fwd_s=r["forward_s"],
                      bwd_s=r["backward_s"], total_s=r["total_s"], gflops=r["gflops"],
                      ratio_vs_matmul=r["gflops"] / yard, peak_mb=r["peak_mb"]))
+    from .lovasz_sort import print_rows as lovasz_rows
+    lovasz_rows(args.quick, repeats)
     print(format_row("process", peak_rss_mb=peak_rss_mb()))
     return 0
