@@ -105,12 +105,12 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     if tuple(train.occ.shape[1:]) != cfg.grid:
         raise ValueError(f"training grids {train.occ.shape[1:]} do not match the preset's "
                          f"{cfg.grid}")
-    os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
-
     if os.path.exists(ckpt):
         _check_resumable(ckpt, variant, preset_name, cfg)
+    # built before the run folder exists, so a setting it refuses leaves nothing behind
     model = SceneTokenizer(np.random.default_rng(seed), cfg, variant)
+    os.makedirs(out_dir, exist_ok=True)
     peak = preset.vae.lr if lr is None else float(lr)
     opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=weight_decay_applies)
     sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)

@@ -172,3 +172,4 @@ def test_groups_flag_gives_each_pass_more_codes(data_root, tmp_path):
     rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
                "--groups", "3", "--out", str(tmp_path / "g3"), "--steps", "1", "--no-progress"])
     assert rc != 0
+    assert not (tmp_path / "g3").exists()          # refused before anything was written
