@@ -96,6 +96,18 @@ class TemporalBlock(Module):
         f, c_ffn = self.ffn.forward(n2)
         return h + f, TemporalBlockCache(c_ln1, c_attn, c_ln2, c_ffn)
 
+    def infer(self, x, past=None):
+        """:meth:`forward` for the newest frames x (S, Tn, C), with the attention's
+        key/value cache ``past`` (see ``TemporalSelfAttention.infer``). Returns
+        (y (S, Tn, C), the updated cache)."""
+        check_array("x", x, ("S", "T", self.channels))
+        n1, _ = self.ln1.forward(x)
+        a, past = self.attn.infer(n1, past)
+        h = x + a
+        n2, _ = self.ln2.forward(h)
+        f, _ = self.ffn.forward(n2)
+        return h + f, past
+
     def backward(self, dy, cache: TemporalBlockCache):
         dn2, g_ffn = self.ffn.backward(dy, cache.ffn)
         dh_ln, g_ln2 = self.ln2.backward(dn2["du"], cache.ln2)

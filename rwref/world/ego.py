@@ -87,6 +87,27 @@ class EgoBranch(Module):
         disp = prev_disp.astype(delta.dtype, copy=False) + DISP_SCALE * delta
         return disp, EgoBranchCache(c_agg, tuple(blocks), c_ln, c1, c_act, c2, z_coarse.shape)
 
+    def infer(self, e_ego, z_coarse, prev_disp, t0: int, past=None):
+        """:meth:`forward` for the newest frames t0 .. t0 + Tn - 1, with one key/value
+        cache per block (``past``: a list, or None at the first call). Returns
+        (disp (B, Tn, 2), the updated list)."""
+        dims = check_array("e_ego", e_ego, ("B", "T", self.channels))
+        check_array("z_coarse", z_coarse, ("B", "T", None, None, self.channels), dims)
+        check_array("prev_disp", prev_disp, ("B", "T", 2), dims)
+        T = e_ego.shape[1]
+        a, _ = self.agg.forward(z_coarse.mean(axis=(2, 3)))
+        g = e_ego + self.params["time"][t0:t0 + T][None] + a
+        past = [None] * self.num_blocks if past is None else past
+        new = []
+        for i, p in enumerate(past):
+            g, p = getattr(self, f"block{i}").infer(g, p)
+            new.append(p)
+        n, _ = self.ln.forward(g)
+        h, _ = self.fc1.forward(n)
+        h, _ = gelu_forward(h)
+        delta, _ = self.fc2.forward(h)
+        return prev_disp.astype(delta.dtype, copy=False) + DISP_SCALE * delta, new
+
     def backward(self, ddisp, cache: EgoBranchCache):
         grads = {}
         dh, g2 = self.fc2.backward(DISP_SCALE * ddisp, cache.fc2)

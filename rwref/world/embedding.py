@@ -84,18 +84,22 @@ class TokenEmbedding(Module):
         self.add("proj", Linear(rng, G * D, channels, dtype=dtype))
         self.params["time"] = init_normal(rng, (max_frames, channels), 0.1, dtype)
 
-    def forward(self, indices):
-        """indices (B, T, G, H, W) int -> (x (B, T, H, W, C), cache)."""
+    def forward(self, indices, t0: int = 0):
+        """indices (B, T, G, H, W) int -> (x (B, T, H, W, C), cache).
+
+        ``t0``: the frame index of the first given frame (a cached rollout embeds only
+        its newest frame); frame t gets the temporal embedding time[t]."""
         if not isinstance(indices, np.ndarray) or indices.ndim != 5:
             raise ValueError(f"indices: expected (B, T, G, H, W) integer code indices, got "
                              f"{getattr(indices, 'shape', type(indices).__name__)}")
         T = indices.shape[1]
-        if not 1 <= T <= self.max_frames:
-            raise ValueError(f"indices: T={T} frames, the model handles 1..{self.max_frames}")
+        if not 1 <= T or t0 < 0 or t0 + T > self.max_frames:
+            raise ValueError(f"indices: frames {t0}..{t0 + T - 1}, the model handles frames "
+                             f"0..{self.max_frames - 1}")
         dtype = self.params["proj.W"].dtype
         e = lookup_codes(indices, (self.codebooks / self.code_rms).astype(dtype))
         x, c = self.proj.forward(e)
-        x = x + self.params["time"][:T][None, :, None, None, :]
+        x = x + self.params["time"][t0:t0 + T][None, :, None, None, :]
         return x, TokenEmbeddingCache(c, T)
 
     def backward(self, dx, cache: TokenEmbeddingCache):

@@ -163,6 +163,43 @@ class WorldModel(Module):
                                 c_hln, c_head, c_ego, logits.shape)
         return {"logits": logits, "disp": disp}, cache
 
+    def infer(self, indices, prev_disp, command=None, state: dict | None = None):
+        """Inference on the newest frames with key/value caches (rollouts; no backward).
+
+        ``indices`` (B, Tn, G, H0, W0), ``prev_disp`` (B, Tn, 2), ``command`` (B, Tn) or
+        None are frames t0 .. t0 + Tn - 1, where t0 is the number of frames given to
+        earlier calls with the same ``state`` (None: t0 = 0). Every layer but the
+        temporal attentions acts frame by frame, so only the new frames are computed;
+        the attentions read the cached keys and values of the earlier frames. The
+        outputs equal those of :meth:`forward` on all frames (``tests/world/test_rollout.py``).
+        Returns ({"logits" (B, Tn, H0, W0, G, K), "disp" (B, Tn, 2)}, state).
+        """
+        S = self.spec.num_scales
+        state = {"t0": 0, "scales": [None] * S, "ego": None} if state is None else state
+        t0 = state["t0"]
+        x0, _ = self.embed.forward(indices, t0)
+        B, T, H, W, C = x0.shape
+        check_array("prev_disp", prev_disp, (B, T, 2))
+        e_ego, _ = self.ego_in.forward(prev_disp, command)
+        x0, _ = self.mix.forward(x0 + e_ego[:, :, None, None, :])
+        xs = [x0]
+        for i in range(1, S):
+            xs.append(getattr(self, f"down{i}").forward(xs[-1])[0])
+        zs, pasts = [], []
+        for i in range(S):
+            z, p = getattr(self, f"scale{i}").infer(xs[i], state["scales"][i])
+            zs.append(z)
+            pasts.append(p)
+        u = zs[-1]
+        for i in reversed(range(S - 1)):
+            u, _ = getattr(self, f"up{i}").forward(u, zs[i])
+        n, _ = self.head_ln.forward(u)
+        logits, _ = self.head.forward(n)
+        logits = logits.reshape(B, T, H, W, self.groups, self.codebook_size)
+        disp, ego_past = self.ego.infer(e_ego, zs[-1], prev_disp, t0, state["ego"])
+        return {"logits": logits, "disp": disp}, {"t0": t0 + T, "scales": pasts,
+                                                    "ego": ego_past}
+
     def backward(self, douts: dict, cache: WorldModelCache):
         """douts {"logits", "disp"} -> ({"dprev_disp"}, grads with the keys of params)."""
         S = self.spec.num_scales

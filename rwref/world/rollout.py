@@ -8,9 +8,12 @@ frames (3 s = 6 frames), one at a time, feeding its own outputs back:
         indices[H+k]   = argmax_K logits[:, H+k-1]          per cell and group (greedy)
         prev_disp[H+k] = disp[:, H+k-1]                      the ego's own prediction
 
-The model is causal, so recomputing the whole prefix each step gives the same
-outputs for the old frames; we recompute rather than keep key/value caches because
-T <= 11 is tiny and the code stays the one forward pass of training.
+The model is causal, so the outputs for the old frames never change. By default
+(``cached=True``) the rollout keeps every temporal attention's keys and values
+(``WorldModel.infer``) and computes only the new frame at each step: H + F - 1 frame
+passes instead of H + (H + 1) + ... + (H + F - 1). ``cached=False`` recomputes the
+whole prefix with the training forward at every step; it is the reference the
+cached rollout is tested against.
 
 argmax is piecewise constant (no gradient flows through a rollout; it is inference
 only); ties go to the lowest code index (``np.argmax``).
@@ -37,7 +40,8 @@ class RolloutResult(NamedTuple):
     probs_max: np.ndarray      # (B, F, h, w, G) the winning softmax probability
 
 
-def rollout(model, indices, prev_disp, steps: int, command=None) -> RolloutResult:
+def rollout(model, indices, prev_disp, steps: int, command=None,
+            cached: bool = True) -> RolloutResult:
     """Forecast ``steps`` frames after the H given ones (greedy, ego fed back)."""
     if not isinstance(indices, np.ndarray) or indices.ndim != 5:
         raise ValueError(f"indices: expected (B, H, G, h, w) code indices, got "
@@ -54,10 +58,17 @@ def rollout(model, indices, prev_disp, steps: int, command=None) -> RolloutResul
     idx = np.asarray(indices, dtype=np.int64)
     disp_in = np.asarray(prev_disp, dtype=np.float64)
     out_idx, out_disp, out_p = [], [], []
+    dtype = model.params["head.W"].dtype
+    state = None
     for k in range(steps):
         T = H + k
-        out, _ = model.forward(idx, disp_in.astype(model.params["head.W"].dtype),
-                               None if command is None else command[:, :T])
+        if cached:      # the new frames only: all H at the first step, then the last one
+            new = slice(0, T) if state is None else slice(T - 1, T)
+            out, state = model.infer(idx[:, new], disp_in[:, new].astype(dtype),
+                                     None if command is None else command[:, new], state)
+        else:
+            out, _ = model.forward(idx, disp_in.astype(dtype),
+                                   None if command is None else command[:, :T])
         logits = np.asarray(out["logits"][:, -1], dtype=np.float64)      # (B, h, w, G, K)
         nxt = logits.argmax(axis=-1)                                     # (B, h, w, G)
         z = logits - logits.max(axis=-1, keepdims=True)

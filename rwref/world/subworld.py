@@ -56,6 +56,20 @@ class SubWorldModel(Module):
             caches.append(c)
         return from_sequences(s, B, H, W), SubWorldCache(tuple(caches), x.shape)
 
+    def infer(self, x, past=None):
+        """:meth:`forward` for the newest frames x (B, Tn, H, W, C) with one key/value
+        cache per block (``past``: a list, or None at the first call). Returns
+        (z (B, Tn, H, W, C), the updated list)."""
+        check_array("x", x, ("B", "T", "H", "W", self.channels))
+        B, T, H, W, C = x.shape
+        s = to_sequences(x)
+        past = [None] * self.num_blocks if past is None else past
+        new = []
+        for blk, p in zip(self.blocks(), past):
+            s, p = blk.infer(s, p)
+            new.append(p)
+        return from_sequences(s, B, H, W), new
+
     def backward(self, dz, cache: SubWorldCache):
         B, T, H, W, C = cache.shape
         ds = to_sequences(dz)

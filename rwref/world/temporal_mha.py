@@ -81,6 +81,34 @@ class TemporalSelfAttention(Module):
         y, out_cache = self.out.forward(merge_heads(o))
         return y, TemporalSelfAttentionCache(qkv_cache, attn, out_cache)
 
+    def infer(self, x, past=None):
+        """Inference with a key/value cache (rollouts; no backward).
+
+        x (S, Tn, C) are the Tn newest frames; ``past`` = (k, v), each (S, Hd, T0, d),
+        holds the keys and values of the T0 frames before them (None: T0 = 0). New
+        frame T0 + i attends to frames 0 .. T0 + i, so the outputs equal those of
+        :meth:`forward` on all T0 + Tn frames. Returns (y (S, Tn, C), (k, v) of all
+        T0 + Tn frames).
+        """
+        check_array("x", x, ("S", "T", self.channels))
+        C, h = self.channels, self.heads
+        qkv, _ = self.qkv.forward(x)
+        q, k, v = (split_heads(np.ascontiguousarray(qkv[..., i * C:(i + 1) * C]), h)
+                   for i in range(3))                               # (S, Hd, Tn, d)
+        if past is not None:
+            k = np.concatenate([past[0], k], axis=2)
+            v = np.concatenate([past[1], v], axis=2)
+        Tn, Tk = q.shape[2], k.shape[2]
+        T0 = Tk - Tn
+        scores = (q @ np.swapaxes(k, -1, -2)) / np.sqrt(q.shape[-1])  # (S, Hd, Tn, Tk)
+        allowed = np.arange(Tk)[None, :] <= T0 + np.arange(Tn)[:, None]
+        scores = np.where(allowed, scores, -np.inf)
+        scores = scores - scores.max(axis=-1, keepdims=True)
+        w = np.exp(scores)
+        w /= w.sum(axis=-1, keepdims=True)
+        y, _ = self.out.forward(merge_heads(w @ v))
+        return y, (k, v)
+
     def backward(self, dy, cache: TemporalSelfAttentionCache):
         _, bwd = KERNELS[self.kernel]
         dmerged, g_out = self.out.backward(dy, cache.out)

@@ -87,3 +87,35 @@ def test_rotate_into_next_frame():
         rotate_into_next_frame(np.zeros((2, 2)), np.zeros(3))
     with pytest.raises(ValueError, match="non-finite"):
         waypoints_from_steps(np.full((1, 2, 2), np.nan))
+
+
+@pytest.mark.parametrize("num_scales,num_commands", [(2, 0), (3, 3)])
+def test_cached_rollout_equals_recomputing_the_prefix(rng, make_model, make_inputs, num_scales,
+                                                      num_commands):
+    """WorldModel.infer keeps each attention's keys and values and computes only the
+    new frame; it must give the recomputing rollout's tokens and displacements."""
+    model = make_model(rng, max_frames=10, num_scales=num_scales, num_commands=num_commands)
+    idx, disp, _ = make_inputs(rng, B=2, T=5)
+    cmd = rng.integers(0, num_commands, (2, 10)) if num_commands else None
+    fast = rollout(model, idx, disp, steps=6, command=cmd)
+    slow = rollout(model, idx, disp, steps=6, command=cmd, cached=False)
+    np.testing.assert_array_equal(fast.indices, slow.indices)
+    np.testing.assert_allclose(fast.disp, slow.disp, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.probs_max, slow.probs_max, rtol=0, atol=1e-12)
+
+
+def test_infer_in_pieces_equals_one_forward(rng, make_model, make_inputs):
+    """Frames given 3 + 1 + 2 at a time through the caches = one teacher-forced pass."""
+    model = make_model(rng, max_frames=6)
+    idx, disp, _ = make_inputs(rng, B=1, T=6)
+    full, _ = model.forward(idx, disp)
+    state, logits, moves = None, [], []
+    for sl in (slice(0, 3), slice(3, 4), slice(4, 6)):
+        out, state = model.infer(idx[:, sl], disp[:, sl], None, state)
+        logits.append(out["logits"])
+        moves.append(out["disp"])
+    assert state["t0"] == 6
+    np.testing.assert_allclose(np.concatenate(logits, 1), full["logits"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate(moves, 1), full["disp"], rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="frames 6..6"):   # past the model's max_frames
+        model.infer(idx[:, :1], disp[:, :1], None, state)
