@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.attention import merge_heads, split_heads
+from rwref.nn.attention import attention_forward, merge_heads, split_heads
 from rwref.nn.checks import check_array
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
@@ -99,14 +99,9 @@ class TemporalSelfAttention(Module):
             k = np.concatenate([past[0], k], axis=2)
             v = np.concatenate([past[1], v], axis=2)
         Tn, Tk = q.shape[2], k.shape[2]
-        T0 = Tk - Tn
-        scores = (q @ np.swapaxes(k, -1, -2)) / np.sqrt(q.shape[-1])  # (S, Hd, Tn, Tk)
-        allowed = np.arange(Tk)[None, :] <= T0 + np.arange(Tn)[:, None]
-        scores = np.where(allowed, scores, -np.inf)
-        scores = scores - scores.max(axis=-1, keepdims=True)
-        w = np.exp(scores)
-        w /= w.sum(axis=-1, keepdims=True)
-        y, _ = self.out.forward(merge_heads(w @ v))
+        allowed = np.arange(Tk)[None, :] <= (Tk - Tn) + np.arange(Tn)[:, None]   # (Tn, Tk)
+        o, _ = attention_forward(q, k, v, mask=allowed)
+        y, _ = self.out.forward(merge_heads(o))
         return y, (k, v)
 
     def backward(self, dy, cache: TemporalSelfAttentionCache):
