@@ -15,7 +15,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--heads", type=int, default=8)
     parser.add_argument("--frames", type=int, default=15)
     parser.add_argument("--dim", type=int, default=16)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="best of this many runs, for both twins (the VM is noisy)")
     parser.add_argument("--quick", action="store_true", help="250 positions, 1 repeat")
 
 

@@ -12,7 +12,10 @@ def _qkv(rng, shape, dtype=np.float64):
     return tuple(rng.standard_normal(shape).astype(dtype) for _ in range(3))
 
 
-@pytest.mark.parametrize("shape", [(1, 1, 1, 3), (3, 2, 5, 4), (7, 3, 11, 8), (16, 2, 15, 16)])
+# d = 16 is the world model's head size (one vector per row); 8, 24, 32 and 40
+# exercise the 8-lane chunk, two 16-lane chunks and the scalar tail.
+@pytest.mark.parametrize("shape", [(1, 1, 1, 3), (3, 2, 5, 4), (7, 3, 11, 8), (16, 2, 15, 16),
+                                   (4, 2, 15, 24), (5, 1, 6, 32), (3, 2, 20, 40)])
 @pytest.mark.parametrize("dtype,tol", [(np.float64, 1e-12), (np.float32, 1e-5)])
 def test_parity_with_numpy_twin(rng, shape, dtype, tol):
     q, k, v = _qkv(rng, shape, dtype)
@@ -52,3 +55,15 @@ def test_bad_input(rng):
     q[0, 0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="q: non-finite"):
         temporal_attention_forward(q, k, v)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("name", ["q", "k", "v"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_is_named_by_the_fused_check(rng, dtype, name, bad):
+    # The Numba forward checks finiteness inside its kernel; -inf in a key or
+    # inf in a value must be caught too, although softmax could hide some of them.
+    arrays = dict(zip("qkv", _qkv(rng, (3, 2, 5, 16), dtype)))
+    arrays[name][2, 1, 4, 15] = bad
+    with pytest.raises(ValueError, match=rf"{name}: non-finite.*\(2, 1, 4, 15\)"):
+        temporal_attention_forward(arrays["q"], arrays["k"], arrays["v"])
