@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .runtime import tune_allocator
+    from .runtime import quiet_blas_threads, tune_allocator
+    quiet_blas_threads()  # before NumPy is imported: idle OpenBLAS threads sleep (runtime.py)
     tune_allocator()      # reuse freed memory instead of re-faulting it (rwref/runtime.py)
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -1,5 +1,20 @@
 """Process-wide settings applied once by the ``rwref`` command (not on import).
 
+OpenBLAS threads that spin
+--------------------------
+NumPy's OpenBLAS runs a large matmul on both cores, and afterwards its worker
+thread keeps spinning, waiting for the next call, for 2^28 cycles (~0.1 s)
+before it sleeps. Our steps alternate BLAS calls (convolutions, linear layers)
+with Numba kernels that also use both cores, so the spinning thread takes a
+core from the Numba kernel that follows. :func:`quiet_blas_threads` sets
+``OPENBLAS_THREAD_TIMEOUT=4`` (OpenBLAS's minimum: 2^4 cycles, i.e. sleep at
+once), which OpenBLAS reads when it is loaded, so it must run before NumPy is
+imported; the ``rwref`` command calls it first thing, and its pipeline stages
+inherit it. Measured on 2 cores (docs/performance.md): the tiny Img2Occ step
+1.56 -> 1.28 s, 30 tiny world-model steps 71 -> 66 s, the tiny AM-VAE run
+54 -> 53 s; limiting OpenBLAS to one thread instead would slow the AM-VAE
+(63 s). A value already in the environment is kept.
+
 glibc's allocator and our working set
 -------------------------------------
 A training step allocates and frees the same large temporaries again and again
@@ -31,8 +46,10 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
+import sys
 
-__all__ = ["tune_allocator", "ALLOCATOR_SETTINGS"]
+__all__ = ["tune_allocator", "ALLOCATOR_SETTINGS", "quiet_blas_threads"]
 
 # mallopt parameter numbers from glibc's <malloc.h>.
 _M_TRIM_THRESHOLD = -1
@@ -60,3 +77,13 @@ def tune_allocator() -> dict:
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     mallopt.restype = ctypes.c_int
     return {name: bool(mallopt(_PARAMS[name], value)) for name, value in ALLOCATOR_SETTINGS.items()}
+
+
+def quiet_blas_threads() -> bool:
+    """Ask OpenBLAS to put idle threads to sleep at once (see the module docstring).
+
+    Returns True if the setting can still take effect: NumPy (and so OpenBLAS)
+    has not been imported yet in this process.
+    """
+    os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")
+    return "numpy" not in sys.modules

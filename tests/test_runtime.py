@@ -1,5 +1,6 @@
 """rwref.runtime.tune_allocator: freed memory is reused instead of faulted in again."""
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -48,3 +49,46 @@ def test_tuned_process_reuses_freed_memory():
     # with transparent huge pages); tuned, the freed block is handed back as is.
     assert untuned >= 20, untuned
     assert tuned * 4 <= untuned, (tuned, untuned)
+
+
+# CPU time the process burns while the main thread sleeps right after a matmul
+# that ran on two cores: OpenBLAS's idle worker spins through the sleep unless
+# quiet_blas_threads() ran before NumPy was imported.
+_SPIN_PROBE = textwrap.dedent("""
+    import os, sys, time
+    os.environ.pop("OPENBLAS_THREAD_TIMEOUT", None)
+    if sys.argv[1] == "quiet":
+        from rwref.runtime import quiet_blas_threads
+        assert quiet_blas_threads()
+    import numpy as np
+    a = np.ones((600, 600))
+    a @ a
+    c0 = time.process_time()
+    time.sleep(0.05)
+    print(time.process_time() - c0)
+""")
+
+
+def _spin_seconds(mode: str) -> float:
+    out = subprocess.run([sys.executable, "-c", _SPIN_PROBE, mode], capture_output=True,
+                         text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def _numpy_uses_openblas() -> bool:
+    import numpy as np
+    return "openblas" in str(np.show_config(mode="dicts")).lower()
+
+
+@pytest.mark.skipif(not _numpy_uses_openblas(), reason="NumPy is not linked to OpenBLAS")
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS runs one thread on one core")
+def test_quiet_blas_threads_stops_the_idle_spin():
+    assert _spin_seconds("default") > 0.02          # a worker spun through the 50 ms sleep
+    assert _spin_seconds("quiet") < 0.01
+
+
+def test_quiet_blas_threads_keeps_a_user_value(monkeypatch):
+    from rwref.runtime import quiet_blas_threads
+    monkeypatch.setenv("OPENBLAS_THREAD_TIMEOUT", "20")
+    assert quiet_blas_threads() is False            # NumPy is already imported here
+    assert os.environ["OPENBLAS_THREAD_TIMEOUT"] == "20"
