@@ -21,6 +21,14 @@ NumPy twin is ``rwref.nn.attention.attention_forward(q, k, v, causal=True)``
 (the one a reader studies); this file only makes it fast: T is small (<= 16),
 so one (position, head) pair is a tiny dense problem, and the kernel runs them
 in parallel with ``prange`` over B * Hd, without BLAS (not allowed in prange).
+
+What makes it fast (docs/performance.md has the measurements): rows of d = 16
+features go through the explicit 16-lane dot and AXPY of ``rwref.nn.simd_rows``
+(LLVM leaves a 16-element loop scalar); the softmax's exp runs over a whole
+T x T block with the vectorisable float32 polynomial ``exp32_inplace`` (float64
+keeps ``np.exp``); P v is accumulated with the value row outermost, so that
+consecutive AXPYs write different output rows; and the entry check for NaN and
+inf is counted in the kernel (``count_finite``) on values it reads anyway.
 """
 
 from __future__ import annotations
