@@ -102,7 +102,10 @@ class WorldConfig:
     blocks_per_scale: int = 2
     num_scales: int = 2       # K + 1
     lambda_ego: float = 1.0   # lambda2 (Eq. 20)
-    steps: int = 400
+    # tiny: 800 steps (session 4). At 400 the forecast was below Copy&Paste at 1 s and
+    # 2 s in the Occ3D convention; 800 (val token accuracy 0.659 -> 0.695) beats it at
+    # 1, 2 and 3 s, and the faster attention kernel pays for most of the extra time.
+    steps: int = 800
     lr: float = 1e-3
 
 
