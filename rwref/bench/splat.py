@@ -164,6 +164,7 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
     print(format_row(f"{label}: scene", gaussians=gaussians[0].shape[0], cameras=viewmats.shape[0],
                      image=f"{width}x{height}", channels=gaussians[4].shape[-1],
                      intersections=isects, pairs_fwd=pairs_f, pairs_bwd=pairs_b))
+    _bench_binning(label, inputs, width, height, repeats)
     times = {}
     for t in threads:
         set_numba_threads(t)
@@ -185,6 +186,21 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
                          composite_bwd=a[3] / b[3]))
     traced = peak_traced_mb(lambda: render_backward(*cot, fwd()[1]))
     print(format_row(f"{label}: memory", traced_fwd_bwd_mb=traced, peak_rss_mb=peak_rss_mb()))
+
+
+def _bench_binning(label, inputs, width, height, repeats):
+    """Tile binning of every camera: the Numba counting sort against the NumPy reference."""
+    from rwref.splat.tiles import bin_gaussians
+    from rwref.splat.tiles_numba import bin_gaussians_numba
+    cams = [(x[0], x[5], x[4]) for x in inputs]            # means2d, radii, depths
+    times = {}
+    for name, binner in (("numpy", bin_gaussians), ("numba", bin_gaussians_numba)):
+        def all_cameras(binner=binner):
+            return [binner(m, r, d, width, height) for m, r, d in cams]
+        times[name] = (_time(all_cameras, repeats)[0], peak_traced_mb(all_cameras))
+    (tn, mn), (tb, mb) = times["numpy"], times["numba"]
+    print(format_row(f"{label}: tile binning", cameras=len(cams), numpy_s=tn, numba_s=tb,
+                     ratio=tn / tb, numpy_peak_mb=mn, numba_peak_mb=mb))
 
 
 def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):

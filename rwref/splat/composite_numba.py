@@ -13,12 +13,14 @@ Layout (what makes it fast, none of it changes a result)
   splits a ``prange`` into equal contiguous chunks, one per thread: without it
   the thread that gets the lower half of the image (the ground, where most
   Gaussians are) would do most of the work.
+* The tiles are binned by the Numba counting sort of ``tiles_numba`` (the same
+  bins as the NumPy ``tiles.bin_gaussians``, 2.4-3.0x faster in ``rwref bench splat``).
 * Within a tile, like the reference: Gaussian outer (front to back, or back to
   front in the backward), pixel inner, with per-pixel state (T, S, D, done).
   Each tile first gathers its Gaussians' parameters into small contiguous
   arrays.
 * A Gaussian only visits the pixels of a box around its mean outside of which
-  alpha < 1/255 for sure (``_cut_and_box``), and among those only the pixels
+  alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among those only the pixels
   still active (not stopped in the forward; last_count > m in the backward),
   kept per pixel row in a compact list. The pixels with sigma <= cut are
   collected first; their G = exp(-sigma) are then evaluated in one
@@ -40,15 +42,12 @@ from numba import njit, prange
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, prepare_composite)
+from .pixel_box import cut_and_box as _cut_and_box
 from .tiles import TILE_SIZE
+from .tiles_numba import bin_gaussians_numba
 
 __all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
 
-_CUT_MARGIN = 1e-3
-_BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
-# Box test only for conics with (a + c)^2 / (4 det) <= this, i.e. condition number <~ 1e4:
-# float32 sigma is then off by < 2e-3 sigma, well inside the 1 % inflation of the box.
-_MAX_ANISOTROPY = 2.5e3
 # Columns of the gathered per-entry parameters.
 _MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH, _HX, _HY = range(10)
 _NPARAM = 10
@@ -58,31 +57,6 @@ def _interleaved_tile_order(num_tiles: int) -> np.ndarray:
     """Tiles 0, k, 2k, ..., 1, k+1, ... so each thread's chunk samples the whole image."""
     k = max(1, numba.get_num_threads())
     return np.concatenate([np.arange(w, num_tiles, k) for w in range(k)]).astype(np.int64)
-
-
-def _cut_and_box(conics: np.ndarray, opacities: np.ndarray):
-    """Per Gaussian: the sigma cut and the half-sizes (px) of the box outside of which
-    every pixel has sigma > cut. float64, shape (N,) each.
-
-    cut = log(255 o) + 1e-3: sigma > cut implies o exp(-sigma) < 1/255 (exactly,
-    whatever the rounding of sigma). The set {d : 1/2 d^T Q d <= s} of a positive
-    definite Q has the bounding box |dx| <= sqrt(2 s (Q^-1)_00), |dy| <= sqrt(2 s
-    (Q^-1)_11). We use s = 1.01 cut and widen the box by one pixel, which leaves a
-    margin far above the rounding of sigma as long as Q is not too anisotropic;
-    for very anisotropic or indefinite Q the box is the whole tile (inf). A
-    negative cut (o < 1/255) gives an empty box (-1).
-    """
-    a, b, c = (conics[:, k].astype(np.float64) for k in range(3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cut = np.log(255.0 * opacities.astype(np.float64)) + _CUT_MARGIN
-        det = a * c - b * b
-        ok = (det > 0) & (a > 0) & (c > 0) & ((a + c) ** 2 <= 4.0 * _MAX_ANISOTROPY * det)
-        s = _BOX_INFLATE * np.maximum(cut, 0.0)
-        hx = np.where(ok, np.sqrt(2.0 * s * c / np.where(ok, det, 1.0)), np.inf)
-        hy = np.where(ok, np.sqrt(2.0 * s * a / np.where(ok, det, 1.0)), np.inf)
-    hx[cut < 0] = -1.0
-    hy[cut < 0] = -1.0
-    return cut, hx, hy
 
 
 _C = EXP_COEFS
@@ -469,7 +443,8 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
                       background, tile_size: int = TILE_SIZE):
     """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward."""
     (means2d, conics, opacities, colors, depths, background), bins = prepare_composite(
-        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size)
+        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
+        binner=bin_gaussians_numba)
     dt = means2d.dtype
     C = colors.shape[1]
     image = np.empty((height, width, C), dt)

@@ -121,8 +121,11 @@ def _consts(dtype) -> _Consts:
 
 
 def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, height,
-                      background, tile_size=TILE_SIZE):
+                      background, tile_size=TILE_SIZE, binner=bin_gaussians):
     """Shared entry checks and tile binning of both backends.
+
+    ``binner`` bins the Gaussians: ``tiles.bin_gaussians`` (NumPy, the reference)
+    or its Numba twin ``tiles_numba.bin_gaussians_numba``; the bins are identical.
 
     Returns ``(arrays, bins)`` where ``arrays`` = (means2d, conics, opacities,
     colors, depths, background) all in one float dtype (the result type of the
@@ -145,7 +148,7 @@ def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, 
                    for a in (means2d, conics, opacities, colors, depths, background))
     live = opacities.astype(dtype) >= _consts(dtype).alpha_min
     radii_live = np.where(live[:, None], radii, 0)
-    bins = bin_gaussians(arrays[0], radii_live, arrays[4], width, height, tile_size)
+    bins = binner(arrays[0], radii_live, arrays[4], width, height, tile_size)
     return arrays, bins
 
 

@@ -58,7 +58,7 @@ def early_stop(rng, dtype, n=120, width=40, height=33):
 
 def needles(rng, dtype, n=120, width=48, height=40):
     """Very anisotropic splats (std 0.3-1 px by 5-150 px): the kernel's pixel box is then
-    the whole tile or just within its float32 error budget (see _MAX_ANISOTROPY)."""
+    the whole tile or just within its float32 error budget (see pixel_box._MAX_ANISOTROPY)."""
     std = np.stack([rng.uniform(0.3, 1.0, n), np.exp(rng.uniform(np.log(5), np.log(150), n))], 1)
     theta = rng.uniform(0, np.pi, n)
     c, s = np.cos(theta), np.sin(theta)

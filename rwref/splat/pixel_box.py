@@ -1,0 +1,45 @@
+"""The per-Gaussian sigma cut and pixel box of the Numba compositor (Eq. 4-5).
+
+A Gaussian's alpha o exp(-sigma) falls below the 1/255 skip threshold for every
+pixel outside a box around its mean, so the compositor (``composite_numba``) only
+visits the pixels of that box. This file computes the cut and the box, in
+float64 NumPy, once per compositor call. Like the skip itself it changes no
+output: a pixel outside the box would have been skipped anyway.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["cut_and_box"]
+
+_CUT_MARGIN = 1e-3
+_BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
+# Box test only for conics with (a + c)^2 / (4 det) <= this, i.e. condition number <~ 1e4:
+# float32 sigma is then off by < 2e-3 sigma, well inside the 1 % inflation of the box.
+_MAX_ANISOTROPY = 2.5e3
+
+
+def cut_and_box(conics: np.ndarray, opacities: np.ndarray):
+    """Per Gaussian: the sigma cut and the half-sizes (px) of the box outside of which
+    every pixel has sigma > cut. float64, shape (N,) each.
+
+    cut = log(255 o) + 1e-3: sigma > cut implies o exp(-sigma) < 1/255 (exactly,
+    whatever the rounding of sigma). The set {d : 1/2 d^T Q d <= s} of a positive
+    definite Q has the bounding box |dx| <= sqrt(2 s (Q^-1)_00), |dy| <= sqrt(2 s
+    (Q^-1)_11). We use s = 1.01 cut and widen the box by one pixel, which leaves a
+    margin far above the rounding of sigma as long as Q is not too anisotropic;
+    for very anisotropic or indefinite Q the box is the whole tile (inf). A
+    negative cut (o < 1/255) gives an empty box (-1).
+    """
+    a, b, c = (conics[:, k].astype(np.float64) for k in range(3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cut = np.log(255.0 * opacities.astype(np.float64)) + _CUT_MARGIN
+        det = a * c - b * b
+        ok = (det > 0) & (a > 0) & (c > 0) & ((a + c) ** 2 <= 4.0 * _MAX_ANISOTROPY * det)
+        s = _BOX_INFLATE * np.maximum(cut, 0.0)
+        hx = np.where(ok, np.sqrt(2.0 * s * c / np.where(ok, det, 1.0)), np.inf)
+        hy = np.where(ok, np.sqrt(2.0 * s * a / np.where(ok, det, 1.0)), np.inf)
+    hx[cut < 0] = -1.0
+    hy[cut < 0] = -1.0
+    return cut, hx, hy

@@ -1,0 +1,88 @@
+"""Tile binning as a Numba counting sort: the fast twin of ``tiles.bin_gaussians``.
+
+Same contract and the same :class:`~rwref.splat.tiles.TileBins`, entry for entry
+(``tests/splat/test_tiles_numba.py``). The NumPy reference emits one row per
+(tile, Gaussian) intersection with ``np.repeat`` and then sorts the rows by tile;
+here the tiles are the buckets of a counting sort, which needs no sort at all:
+
+1. visit the Gaussians in depth order (NumPy's stable argsort, as in the
+   reference: ties by index) and count each tile's intersections;
+2. prefix sums of the counts give ``tile_offsets``;
+3. visit them again in depth order and append each Gaussian to every tile of its
+   box. Within a tile the Gaussians then arrive front to back, ties by index,
+   which is exactly the order the reference's stable sort by tile keeps.
+
+The tile box is the reference's float64 expression ``floor(u / ts - r / ts)``,
+``ceil(u / ts + r / ts)`` clipped to the grid, computed with the same IEEE
+operations (no fast-math), so the boxes agree bit for bit.
+
+Why: on the (b) scene of ``rwref bench splat`` (62,509 Gaussians, 6 cameras) the
+reference binning is a serial 4.2 ms per camera, about a fifth of the whole
+two-thread compositor forward, and it limits how well that forward scales.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..nn.checks import check_array, check_shape
+from .tiles import TILE_SIZE, TileBins, tile_grid
+
+__all__ = ["bin_gaussians_numba"]
+
+
+@njit(cache=True, inline="always")
+def _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size):
+    """Half-open tile box (tx0, tx1, ty0, ty1) of Gaussian g; empty if culled."""
+    if radii[g, 0] <= 0 or radii[g, 1] <= 0:
+        return 0, 0, 0, 0
+    u = np.float64(means2d[g, 0]) / tile_size
+    v = np.float64(means2d[g, 1]) / tile_size
+    rx = np.float64(radii[g, 0]) / tile_size
+    ry = np.float64(radii[g, 1]) / tile_size
+    tx0 = int(min(max(np.floor(u - rx), 0.0), tiles_x))
+    tx1 = int(min(max(np.ceil(u + rx), 0.0), tiles_x))
+    ty0 = int(min(max(np.floor(v - ry), 0.0), tiles_y))
+    ty1 = int(min(max(np.ceil(v + ry), 0.0), tiles_y))
+    return tx0, tx1, ty0, ty1
+
+
+@njit(cache=True)
+def _counting_sort(means2d, radii, by_depth, tiles_x, tiles_y, tile_size):
+    n_tiles = tiles_x * tiles_y
+    offsets = np.zeros(n_tiles + 1, np.int64)
+    for g in range(by_depth.shape[0]):                 # 1. count (any order will do)
+        tx0, tx1, ty0, ty1 = _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size)
+        for ty in range(ty0, ty1):
+            for tx in range(tx0, tx1):
+                offsets[ty * tiles_x + tx + 1] += 1
+    for t in range(n_tiles):                            # 2. prefix sums
+        offsets[t + 1] += offsets[t]
+    cursor = offsets[:n_tiles].copy()
+    flatten_ids = np.empty(offsets[n_tiles], np.int64)
+    for j in range(by_depth.shape[0]):                  # 3. fill, front to back
+        g = by_depth[j]
+        tx0, tx1, ty0, ty1 = _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size)
+        for ty in range(ty0, ty1):
+            for tx in range(tx0, tx1):
+                t = ty * tiles_x + tx
+                flatten_ids[cursor[t]] = g
+                cursor[t] += 1
+    return offsets, flatten_ids
+
+
+def bin_gaussians_numba(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray, width: int,
+                        height: int, tile_size: int = TILE_SIZE) -> TileBins:
+    """Bin Gaussians into tiles, sorted by (tile, depth, index). Same as ``bin_gaussians``."""
+    dims = check_array("means2d", means2d, ("N", 2))
+    check_shape("radii", radii, ("N", 2), dims)
+    if radii.dtype.kind not in "iu":
+        raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
+    check_array("depths", depths, ("N",), dims)
+    tiles_x, tiles_y = tile_grid(width, height, tile_size)
+    by_depth = np.argsort(depths, kind="stable").astype(np.int64)
+    offsets, flatten_ids = _counting_sort(np.ascontiguousarray(means2d),
+                                          np.ascontiguousarray(radii, dtype=np.int64), by_depth,
+                                          tiles_x, tiles_y, int(tile_size))
+    return TileBins(offsets, flatten_ids, tiles_x, tiles_y, int(tile_size))

@@ -1,0 +1,64 @@
+"""The Numba counting-sort binning against its NumPy twin (tiles.bin_gaussians)."""
+
+import numpy as np
+import pytest
+
+from rwref.splat.tiles import bin_gaussians
+from rwref.splat.tiles_numba import bin_gaussians_numba
+
+
+def _assert_same_bins(means, radii, depths, width, height, tile_size=16):
+    ref = bin_gaussians(means, radii, depths, width, height, tile_size)
+    got = bin_gaussians_numba(means, radii, depths, width, height, tile_size)
+    np.testing.assert_array_equal(got.tile_offsets, ref.tile_offsets)
+    np.testing.assert_array_equal(got.flatten_ids, ref.flatten_ids)
+    assert (got.tiles_x, got.tiles_y, got.tile_size) == (ref.tiles_x, ref.tiles_y, ref.tile_size)
+    assert got.flatten_ids.dtype == np.int64 and got.tile_offsets.dtype == np.int64
+    return got
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_random_scenes_equal_the_reference(seed, dtype):
+    # centres off the image, culled radii (0 on one axis), huge radii, many depth ties
+    rng = np.random.default_rng(seed)
+    n, W, H = 3000, 352, 192
+    means = np.stack([rng.uniform(-80, W + 80, n), rng.uniform(-80, H + 80, n)], 1).astype(dtype)
+    radii = rng.integers(0, 40, (n, 2)).astype(np.int32)
+    radii[rng.random(n) < 0.05] *= 10
+    depths = np.round(rng.uniform(0.5, 4.0, n), 1).astype(dtype)
+    bins = _assert_same_bins(means, radii, depths, W, H)
+    assert bins.flatten_ids.size > n                    # many Gaussians span several tiles
+
+
+def test_box_edges_on_tile_multiples():
+    # u +- r landing exactly on multiples of the tile size, where floor/ceil decide
+    u = np.array([16.0, 32.0, 15.5, 48.0, 0.0, 63.99])
+    means = np.stack([u, u[::-1]], 1)
+    radii = np.array([[16, 16], [8, 16], [1, 1], [16, 32], [16, 1], [1, 16]], np.int64)
+    _assert_same_bins(means, radii, np.zeros(6), 64, 64)
+
+
+def test_voxel_grid_head_on_and_odd_sizes():
+    xs, ys, zs = np.meshgrid(np.arange(12) * 5.0 + 1, np.arange(9) * 5.0, [4.0, 5.0, 6.0],
+                             indexing="ij")
+    means = np.stack([xs.ravel(), ys.ravel()], 1)
+    radii = np.full((means.shape[0], 2), 7, np.uint8)
+    _assert_same_bins(means, radii, zs.ravel(), 61, 47, tile_size=8)
+
+
+def test_empty_and_all_culled():
+    _assert_same_bins(np.zeros((0, 2)), np.zeros((0, 2), np.int32), np.zeros(0), 20, 18)
+    _assert_same_bins(np.ones((4, 2)), np.zeros((4, 2), np.int32), np.arange(4.0), 20, 18)
+
+
+def test_bad_input_is_named():
+    means, depths = np.zeros((3, 2)), np.zeros(3)
+    with pytest.raises(TypeError, match="radii"):
+        bin_gaussians_numba(means, np.zeros((3, 2)), depths, 16, 16)
+    with pytest.raises(ValueError, match="depths"):
+        bin_gaussians_numba(means, np.zeros((3, 2), np.int32), np.zeros(4), 16, 16)
+    bad = means.copy()
+    bad[1, 0] = np.inf
+    with pytest.raises(ValueError, match="means2d"):
+        bin_gaussians_numba(bad, np.zeros((3, 2), np.int32), depths, 16, 16)
