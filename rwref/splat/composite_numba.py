@@ -42,7 +42,8 @@ from numba import njit, prange
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, prepare_composite)
-from .pixel_box import cut_and_box as _cut_and_box
+from .pixel_box import cut_and_box as _cut_and_box  # noqa: F401  (the tests' reference)
+from .pixel_box import cut_and_box_numba
 from .tiles import TILE_SIZE
 from .tiles_numba import bin_gaussians_numba
 
@@ -452,7 +453,7 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     T_final = np.empty((height, width), dt)
     last_count = np.empty((height, width), np.int32)
     n_visited = np.empty((height, width), np.int32)
-    cut, hx, hy = (x.astype(dt) for x in _cut_and_box(conics, opacities))
+    cut, hx, hy = cut_and_box_numba(conics, opacities, dt)
     kernel = _forward_kernel_parallel if _use_threads(bins) else _forward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, int(width), int(height), means2d, conics, opacities,
@@ -470,7 +471,7 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> Composi
     bins, dt = cache.bins, cache.means2d.dtype
     N, C = cache.colors.shape
     rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)   # rows past last_count stay 0
-    cut, hx, hy = (x.astype(dt) for x in _cut_and_box(cache.conics, cache.opacities))
+    cut, hx, hy = cut_and_box_numba(cache.conics, cache.opacities, dt)
     kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,

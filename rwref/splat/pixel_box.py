@@ -3,15 +3,17 @@
 A Gaussian's alpha o exp(-sigma) falls below the 1/255 skip threshold for every
 pixel outside a box around its mean, so the compositor (``composite_numba``) only
 visits the pixels of that box. This file computes the cut and the box, in
-float64 NumPy, once per compositor call. Like the skip itself it changes no
-output: a pixel outside the box would have been skipped anyway.
+float64 (``cut_and_box``, NumPy, the reference; ``cut_and_box_numba``, its parallel
+twin, which the compositor calls). Like the skip itself it changes no output: a
+pixel outside the box would have been skipped anyway.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
-__all__ = ["cut_and_box"]
+__all__ = ["cut_and_box", "cut_and_box_numba"]
 
 _CUT_MARGIN = 1e-3
 _BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
@@ -42,4 +44,37 @@ def cut_and_box(conics: np.ndarray, opacities: np.ndarray):
         hy = np.where(ok, np.sqrt(2.0 * s * a / np.where(ok, det, 1.0)), np.inf)
     hx[cut < 0] = -1.0
     hy[cut < 0] = -1.0
+    return cut, hx, hy
+
+
+@njit(parallel=True, cache=True)
+def _cut_and_box_kernel(conics, opacities, cut, hx, hy):
+    for g in prange(conics.shape[0]):
+        a, b, c = np.float64(conics[g, 0]), np.float64(conics[g, 1]), np.float64(conics[g, 2])
+        cut_g = np.log(255.0 * np.float64(opacities[g])) + _CUT_MARGIN
+        det = a * c - b * b
+        ok = det > 0 and a > 0 and c > 0 and (a + c) * (a + c) <= 4.0 * _MAX_ANISOTROPY * det
+        s = _BOX_INFLATE * max(cut_g, 0.0)
+        if cut_g < 0:
+            hx_g = hy_g = -1.0
+        elif ok:
+            hx_g, hy_g = np.sqrt(2.0 * s * c / det), np.sqrt(2.0 * s * a / det)
+        else:
+            hx_g = hy_g = np.inf
+        cut[g], hx[g], hy[g] = cut_g, hx_g, hy_g
+
+
+def cut_and_box_numba(conics: np.ndarray, opacities: np.ndarray, dtype):
+    """:func:`cut_and_box` as one parallel pass, written straight in ``dtype``.
+
+    The same float64 operations in the same order; only ``log`` may differ from
+    NumPy's in the last bit, which the cut's 1e-3 margin absorbs
+    (``tests/splat/test_pixel_box.py``). In the two-thread (b) compositor of
+    ``rwref bench splat`` the NumPy version was a serial ~1.2 ms per camera, in the
+    forward and again in the backward.
+    """
+    n = conics.shape[0]
+    cut, hx, hy = (np.empty(n, dtype) for _ in range(3))
+    _cut_and_box_kernel(np.ascontiguousarray(conics), np.ascontiguousarray(opacities), cut, hx,
+                        hy)
     return cut, hx, hy
