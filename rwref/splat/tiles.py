@@ -43,7 +43,8 @@ import numpy as np
 
 from ..nn.checks import check_array, check_shape
 
-__all__ = ["TileBins", "TILE_SIZE", "tile_grid", "gaussian_tile_ranges", "bin_gaussians"]
+__all__ = ["TileBins", "TILE_SIZE", "tile_grid", "gaussian_tile_ranges", "check_bin_inputs",
+           "bin_gaussians"]
 
 TILE_SIZE = 16
 
@@ -95,6 +96,15 @@ def gaussian_tile_ranges(means2d: np.ndarray, radii: np.ndarray, width: int, hei
     return tx0, tx1, ty0, ty1
 
 
+def check_bin_inputs(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray) -> None:
+    """The entry checks of both binners: shapes, an integer radii array, finite floats."""
+    dims = check_array("means2d", means2d, ("N", 2))
+    check_shape("radii", radii, ("N", 2), dims)
+    if radii.dtype.kind not in "iu":
+        raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
+    check_array("depths", depths, ("N",), dims)
+
+
 def bin_gaussians(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray, width: int,
                   height: int, tile_size: int = TILE_SIZE) -> TileBins:
     """Bin Gaussians into tiles, sorted by (tile, depth, index). Vectorised NumPy.
@@ -102,11 +112,7 @@ def bin_gaussians(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray, wi
     means2d (N, 2) float, radii (N, 2) integer (0 = culled), depths (N,) float.
     Returns :class:`TileBins`.
     """
-    dims = check_array("means2d", means2d, ("N", 2))
-    check_shape("radii", radii, ("N", 2), dims)
-    if radii.dtype.kind not in "iu":
-        raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
-    check_array("depths", depths, ("N",), dims)
+    check_bin_inputs(means2d, radii, depths)
     tiles_x, tiles_y = tile_grid(width, height, tile_size)
 
     tx0, tx1, ty0, ty1 = gaussian_tile_ranges(means2d, radii, width, height, tile_size)

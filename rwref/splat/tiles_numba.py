@@ -26,8 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..nn.checks import check_array, check_shape
-from .tiles import TILE_SIZE, TileBins, tile_grid
+from .tiles import TILE_SIZE, TileBins, check_bin_inputs, tile_grid
 
 __all__ = ["bin_gaussians_numba"]
 
@@ -75,11 +74,7 @@ def _counting_sort(means2d, radii, by_depth, tiles_x, tiles_y, tile_size):
 def bin_gaussians_numba(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarray, width: int,
                         height: int, tile_size: int = TILE_SIZE) -> TileBins:
     """Bin Gaussians into tiles, sorted by (tile, depth, index). Same as ``bin_gaussians``."""
-    dims = check_array("means2d", means2d, ("N", 2))
-    check_shape("radii", radii, ("N", 2), dims)
-    if radii.dtype.kind not in "iu":
-        raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
-    check_array("depths", depths, ("N",), dims)
+    check_bin_inputs(means2d, radii, depths)
     tiles_x, tiles_y = tile_grid(width, height, tile_size)
     by_depth = np.argsort(depths, kind="stable").astype(np.int64)
     offsets, flatten_ids = _counting_sort(np.ascontiguousarray(means2d),

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from rwref.splat.tiles import TileBins, bin_gaussians, gaussian_tile_ranges, tile_grid
+from rwref.splat.tiles_numba import bin_gaussians_numba
 
 
 def brute_force_bins(means2d, radii, depths, width, height, ts=16):
@@ -103,13 +104,14 @@ def test_empty_scene():
     assert bins.flatten_ids.size == 0 and bins.tile_offsets.tolist() == [0, 0, 0, 0, 0]
 
 
-def test_bad_input_is_named():
+@pytest.mark.parametrize("binner", [bin_gaussians, bin_gaussians_numba])
+def test_bad_input_is_named(binner):
     means, depths = np.zeros((3, 2)), np.zeros(3)
     with pytest.raises(TypeError, match="radii"):
-        bin_gaussians(means, np.zeros((3, 2)), depths, 16, 16)
+        binner(means, np.zeros((3, 2)), depths, 16, 16)
     with pytest.raises(ValueError, match="depths"):
-        bin_gaussians(means, np.zeros((3, 2), np.int32), np.zeros(4), 16, 16)
+        binner(means, np.zeros((3, 2), np.int32), np.zeros(4), 16, 16)
     bad = means.copy()
     bad[1, 0] = np.nan
     with pytest.raises(ValueError, match="means2d"):
-        bin_gaussians(bad, np.zeros((3, 2), np.int32), depths, 16, 16)
+        binner(bad, np.zeros((3, 2), np.int32), depths, 16, 16)

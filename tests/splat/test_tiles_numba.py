@@ -50,15 +50,3 @@ def test_voxel_grid_head_on_and_odd_sizes():
 def test_empty_and_all_culled():
     _assert_same_bins(np.zeros((0, 2)), np.zeros((0, 2), np.int32), np.zeros(0), 20, 18)
     _assert_same_bins(np.ones((4, 2)), np.zeros((4, 2), np.int32), np.arange(4.0), 20, 18)
-
-
-def test_bad_input_is_named():
-    means, depths = np.zeros((3, 2)), np.zeros(3)
-    with pytest.raises(TypeError, match="radii"):
-        bin_gaussians_numba(means, np.zeros((3, 2)), depths, 16, 16)
-    with pytest.raises(ValueError, match="depths"):
-        bin_gaussians_numba(means, np.zeros((3, 2), np.int32), np.zeros(4), 16, 16)
-    bad = means.copy()
-    bad[1, 0] = np.inf
-    with pytest.raises(ValueError, match="means2d"):
-        bin_gaussians_numba(bad, np.zeros((3, 2), np.int32), depths, 16, 16)
