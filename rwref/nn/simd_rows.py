@@ -106,8 +106,21 @@ def _make_axpy(width):
     return axpy
 
 
-_dot16, _dot8 = _make_dot(16), _make_dot(8)
-_axpy16, _axpy8 = _make_axpy(16), _make_axpy(8)
+def _make_python_twins(width):
+    """With NUMBA_DISABLE_JIT=1 an intrinsic cannot run: the same operations in NumPy."""
+    def dot(x, x_offset, y, y_offset):
+        return (x[x_offset:x_offset + width] * y[y_offset:y_offset + width]).sum()
+
+    def axpy(alpha, x, x_offset, y, y_offset):
+        y[y_offset:y_offset + width] += x.dtype.type(alpha) * x[x_offset:x_offset + width]
+    return dot, axpy
+
+
+if numba.config.DISABLE_JIT:
+    (_dot16, _axpy16), (_dot8, _axpy8) = _make_python_twins(16), _make_python_twins(8)
+else:
+    _dot16, _dot8 = _make_dot(16), _make_dot(8)
+    _axpy16, _axpy8 = _make_axpy(16), _make_axpy(8)
 
 
 @numba.njit
