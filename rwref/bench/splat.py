@@ -1,4 +1,4 @@
-"""``rwref bench splat``: the Gaussian rasterizer (tile binning + Eq. 4-5 compositing).
+"""``rwref bench splat``: the Gaussian rasterizer (EWA projection + tile binning + Eq. 4-5).
 
 Two scenes:
 
@@ -14,7 +14,10 @@ For each scene it prints the forward and backward time of render() and of the
 compositor alone, the Gaussian-pixel pairs evaluated, ns per pair, peak RSS
 and traced MB, the 1-thread vs 2-thread scaling of the Numba kernels, and the
 ratio NumPy-reference time / Numba time measured in the same run on a cropped
-window of scene (a) (the reference is too slow for the full images).
+window of scene (a) (the reference is too slow for the full images). The tile
+binning, the camera pre-cull and the EWA projection (forward + backward of every
+camera, on the candidates render() projects) are also timed against their NumPy
+twins on the full scene, with their traced peak memory.
 """
 
 from __future__ import annotations
@@ -165,6 +168,7 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
                      image=f"{width}x{height}", channels=gaussians[4].shape[-1],
                      intersections=isects, pairs_fwd=pairs_f, pairs_bwd=pairs_b))
     _bench_binning(label, inputs, width, height, repeats)
+    _bench_projection(label, gaussians, viewmats, Ks, width, height, repeats)
     times = {}
     for t in threads:
         set_numba_threads(t)
@@ -201,6 +205,50 @@ def _bench_binning(label, inputs, width, height, repeats):
     (tn, mn), (tb, mb) = times["numpy"], times["numba"]
     print(format_row(f"{label}: tile binning", cameras=len(cams), numpy_s=tn, numba_s=tb,
                      ratio=tn / tb, numpy_peak_mb=mn, numba_peak_mb=mb))
+
+
+def _twin_row(name, numpy_fn, numba_fn, repeats, **fields):
+    """One row: NumPy twin vs Numba twin (and the Numba twin on one thread), wall time
+    and traced peak memory."""
+    import numba
+    tn, tb = _time(numpy_fn, repeats)[0], _time(numba_fn, repeats)[0]
+    old = set_numba_threads(1)
+    try:
+        t1 = _time(numba_fn, repeats)[0]
+    finally:
+        numba.set_num_threads(old)
+    print(format_row(name, **fields, numpy_s=tn, numba_s=tb, ratio=tn / tb, numba_1thr_s=t1,
+                     numpy_peak_mb=peak_traced_mb(numpy_fn),
+                     numba_peak_mb=peak_traced_mb(numba_fn)))
+
+
+def _bench_projection(label, gaussians, viewmats, Ks, width, height, repeats):
+    """render()'s pre-cull of every camera, then the EWA projection forward + backward of
+    every camera on its candidates: the Numba twins against the NumPy references."""
+    from rwref.splat.projection import ProjectedCotangents, project_backward, project_forward
+    from rwref.splat.projection_numba import (camera_candidates_numba, project_backward_numba,
+                                              project_forward_numba)
+    from rwref.splat.render import camera_candidates
+    means, quats, scales = gaussians[:3]
+    V = viewmats.shape[0]
+
+    def candidates(fn):
+        return [fn(means, scales, viewmats[v], Ks[v], width, height, 0.01, 1e10)
+                for v in range(V)]
+    _twin_row(f"{label}: camera candidates", lambda: candidates(camera_candidates),
+              lambda: candidates(camera_candidates_numba), repeats, cameras=V)
+    cams = []
+    for v, idx in enumerate(candidates(camera_candidates)):
+        cot = ProjectedCotangents(*(np.ones((idx.size, k)) for k in (2, 3)), np.ones(idx.size))
+        cams.append((means[idx], quats[idx], scales[idx], viewmats[v], Ks[v], cot))
+
+    def project_all(fwd, bwd):
+        for m, q, s, vm, K, cot in cams:
+            bwd(cot, fwd(m, q, s, vm, K, width, height)[1])
+    _twin_row(f"{label}: projection fwd+bwd", lambda: project_all(project_forward,
+                                                                 project_backward),
+              lambda: project_all(project_forward_numba, project_backward_numba), repeats,
+              cameras=V, gaussians=sum(c[0].shape[0] for c in cams))
 
 
 def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):

@@ -8,6 +8,13 @@ Per camera v (DESIGN.md §4 "Splatting"):
     Eq. 4-5   (semantic[v], depth[v], alpha[v]) = composite_forward(means2d, conics,
                                                      opacities[v], colors[v], depths, ...)
 
+``backend`` picks the twins: "numpy" runs the readable references
+(:func:`camera_candidates`, ``projection.project_forward`` / ``project_backward``
+and ``composite_numpy``), "numba" their parallel Numba twins
+(``projection_numba.camera_candidates_numba``, ``project_forward_numba`` /
+``project_backward_numba`` and ``composite_numba``), in the forward and in the
+backward; the RenderCache records which.
+
 Before projecting, each camera keeps only a cheap superset of the Gaussians the
 projection would not cull (:func:`camera_candidates`): in a ring of six
 cameras that is most of the projection's work saved, with the same result.
@@ -45,12 +52,16 @@ from ..nn.checks import check_array
 from . import composite_numba, composite_numpy
 from .projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits, project_backward,
                          project_forward)
+from .projection_numba import (camera_candidates_numba, project_backward_numba,
+                               project_forward_numba)
 from .validate import validate_gaussians
 
-__all__ = ["BACKENDS", "RenderOutputs", "RenderGrads", "RenderCache", "camera_candidates",
-           "render", "render_backward"]
+__all__ = ["BACKENDS", "PROJECTIONS", "RenderOutputs", "RenderGrads", "RenderCache",
+           "camera_candidates", "render", "render_backward"]
 
-BACKENDS = {"numpy": composite_numpy, "numba": composite_numba}
+BACKENDS = {"numpy": composite_numpy, "numba": composite_numba}          # the compositors
+PROJECTIONS = {"numpy": (project_forward, project_backward),              # Eq. 2-3
+               "numba": (project_forward_numba, project_backward_numba)}
 
 
 class RenderOutputs(NamedTuple):
@@ -69,9 +80,10 @@ class RenderGrads(NamedTuple):
 
 class RenderCache(NamedTuple):
     kept: tuple              # V index arrays: the Gaussians each camera projects (a superset)
-    projection: tuple        # V ProjectionCache (of the kept Gaussians)
+    projection: tuple        # V projection caches (of the kept Gaussians): ProjectionCache
+                             # or ProjectionNumbaCache, as ``backend`` says
     composite: tuple         # V CompositeCache
-    backend: str
+    backend: str             # "numpy" | "numba": which projection and compositor ran
     opacities_shape: tuple
     colors_shape: tuple
     dtypes: tuple            # dtypes of (means, quats, scales, opacities, colors)
@@ -142,15 +154,17 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     check_array("background", np.asarray(background), (C,))
     dtype = np.result_type(means, quats, scales, opacities, colors)
     comp = BACKENDS[backend]
+    project = PROJECTIONS[backend][0]
+    candidates = camera_candidates_numba if backend == "numba" else camera_candidates
 
     semantic = np.empty((V, height, width, C), dtype)
     depth = np.empty((V, height, width), dtype)
     alpha = np.empty((V, height, width), dtype)
     kept, proj_caches, comp_caches = [], [], []
     for v in range(V):
-        idx = camera_candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
-        proj, pcache = project_forward(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v],
-                                       width, height, near=near, far=far)
+        idx = candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
+        proj, pcache = project(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v], width,
+                               height, near=near, far=far)
         out, ccache = comp.composite_forward(
             proj.means2d.astype(dtype), proj.conics.astype(dtype), opac_v[v][idx],
             colors_v[v][idx], proj.depths.astype(dtype), proj.radii, width, height, background)
@@ -175,6 +189,7 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
         check_array("ddepth", ddepth, (V, h, w))
         check_array("dalpha", dalpha, (V, h, w))
     comp = BACKENDS[cache.backend]
+    project_bwd = PROJECTIONS[cache.backend][1]
     dmeans = np.zeros((n, 3))
     dquats = np.zeros((n, 4))
     dscales = np.zeros((n, 3))
@@ -184,8 +199,8 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
     for v in range(V):
         idx = cache.kept[v]                # no repeats, so the fancy-index += below is safe
         g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v])
-        pg = project_backward(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
-                                                  ddepths=g.ddepths), cache.projection[v])
+        pg = project_bwd(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
+                                             ddepths=g.ddepths), cache.projection[v])
         dmeans[idx] += pg.dmeans
         dquats[idx] += pg.dquats
         dscales[idx] += pg.dscales
