@@ -79,6 +79,7 @@ class Img2OccConfig:
     steps: int = 300
     lr: float = 3e-3
     batch_samples: int = 1
+    encoder_steps: int = 1200  # the 2D warm-up of the image encoder (img2occ/pretrain.py)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,8 @@ PRESETS: dict[str, Preset] = {
         images=ImageConfig(height=36, width=64),
         data=DataConfig(num_scenes=2, keyframes_per_scene=14, val_scenes=1,
                         lidar_beams=16, lidar_azimuth_steps=256),
-        img2occ=Img2OccConfig(feat_channels=8, vox_channels=8, mlp_hidden=8, steps=20),
+        img2occ=Img2OccConfig(feat_channels=8, vox_channels=8, mlp_hidden=8, steps=20,
+                              encoder_steps=10),
         vae=VAEConfig(embed_dim=4, channels=(16, 16), downsample=2, code_dim=8,
                       codebook_size=32, steps=20),
         world=WorldConfig(dim=16, heads=2, blocks_per_scale=1, num_scales=2, steps=20),

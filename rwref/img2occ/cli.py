@@ -3,7 +3,7 @@
     rwref train img2occ --data DIR --preset smoke|tiny|paper --out RUN_DIR [--steps N] [--seed S]
         [--lr LR] [--val-every K] [--val-samples M] [--class-weights none|inv_sqrt]
     rwref labels generate --checkpoint RUN_DIR/checkpoint.npz --data DIR --out DIR
-        [--split all|train|val] [--threshold P]
+        [--split all|train|val] [--threshold P] [--full-blocks]
     rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
         [--out-md FILE]
 
@@ -49,6 +49,11 @@ def register(subparsers, groups) -> None:
                    help="weight of the optional metric depth loss L_md")
     t.add_argument("--termination-weight", type=float, default=None,
                    help="weight of the optional ray-termination loss L_term")
+    t.add_argument("--free-space-weight", type=float, default=None,
+                   help="weight of the free-space prior L_fs (mean opacity of the seen voxels)")
+    t.add_argument("--encoder-steps", type=int, default=None,
+                   help="2D warm-up steps of the image encoder before the end-to-end training "
+                        "(default: the preset's; 0 = none)")
     t.add_argument("--checkpoint-every", type=int, default=25)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
@@ -62,6 +67,9 @@ def register(subparsers, groups) -> None:
     g.add_argument("--split", default="all", choices=("train", "val", "all"))
     g.add_argument("--threshold", type=float, default=None,
                    help="occupancy threshold (default: the run's calibration.json, else 0.5)")
+    g.add_argument("--full-blocks", action="store_true",
+                   help="copy every coarse voxel into its whole 0.4 m block, also the flat "
+                        "classes (default: the run's surface layers)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=cmd_labels)
     lab.set_defaults(func=lambda args: (lab.print_help(), 0)[1])
@@ -89,12 +97,14 @@ def cmd_train(args) -> int:
     opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
                         val_samples=args.val_samples, class_weights=args.class_weights,
                         depth_weight=args.depth_weight, threshold=args.threshold,
-                        checkpoint_every=args.checkpoint_every)
+                        checkpoint_every=args.checkpoint_every,
+                        encoder_steps=args.encoder_steps)
     if args.paper_loss:
         opts.class_weights = "none"
         opts.depth_net_weight = opts.metric_depth_weight = 0.0
-        opts.termination_weight = opts.sem2d_weight = 0.0
-    for name in ("depth_net_weight", "metric_depth_weight", "termination_weight", "sem2d_weight"):
+        opts.termination_weight = opts.sem2d_weight = opts.free_space_weight = 0.0
+    for name in ("depth_net_weight", "metric_depth_weight", "termination_weight", "sem2d_weight",
+                 "free_space_weight"):
         if getattr(args, name) is not None:
             setattr(opts, name, getattr(args, name))
     try:
@@ -111,7 +121,7 @@ def cmd_labels(args) -> int:
     from .labels import generate_labels
     try:
         n = generate_labels(args.checkpoint, args.data, args.out, args.split, args.threshold,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, surface_layers=not args.full_blocks)
     except (ValueError, FileNotFoundError, TypeError) as exc:
         return _fail("labels generate", exc)
     print(f"wrote {n} labels.npz files under {args.out}/gts")

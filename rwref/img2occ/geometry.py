@@ -37,6 +37,7 @@ from ..config import GridConfig
 from ..nn.checks import check_array, check_shape
 
 __all__ = ["voxel_centres", "viewmats_from_cam_to_ego", "camera_centres", "project_points",
+           "backproject_pixels",
            "lifting_coords", "gaussian_frustum", "positional_channels", "image_tensor",
            "NEAR_LIFT", "NEAR_RENDER", "FRUSTUM_MARGIN", "NUM_POSITIONAL"]
 
@@ -97,6 +98,21 @@ def project_points(points: np.ndarray, cam_to_ego: np.ndarray, K: np.ndarray):
     uv = np.stack([np.where(ok, u, -1e9), np.where(ok, v, -1e9)], axis=-1)
     assert uv.shape == (V, points.shape[0], 2)
     return uv, z
+
+
+def backproject_pixels(cams, rows, cols, depth, K: np.ndarray, cam_to_ego: np.ndarray):
+    """The inverse of :func:`project_points` for single pixels: (N,) camera index, pixel
+    row and column, camera depth z -> (N, 3) ego points (float64).
+
+        p_cam = z [(j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1],   p_ego = cam_to_ego p_cam
+    """
+    K = np.asarray(K, np.float64)
+    cam_to_ego = np.asarray(cam_to_ego, np.float64)
+    z = np.asarray(depth, np.float64)
+    fx, fy = K[cams, 0, 0], K[cams, 1, 1]
+    cx, cy = K[cams, 0, 2], K[cams, 1, 2]
+    pc = np.stack([(cols + 0.5 - cx) / fx * z, (rows + 0.5 - cy) / fy * z, z], axis=1)
+    return np.einsum("nij,nj->ni", cam_to_ego[cams, :3, :3], pc) + cam_to_ego[cams, :3, 3]
 
 
 def lifting_coords(points: np.ndarray, cam_to_ego: np.ndarray, K: np.ndarray, stride: int,

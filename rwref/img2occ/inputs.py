@@ -24,8 +24,9 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.checks import check_array, check_shape
-from .geometry import (camera_centres, gaussian_frustum, image_tensor, lifting_coords,
-                       positional_channels, viewmats_from_cam_to_ego, voxel_centres)
+from .geometry import (backproject_pixels, camera_centres, gaussian_frustum, image_tensor,
+                       lifting_coords, positional_channels, viewmats_from_cam_to_ego,
+                       voxel_centres)
 from .encoder import STRIDE
 
 __all__ = ["SampleGeometry", "Img2OccInputs", "Img2OccTargets", "build_geometry",
@@ -126,14 +127,8 @@ def prepare_targets(spec, sem2d, depth2d, K, cam_to_ego, dtype=np.float32) -> Im
         raise ValueError(f"sem2d: label {int(sem2d[v, i, j])} at camera {v} pixel ({i}, {j}) "
                          f"is not a LiDAR class 0..16")
     # back-project the labelled pixels and keep those inside the grid
-    K = np.asarray(K, np.float64)
-    cam_to_ego = np.asarray(cam_to_ego, np.float64)
     v_idx, i_idx, j_idx = np.nonzero(lab)
-    z = depth2d[v_idx, i_idx, j_idx].astype(np.float64)
-    fx, fy = K[v_idx, 0, 0], K[v_idx, 1, 1]
-    cx, cy = K[v_idx, 0, 2], K[v_idx, 1, 2]
-    pc = np.stack([(j_idx + 0.5 - cx) / fx * z, (i_idx + 0.5 - cy) / fy * z, z], axis=1)
-    pe = np.einsum("nij,nj->ni", cam_to_ego[v_idx, :3, :3], pc) + cam_to_ego[v_idx, :3, 3]
+    pe = backproject_pixels(v_idx, i_idx, j_idx, depth2d[v_idx, i_idx, j_idx], K, cam_to_ego)
     lo, hi = np.asarray(spec.range_min), np.asarray(spec.range_max)
     inside = np.all((pe >= lo) & (pe < hi), axis=1)
     mask = np.zeros(lab.shape, bool)

@@ -11,13 +11,21 @@ Output layout (an Occ3D root, so it can stand in for the ground truth):
 Geometry. ``labels.npz`` is always at Occ3D's 0.4 m geometry (200 x 200 x 16).
 The network predicts at the preset grid (0.8 m for ``tiny``), so every coarse
 voxel is copied into its f x f x f block of fine voxels (nearest-neighbour
-up-sampling, f = preset voxel / 0.4 m). Down-sampling such a file with the data's
-majority rule gives the coarse prediction back exactly.
+up-sampling, f = preset voxel / 0.4 m), except for the surface layers below.
+Down-sampling such a file with the data's majority rule gives the coarse
+prediction back exactly (a surface layer still holds f^2 of the block's f^3 voxels
+and no other class).
 
 Masks. There is no LiDAR at inference, so ``mask_lidar`` is set equal to
 ``mask_camera``; ``mask_camera`` marks the fine voxels whose centre lies in front
 of some camera (z > 0.1 m) and projects inside its image: a frustum test, not
 Occ3D's occlusion-aware ray casting (docs/paper-notes.md).
+
+Surface layers. A flat class (the road, sidewalks, terrain) is one 0.4 m layer
+thick; the run's calibration.json says which fine layer of a block holds it
+(chosen from 2D labels, ``surface_layers.py``), and only that layer of its block
+is written; the block's other layers are free. Runs without that entry, and
+``surface_layers=False``, copy whole blocks.
 
 Threshold: ``threshold`` if given, else the run's calibrated one
 (RUN_DIR/calibration.json beside the checkpoint, chosen from 2D labels by
@@ -39,6 +47,7 @@ from ..nn.atomic import atomic_write_json
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
 from .predict import DEFAULT_THRESHOLD, load_img2occ, predict_occupancy
+from .surface_layers import apply_surface_layers
 
 __all__ = ["upsample_to_occ3d", "camera_mask", "generate_labels", "MANIFEST"]
 
@@ -81,17 +90,23 @@ def _camera_mask(K, cam_to_ego, image_hw, grid):
 
 
 def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
-                    threshold: float | None = None, progress: bool = True) -> int:
-    """Write labels for every sample of ``split``; returns the number of files written."""
+                    threshold: float | None = None, progress: bool = True,
+                    surface_layers: bool = True) -> int:
+    """Write labels for every sample of ``split``; returns the number of files written.
+
+    ``surface_layers=False`` copies every coarse voxel into its whole block, also
+    for the flat classes (the rule before ``surface_layers.py``)."""
     from tqdm import tqdm
 
     from ..data.dataset import TinyDataset
-    from .train import read_threshold
+    from .train import read_surface_layers, read_threshold
     model, meta = load_img2occ(checkpoint)
     preset = get_preset(meta["preset"])
+    run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))
+    layers = read_surface_layers(run_dir) if surface_layers else None
     thr = threshold
     if thr is None:
-        thr = read_threshold(os.path.dirname(os.path.abspath(os.fspath(checkpoint))))
+        thr = read_threshold(run_dir)
     if thr is None:
         thr = meta.get("options", {}).get("threshold") or DEFAULT_THRESHOLD
     thr = float(thr)
@@ -110,6 +125,8 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
         inputs = prepare_inputs(model.spec, images, K, c2e, model.dtype)
         pred, _ = predict_occupancy(model, inputs, thr)
         sem = upsample_to_occ3d(pred, factor)
+        if layers is not None:
+            sem = apply_surface_layers(sem, layers, factor)
         mask = camera_mask(K, c2e, model.spec.image_hw)
         write_labels_npz(os.path.join(out_dir, gt_relpath(name, rec.token)), sem, mask, mask)
         written += 1
@@ -120,6 +137,7 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     atomic_write_json(os.path.join(out_dir, MANIFEST),
                       {"checkpoint": os.path.abspath(os.fspath(checkpoint)),
                        "preset": meta["preset"], "threshold": thr, "split": split,
+                       "surface_layers": None if layers is None else layers.tolist(),
                        "samples": written, "steps": meta.get("step")})
     atomic_write_json(os.path.join(out_dir, "annotations.json"), out_ann)
     return written

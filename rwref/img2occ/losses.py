@@ -63,6 +63,19 @@ ignored), with the same class weights, is L_s2d (``rwref.nn.cross_entropy``).
 It teaches the image encoder semantics directly, as the pretrained Swin of the
 paper would bring them; the lifted features then carry the class to the voxels.
 
+Free-space prior (not in the paper; docs/paper-notes.md). Only pixels with a LiDAR
+return are supervised, and no LiDAR point lies in the sky or above the top beam, so
+the voxels that only sky pixels see get no gradient from any term above and keep
+whatever opacity the shared head gives them: a fog over the whole scene that the
+3D labels then call occupied. A small mean-opacity penalty over the voxels some
+camera sees (the sparsity prior of voxel radiance fields) lets them fall to free
+while the supervised ones are held by the rendering terms. With the
+view-independent opacity sigma_n = sigmoid(density_n) and the m seen voxels,
+
+    L_fs = (1/m) sum_n sigma_n,     ddensity_n = sigma_n (1 - sigma_n) / m   (seen n)
+
+Weight ``free_space_weight``. Smooth everywhere.
+
 Shapes: semantic (V, H, W, 18), depth (V, H, W), labels (V, H, W) int,
 depth_target (V, H, W), mask (V, H, W) bool, class_weights (18,) or None.
 """
@@ -73,11 +86,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..nn.activations import stable_sigmoid
 from ..nn.checks import check_array, check_shape
 from ..nn.cross_entropy import check_scalar_cotangent
 from ..nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
 
 __all__ = ["semantic_nll_forward", "semantic_nll_backward", "SemanticNllCache",
+           "free_space_loss_forward", "free_space_loss_backward", "FreeSpaceCache",
            "depth_distribution_loss_forward", "depth_distribution_loss_backward",
            "metric_depth_loss_forward", "metric_depth_loss_backward",
            "termination_loss_forward", "termination_loss_backward",
@@ -221,6 +236,28 @@ def termination_loss_backward(dloss, cache: TerminationCache):
     return -2 * g * inv, g * inv * inv, g * (inv > 0)
 
 
+class FreeSpaceCache(NamedTuple):
+    dsigma: np.ndarray     # (X, Y, Z) sigma (1 - sigma) / m on seen voxels, 0 elsewhere
+
+
+def free_space_loss_forward(density_logit, seen):
+    """L_fs: mean view-independent opacity sigmoid(density) over the ``seen`` voxels."""
+    dims = check_array("density_logit", density_logit, ("X", "Y", "Z"))
+    check_shape("seen", seen, (dims["X"], dims["Y"], dims["Z"]))
+    sig = stable_sigmoid(density_logit)
+    seen = np.asarray(seen, bool)
+    m = int(seen.sum())
+    if m == 0:
+        return density_logit.dtype.type(0.0), FreeSpaceCache(np.zeros_like(sig))
+    loss = float(sig[seen].sum()) / m
+    return density_logit.dtype.type(loss), FreeSpaceCache(sig * (1 - sig) * seen / m)
+
+
+def free_space_loss_backward(dloss, cache: FreeSpaceCache) -> np.ndarray:
+    """ddensity (X, Y, Z) = dloss sigma (1 - sigma) / m on the seen voxels."""
+    return check_scalar_cotangent("dloss", dloss) * cache.dsigma
+
+
 class LossValues(NamedTuple):
     total: float
     sem: float
@@ -229,6 +266,7 @@ class LossValues(NamedTuple):
     md: float = 0.0        # the metric depth term (0 when it is off)
     term: float = 0.0      # the ray-termination term (0 when it is off)
     s2d: float = 0.0       # the auxiliary 2D semantic term (0 when it is off)
+    fs: float = 0.0        # the free-space prior (0 when it is off)
 
 
 class Img2OccLossCache(NamedTuple):

@@ -64,9 +64,9 @@ Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (val
 EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
 from .losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
-                     img2occ_loss_backward, img2occ_loss_forward, metric_depth_loss_backward,
-                     metric_depth_loss_forward, termination_loss_backward,
-                     termination_loss_forward)
+                     free_space_loss_backward, free_space_loss_forward, img2occ_loss_backward,
+                     img2occ_loss_forward, metric_depth_loss_backward, metric_depth_loss_forward,
+                     termination_loss_backward, termination_loss_forward)
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
@@ -284,10 +284,11 @@ class Img2Occ(Module):
         return (vout, maps), _ForwardCache(vcache, tuple(cams), dt, depth2)
 
     def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None,
-                 dalpha=None, ddepth2=None, dsem2d=None) -> dict:
+                 dalpha=None, ddepth2=None, dsem2d=None, ddensity=None) -> dict:
         """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (optionally of the depth
-        logits (V, D, H/4, W/4), the alpha (V, H, W) and, after a ``depth2`` forward, the
-        second moment (V, H, W)) -> grads (keys == params)."""
+        logits (V, D, H/4, W/4), the alpha (V, H, W), after a ``depth2`` forward the
+        second moment (V, H, W), the 2D semantic logits and the density logit (X, Y, Z))
+        -> grads (keys == params)."""
         C, X, Y, Z = cache.volume.shape
         N = X * Y * Z
         dt = cache.dtype
@@ -320,6 +321,9 @@ class Img2Occ(Module):
             dscl[cam.idx] += d["dscale_logits"]
             dfeat[cam.idx] += d["dfeatures"]
             agrads = g if agrads is None else {k: agrads[k] + g[k] for k in g}
+        if ddensity is not None:                     # a loss on the volume itself
+            check_array("ddensity", ddensity, (X, Y, Z), finite=False)
+            ddens += ddensity.reshape(N).astype(dt)
         grads = self.volume_backward(ddens.reshape(X, Y, Z),
                                      np.ascontiguousarray(dsem.T).reshape(NUM_SEM_CLASSES, X, Y, Z),
                                      np.ascontiguousarray(dscl.T).reshape(3, X, Y, Z),
@@ -334,7 +338,8 @@ class Img2OccObjective:
 
     L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
         + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
-    (L_dn, L_md, L_term, L_s2d: the optional auxiliary terms of ``losses.py``;
+        + free_space_weight L_fs
+    (L_dn, L_md, L_term, L_s2d, L_fs: the optional auxiliary terms of ``losses.py``;
     all 0 = the paper's loss alone).
     forward(inputs, targets) -> (L, cache); backward(dL, cache) -> ({}, grads).
     ``params`` is the model's own dict (no copy).
@@ -343,7 +348,7 @@ class Img2OccObjective:
     def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
                  depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
                  termination_weight: float = 0.0, sem2d_weight: float = 0.0,
-                 backend: str = "numba"):
+                 backend: str = "numba", free_space_weight: float = 0.0):
         self.model = model
         self.params = model.params
         self.class_weights = class_weights
@@ -352,6 +357,7 @@ class Img2OccObjective:
         self.metric_depth_weight = float(metric_depth_weight)
         self.termination_weight = float(termination_weight)
         self.sem2d_weight = float(sem2d_weight)
+        self.free_space_weight = float(free_space_weight)
         self.backend = backend
 
     def run(self, inputs, targets):
@@ -384,14 +390,19 @@ class Img2OccObjective:
             l_s, scache = cross_entropy_nd_forward(vout.sem2d_logits, targets.sem_fm, 255, w)
             values = values._replace(total=values.total + self.sem2d_weight * float(l_s),
                                      s2d=float(l_s))
-        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache)
+        fcache_fs = None
+        if self.free_space_weight:
+            l_fs, fcache_fs = free_space_loss_forward(vout.density_logit, vout.count > 0)
+            values = values._replace(total=values.total + self.free_space_weight * float(l_fs),
+                                     fs=float(l_fs))
+        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache, fcache_fs)
 
     def forward(self, inputs, targets):
         values, _, _, cache = self.run(inputs, targets)
         return np.float64(values.total), cache
 
     def backward(self, dloss, cache):
-        fcache, lcache, dcache, mcache, tcache, scache = cache
+        fcache, lcache, dcache, mcache, tcache, scache, fscache = cache
         dsem, ddep = img2occ_loss_backward(dloss, lcache)
         if mcache is not None:
             ddep = ddep + metric_depth_loss_backward(float(dloss) * self.metric_depth_weight, mcache)
@@ -406,4 +417,7 @@ class Img2OccObjective:
         ds2d = None
         if scache is not None:
             ds2d = cross_entropy_nd_backward(float(dloss) * self.sem2d_weight, scache).dlogits
-        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d)
+        dfs = None
+        if fscache is not None:
+            dfs = free_space_loss_backward(float(dloss) * self.free_space_weight, fscache)
+        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d, dfs)

@@ -2,6 +2,10 @@
 
     result = train_img2occ("data/tiny", "tiny", "runs/img2occ", steps=300, seed=0)
 
+First, unless RUN_DIR already holds the end-to-end checkpoint, the image encoder
+warms up alone for ``encoder_steps`` steps on the 2D terms L_dn + L_s2d
+(``pretrain.py``; RUN_DIR/encoder_checkpoint.npz, resumable; 0 skips it).
+
 One step: draw a training sample with the run's ``np.random.Generator``, render
 all six cameras, and take the default objective
 
@@ -21,8 +25,9 @@ val split: the predicted occupancy (``predict.py``) against the 3D ground truth
 at the preset grid inside mask_camera, Occ3D mIoU. The occupancy threshold is
 first chosen on two training samples from their 2D labels (``calibrate.py``);
 the final choice (four samples) is written to RUN_DIR/calibration.json, which
-``rwref labels generate`` reads. The 3D labels are never used for training or
-for the threshold. The run is cut into chunks of ``val_every`` steps; each chunk ends
+``rwref labels generate`` reads, together with the surface layers of the flat
+classes (``surface_layers.py``, from the 2D labels of eight training samples).
+The 3D labels are never used for training, for the threshold or for the layers. The run is cut into chunks of ``val_every`` steps; each chunk ends
 with a checkpoint, so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
 resumed run overwrites rather than duplicates them).
@@ -43,7 +48,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..config import get_preset
+from ..config import OCC3D_GRID, get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..nn.atomic import atomic_write_json
 from ..nn.checkpoint import load_checkpoint
@@ -52,10 +57,13 @@ from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
 from .model import Img2Occ, Img2OccObjective, spec_from_preset
 from .calibrate import calibrate_threshold
+from .pretrain import warmup_encoder
+from .surface_layers import calibrate_surface_layers
 from .predict import MODEL_TAG, predict_occupancy
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
            "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME", "CALIBRATION_NAME", "read_threshold",
+           "read_surface_layers",
            "objective_from_options"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -79,6 +87,8 @@ class TrainOptions:
     metric_depth_weight: float = 0.0  # L_md, the rendered depth's relative error
     termination_weight: float = 3.0   # L_term, the spread of the ray termination
     sem2d_weight: float = 1.0        # L_s2d, 2D semantics of the image features
+    free_space_weight: float = 0.0   # L_fs, the mean opacity of the seen voxels
+    encoder_steps: int | None = None  # 2D warm-up of the encoder (pretrain.py); None: preset's
     weight_decay: float = 0.01
     warmup: int = 10
     threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
@@ -124,7 +134,8 @@ def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
 def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=None):
     """The training objective of ``opts`` (class weights passed in, or none)."""
     return Img2OccObjective(model, class_weights, opts.depth_weight, opts.depth_net_weight,
-                            opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight)
+                            opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight,
+                            free_space_weight=opts.free_space_weight)
 
 
 def read_threshold(run_dir):
@@ -134,6 +145,17 @@ def read_threshold(run_dir):
         return None
     with open(path) as f:
         return float(json.load(f)["threshold"])
+
+
+def read_surface_layers(run_dir):
+    """The (17,) surface layers of a finished run (``surface_layers.py``), or None when
+    RUN_DIR/calibration.json has none (runs made before they existed)."""
+    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        entry = json.load(f).get("surface_layers")
+    return None if entry is None else np.asarray(entry["layers"], np.int64)
 
 
 def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,
@@ -171,6 +193,12 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
                if opt_.class_weights == "inv_sqrt" else None)
     objective = objective_from_options(model, opt_, weights)
     peak = preset.img2occ.lr if opt_.lr is None else float(opt_.lr)
+    enc_steps = preset.img2occ.encoder_steps if opt_.encoder_steps is None else opt_.encoder_steps
+    if enc_steps < 0:
+        raise ValueError(f"encoder_steps must be >= 0, got {enc_steps}")
+    if enc_steps and not os.path.isfile(ckpt):   # a resumed run has its encoder in ckpt
+        warmup_encoder(model, train, out_dir, int(enc_steps), peak, opt_.seed, weights,
+                              opt_.weight_decay, progress, decay=_decays)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
     warmup = min(opt_.warmup, steps - 1)
     sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
@@ -198,7 +226,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
         return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
-                                     "md": values.md, "term": values.term, "s2d": values.s2d,
+                                     "md": values.md, "term": values.term, "s2d": values.s2d, "fs": values.fs,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])
@@ -231,12 +259,16 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
             tau, scores = calibrate_threshold(model, train, num_samples=4)
         else:
             tau, scores = float(opt_.threshold), {}
+        factor = int(round(spec.voxel_size / OCC3D_GRID.voxel_size))
+        layers = calibrate_surface_layers(train, spec, factor)
         atomic_write_json(calib_path, {"threshold": tau, "scores": scores, "step": loop.step,
-                                       "rule": "first hit within one voxel of the LiDAR depth"})
+                                       "rule": "first hit within one voxel of the LiDAR depth",
+                                       "surface_layers": layers})
     metrics = {"preset": preset_name, "steps": loop.step, "total_steps": steps,
                "loss_history": loop.history, "val": val_hist,
                "seconds_per_step_this_run": timing["seconds"] / max(timing["steps"], 1),
                "checkpoint": os.path.abspath(ckpt), "options": asdict(opt_),
+               "encoder_warmup_steps": int(enc_steps),
                "threshold": read_threshold(out_dir)}
     atomic_write_json(os.path.join(out_dir, METRICS_NAME), metrics)
     return metrics

@@ -51,9 +51,24 @@ def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
     assert n == len(ds)
     with open(os.path.join(labels_dir, MANIFEST)) as f:
         man = json.load(f)
-    # the run's calibrated threshold is the default
+    # the run's calibrated threshold and surface layers are the defaults
     with open(os.path.join(smoke_run[0], "calibration.json")) as f:
-        assert man["threshold"] == json.load(f)["threshold"]
+        calib = json.load(f)
+    assert man["threshold"] == calib["threshold"]
+    layers = calib["surface_layers"]["layers"]
+    assert man["surface_layers"] == layers
+    # smoke: 1.6 m voxels from z = -1 m, the ground (z = 0) in fine layer 2 of 4
+    assert layers[11] == 2
+    sub = np.arange(OCC3D_SHAPE[2]) % 4
+    surface_voxels = 0
+    for scene, samples in ann["scene_infos"].items():
+        for token in samples:
+            sem = read_labels_npz(os.path.join(labels_dir, gt_relpath(scene, token))).semantics
+            for c in np.flatnonzero(np.array(layers) >= 0):
+                z_of_c = np.nonzero(sem == c)[2]
+                assert (sub[z_of_c] == layers[c]).all()     # only in the class's layer
+                surface_voxels += z_of_c.size
+    assert surface_voxels > 0
     # the file at 0.4 m down-samples back to the model's own prediction at 1.6 m
     s = ds[0]
     inputs, _ = prepare_sample(s, model.spec)

@@ -106,9 +106,10 @@ def test_end_to_end_gradcheck_on_every_parameter():
     try:
         obj = Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
                                depth_net_weight=0.6, metric_depth_weight=0.4,
-                               termination_weight=0.7, sem2d_weight=0.5)
+                               termination_weight=0.7, sem2d_weight=0.5,
+                               free_space_weight=0.9)
         values, _, maps, _ = obj.run(inputs, targets)
-        assert min(values.dn, values.md, values.term, values.s2d) > 0    # every term is in play
+        assert min(values.dn, values.md, values.term, values.s2d, values.fs) > 0   # all in play
         err = np.abs(maps.depth - targets.depth)[targets.mask] / targets.depth[targets.mask]
         assert err.min() > 1e-3                            # away from L_md's kink
         rep = gradcheck_module(obj, {"inputs": inputs, "targets": targets}, wrt_inputs=[],
