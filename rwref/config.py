@@ -139,6 +139,9 @@ PRESETS: dict[str, Preset] = {
         name="tiny",
         grid=GridConfig(voxel_size=0.8),            # 100 x 100 x 8
         images=ImageConfig(height=96, width=176),
+        # 32 encoder channels (session 5): with the 2D warm-up, val mIoU 8.36 against
+        # 7.46 for 16 after 300 end-to-end steps, for ~5 % more time per step
+        img2occ=Img2OccConfig(feat_channels=32),
     ),
     "paper": Preset(
         name="paper",

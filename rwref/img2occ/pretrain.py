@@ -74,12 +74,14 @@ def warmup_loss(model, x, depth_fm, sem_fm, class_weights=None, backward: bool =
     return float(l_dn), float(l_s2d), grads
 
 
-def _sample_arrays(model, sample):
-    """(uint8 images (V, H, W, 3), depth_fm, sem_fm) of one TinySample: small to keep."""
-    check_cameras(model.spec, sample.images, sample.K, sample.cam_to_ego)
-    t = prepare_targets(model.spec, sample.sem2d, sample.depth2d, sample.K, sample.cam_to_ego,
-                        model.dtype)
-    return sample.images, t.depth_fm, t.sem_fm
+def _sample_arrays(model, train, i):
+    """(uint8 images (V, H, W, 3), depth_fm, sem_fm) of training sample i: small to keep.
+    Reads only the cameras and the 2D labels (not the 3D occupancy a full sample has)."""
+    images, K, cam_to_ego = train.cameras(i)
+    depth2d, sem2d = train.labels2d(i)
+    check_cameras(model.spec, images, K, cam_to_ego)
+    t = prepare_targets(model.spec, sem2d, depth2d, K, cam_to_ego, model.dtype)
+    return images, t.depth_fm, t.sem_fm
 
 
 def warmup_encoder(model, train, out_dir, steps: int, lr: float, seed: int = 0,
@@ -88,6 +90,7 @@ def warmup_encoder(model, train, out_dir, steps: int, lr: float, seed: int = 0,
                    stop_after: int | None = None) -> dict:
     """Train ``warmup_params(model)`` in place for ``steps`` steps (or resume / skip a
     finished warm-up in ``out_dir``). -> {"steps", "history", "checkpoint"}.
+    ``train``: a TinyDataset (``len``, ``cameras(i)``, ``labels2d(i)``).
     ``stop_after`` stops after that many more steps (tests of the resume)."""
     if steps < 1:
         raise ValueError(f"encoder_steps must be >= 1 to warm up, got {steps}")
@@ -104,7 +107,7 @@ def warmup_encoder(model, train, out_dir, steps: int, lr: float, seed: int = 0,
     def step_fn(step, rng):
         i = int(rng.integers(len(train)))
         if i not in cache:
-            cache[i] = _sample_arrays(model, train[i])
+            cache[i] = _sample_arrays(model, train, i)
         images, depth_fm, sem_fm = cache[i]
         l_dn, l_s2d, grads = warmup_loss(model, image_tensor(images, model.dtype), depth_fm,
                                          sem_fm, class_weights)

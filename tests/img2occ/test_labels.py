@@ -81,6 +81,30 @@ def test_generated_labels_are_valid_occ3d(labels_dir, smoke_data, smoke_run):
 
 
 @pytest.mark.slow
+def test_full_blocks_copy_every_layer(labels_dir, smoke_data, smoke_run, tmp_path):
+    out = tmp_path / "full"
+    ckpt = os.path.join(smoke_run[0], "checkpoint.npz")
+    assert main(["labels", "generate", "--checkpoint", ckpt, "--data", smoke_data, "--out",
+                 str(out), "--split", "val", "--full-blocks", "--no-progress"]) == 0
+    with open(out / MANIFEST) as f:
+        assert json.load(f)["surface_layers"] is None
+    ann = read_annotations(os.path.join(smoke_data, "annotations.json"))
+    flat = np.isin(np.arange(18), [11, 12, 13, 14])
+    more = 0
+    for scene in ann["val_split"]:
+        for token in ann["scene_infos"][scene]:
+            full = read_labels_npz(os.path.join(out, gt_relpath(scene, token))).semantics
+            layered = read_labels_npz(os.path.join(labels_dir, gt_relpath(scene, token))).semantics
+            # the same coarse prediction; only flat voxels outside their layer differ
+            np.testing.assert_array_equal(downsample_majority(full, 4, min_occupied=1),
+                                          downsample_majority(layered, 4, min_occupied=1))
+            diff = full != layered
+            assert flat[full[diff]].all() and (layered[diff] == 17).all()
+            more += int(diff.sum())
+    assert more > 0
+
+
+@pytest.mark.slow
 def test_eval_occ_table(labels_dir, smoke_data, tmp_path, capsys):
     md = tmp_path / "table.md"
     assert main(["eval", "occ", "--pred", labels_dir, "--data", smoke_data, "--out-md",

@@ -160,3 +160,24 @@ def test_termination_loss_is_the_expected_squared_error(rng):
         return {"dD": dd, "dD2": dd2, "dA": da}
 
     assert_gradcheck(forward, backward, {"D": D, "D2": D2, "A": A})
+
+
+def test_free_space_prior_value_and_gradcheck():
+    from rwref.img2occ.losses import free_space_loss_backward, free_space_loss_forward
+    from rwref.nn.gradcheck import assert_gradcheck
+    dens = np.array([[[0.0, 2.0]], [[-1.0, 5.0]]])           # (2, 1, 2)
+    seen = np.array([[[True, True]], [[False, True]]])
+    loss, _ = free_space_loss_forward(dens, seen)
+    sig = 1 / (1 + np.exp(-np.array([0.0, 2.0, 5.0])))
+    assert loss == pytest.approx(sig.mean(), rel=1e-12)        # unseen voxels do not count
+    rng = np.random.default_rng(4)
+    dens = rng.normal(0, 2, (3, 4, 2))
+    seen = rng.random((3, 4, 2)) > 0.3
+    assert_gradcheck(lambda d: free_space_loss_forward(d, seen),
+                     lambda dy, c: {"dd": free_space_loss_backward(dy, c)}, {"d": dens})
+    _, c = free_space_loss_forward(dens, seen)
+    assert (free_space_loss_backward(1.0, c)[~seen] == 0).all()
+    loss0, c0 = free_space_loss_forward(dens, np.zeros_like(seen))     # nothing seen
+    assert loss0 == 0 and (free_space_loss_backward(1.0, c0) == 0).all()
+    with pytest.raises(ValueError, match="density_logit"):
+        free_space_loss_forward(np.full((2, 2, 2), np.nan), seen[:2, :2])

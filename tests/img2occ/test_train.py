@@ -51,3 +51,16 @@ def test_train_cli_and_bad_input(smoke_data, tmp_path, capsys):
     assert main(["train", "img2occ", "--data", smoke_data, "--preset", "tiny", "--out", str(run),
                  "--steps", "2", "--no-progress"]) == 2
     assert "preset='smoke'" in capsys.readouterr().err
+    # the encoder's 2D warm-up: the preset's 10 smoke steps ran above; 0 skips it, < 0 fails
+    from rwref.img2occ.pretrain import ENCODER_CHECKPOINT
+    assert (run / ENCODER_CHECKPOINT).is_file()
+    assert load_checkpoint(run / ENCODER_CHECKPOINT)[2]["step"] == 10
+    run0 = tmp_path / "r3"
+    assert main(["train", "img2occ", "--data", smoke_data, "--preset", "smoke", "--out", str(run0),
+                 "--steps", "1", "--val-samples", "0", "--encoder-steps", "0",
+                 "--no-progress"]) == 0
+    assert not (run0 / ENCODER_CHECKPOINT).exists()
+    assert main(["train", "img2occ", "--data", smoke_data, "--preset", "smoke", "--out",
+                 str(tmp_path / "r4"), "--steps", "1", "--encoder-steps", "-1",
+                 "--no-progress"]) == 2
+    assert "encoder_steps must be >= 0" in capsys.readouterr().err
