@@ -15,11 +15,12 @@ from rwref.splat.projection import (ProjectedCotangents, ProjectedGaussians, cla
 K, W, H, VIEW = CAMERA_K, CAMERA_WIDTH, CAMERA_HEIGHT, CAMERA_VIEWMAT
 
 
-def projector(antialiased=False, **kw):
-    """forward for the gradcheck: the differentiable outputs only (radii are integers)."""
+def projector(antialiased=False, project=project_forward, **kw):
+    """forward for the gradcheck: the differentiable outputs only (radii are integers).
+    ``project``: the reference, or its Numba twin (test_projection_numba.py)."""
     def forward(means, quats, scales, viewmat):
-        out, cache = project_forward(means, quats, scales, viewmat, K, W, H,
-                                     antialiased=antialiased, **kw)
+        out, cache = project(means, quats, scales, viewmat, K, W, H,
+                             antialiased=antialiased, **kw)
         d = {"means2d": out.means2d, "conics": out.conics, "depths": out.depths}
         if antialiased:
             d["compensation"] = out.compensation

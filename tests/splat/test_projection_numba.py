@@ -1,5 +1,8 @@
 """The Numba EWA projection (projection_numba) against its NumPy twin (projection.py)."""
 
+import os
+import sys
+
 import numpy as np
 import pytest
 
@@ -11,6 +14,10 @@ from rwref.splat.projection import (ProjectedCotangents, ProjectedGaussians, Pro
                                     clamp_limits, project_backward, project_forward)
 from rwref.splat.projection_numba import (ProjectionNumbaCache, project_backward_numba,
                                           project_forward_numba)
+
+sys.path.insert(0, os.path.dirname(__file__))  # the reference test's scene helpers
+from test_projection import assert_margins  # noqa: E402
+from test_projection import projector as reference_projector  # noqa: E402
 
 K, W, H, VIEW = CAMERA_K, CAMERA_WIDTH, CAMERA_HEIGHT, CAMERA_VIEWMAT
 FAR = 9.0            # the mixed scene puts some Gaussians beyond it
@@ -208,28 +215,7 @@ def test_parallel_and_serial_drivers_agree_bitwise(rng, monkeypatch):
 # --------------------------------------------------------------------------- #
 
 def projector(antialiased=False):
-    def forward(means, quats, scales, viewmat):
-        out, cache = project_forward_numba(means, quats, scales, viewmat, K, W, H,
-                                           antialiased=antialiased)
-        d = {"means2d": out.means2d, "conics": out.conics, "depths": out.depths}
-        if antialiased:
-            d["compensation"] = out.compensation
-        return d, cache
-    return forward
-
-
-def assert_margins(means, quats, scales, min_clamp_gap=0.05):
-    """Every Gaussian kept, away from the clamp and the off-image cut (the reference's test)."""
-    out, cache = project_forward(means, quats, scales, VIEW, K, W, H)
-    assert np.all(cache.valid)
-    lxn, lxp, lyn, lyp = clamp_limits(K, W, H)
-    xz = cache.means_cam[:, 0] / cache.means_cam[:, 2]
-    yz = cache.means_cam[:, 1] / cache.means_cam[:, 2]
-    assert np.abs(np.concatenate([xz + lxn, xz - lxp, yz + lyn, yz - lyp])).min() > min_clamp_gap
-    (u, v), r = out.means2d.T, out.radii
-    assert np.all(u + r[:, 0] > 1) and np.all(u - r[:, 0] < W - 1)
-    assert np.all(v + r[:, 1] > 1) and np.all(v - r[:, 1] < H - 1)
-    return cache
+    return reference_projector(antialiased, project=project_forward_numba)
 
 
 def clamped_scene(rng):
@@ -247,7 +233,7 @@ def test_gradcheck(case):
     rng = np.random.default_rng(["random0", "random1", "antialiased", "clamped"].index(case))
     if case == "clamped":
         scene = clamped_scene(rng)
-        cache = assert_margins(*scene, min_clamp_gap=0.01)
+        _, cache = assert_margins(*scene, min_clamp_gap=0.01)
         assert cache.clamped_x[:2].all() and cache.clamped_y[2:].all()
     else:
         scale_range = (0.02, 0.2) if case == "antialiased" else (0.05, 0.4)
