@@ -27,8 +27,9 @@ first chosen on two training samples from their 2D labels (``calibrate.py``);
 the final choice (four samples) is written to RUN_DIR/calibration.json, which
 ``rwref labels generate`` reads, together with the surface layers of the flat
 classes (``surface_layers.py``, from the 2D labels of eight training samples).
-The 3D labels are never used for training, for the threshold or for the layers. The run is cut into chunks of ``val_every`` steps; each chunk ends
-with a checkpoint, so validation always sees the parameters of a saved step.
+The 3D labels are never used for training, for the threshold or for the layers.
+The run is cut into chunks of ``val_every`` steps; each chunk ends with a checkpoint,
+so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
 resumed run overwrites rather than duplicates them).
 
@@ -198,7 +199,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         raise ValueError(f"encoder_steps must be >= 0, got {enc_steps}")
     if enc_steps and not os.path.isfile(ckpt):   # a resumed run has its encoder in ckpt
         warmup_encoder(model, train, out_dir, int(enc_steps), peak, opt_.seed, weights,
-                              opt_.weight_decay, progress, decay=_decays)
+                       opt_.weight_decay, progress, decay=_decays)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
     warmup = min(opt_.warmup, steps - 1)
     sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
@@ -226,7 +227,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
         return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
-                                     "md": values.md, "term": values.term, "s2d": values.s2d, "fs": values.fs,
+                                     "md": values.md, "term": values.term, "s2d": values.s2d,
+                                     "fs": values.fs,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])
