@@ -197,14 +197,11 @@ def _bench_binning(label, inputs, width, height, repeats):
     from rwref.splat.tiles import bin_gaussians
     from rwref.splat.tiles_numba import bin_gaussians_numba
     cams = [(x[0], x[5], x[4]) for x in inputs]            # means2d, radii, depths
-    times = {}
-    for name, binner in (("numpy", bin_gaussians), ("numba", bin_gaussians_numba)):
-        def all_cameras(binner=binner):
-            return [binner(m, r, d, width, height) for m, r, d in cams]
-        times[name] = (_time(all_cameras, repeats)[0], peak_traced_mb(all_cameras))
-    (tn, mn), (tb, mb) = times["numpy"], times["numba"]
-    print(format_row(f"{label}: tile binning", cameras=len(cams), numpy_s=tn, numba_s=tb,
-                     ratio=tn / tb, numpy_peak_mb=mn, numba_peak_mb=mb))
+
+    def all_cameras(binner):
+        return [binner(m, r, d, width, height) for m, r, d in cams]
+    _twin_row(f"{label}: tile binning", lambda: all_cameras(bin_gaussians),
+              lambda: all_cameras(bin_gaussians_numba), repeats, cameras=len(cams))
 
 
 def _twin_row(name, numpy_fn, numba_fn, repeats, **fields):

@@ -30,7 +30,8 @@ from .geometry import (backproject_pixels, camera_centres, gaussian_frustum, ima
 from .encoder import STRIDE
 
 __all__ = ["SampleGeometry", "Img2OccInputs", "Img2OccTargets", "build_geometry",
-           "prepare_inputs", "prepare_targets", "prepare_sample", "check_cameras"]
+           "prepare_inputs", "prepare_targets", "prepare_sample", "check_cameras",
+           "load_2d_sample"]
 
 IGNORE = 255
 
@@ -160,6 +161,16 @@ def feature_targets(depth: np.ndarray, labels: np.ndarray, mask: np.ndarray,
 def feature_depth(depth: np.ndarray, mask: np.ndarray, stride: int = STRIDE) -> np.ndarray:
     """The depth part of :func:`feature_targets`."""
     return feature_targets(depth, np.zeros(depth.shape, np.int64), mask, stride)[0]
+
+
+def load_2d_sample(spec, dataset, i: int, dtype=np.float32):
+    """(images, K, cam_to_ego, Img2OccTargets) of sample ``i``, read without its 3D
+    occupancy (a TinyDataset's ``cameras(i)`` and ``labels2d(i)``): all that the 2D-only
+    steps need (the encoder warm-up, the surface layers)."""
+    images, K, cam_to_ego = dataset.cameras(i)
+    depth2d, sem2d = dataset.labels2d(i)
+    check_cameras(spec, images, K, cam_to_ego)
+    return images, K, cam_to_ego, prepare_targets(spec, sem2d, depth2d, K, cam_to_ego, dtype)
 
 
 def prepare_sample(sample, spec, dtype=np.float32):

@@ -39,7 +39,7 @@ from ..nn.optim import AdamW, CosineSchedule
 from ..nn.training import TrainLoop
 from .blocks import conv_module_backward
 from .geometry import image_tensor
-from .inputs import IGNORE, check_cameras, prepare_targets
+from .inputs import IGNORE, load_2d_sample
 from .losses import depth_distribution_loss_backward, depth_distribution_loss_forward
 
 __all__ = ["ENCODER_CHECKPOINT", "WARMUP_PREFIXES", "warmup_params", "warmup_loss",
@@ -75,12 +75,8 @@ def warmup_loss(model, x, depth_fm, sem_fm, class_weights=None, backward: bool =
 
 
 def _sample_arrays(model, train, i):
-    """(uint8 images (V, H, W, 3), depth_fm, sem_fm) of training sample i: small to keep.
-    Reads only the cameras and the 2D labels (not the 3D occupancy a full sample has)."""
-    images, K, cam_to_ego = train.cameras(i)
-    depth2d, sem2d = train.labels2d(i)
-    check_cameras(model.spec, images, K, cam_to_ego)
-    t = prepare_targets(model.spec, sem2d, depth2d, K, cam_to_ego, model.dtype)
+    """(uint8 images (V, H, W, 3), depth_fm, sem_fm) of training sample i: small to keep."""
+    images, _, _, t = load_2d_sample(model.spec, train, i, model.dtype)
     return images, t.depth_fm, t.sem_fm
 
 

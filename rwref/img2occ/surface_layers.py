@@ -102,14 +102,13 @@ def calibrate_surface_layers(dataset, spec, factor: int, num_samples: int = 8) -
     """Count the labelled points of ``num_samples`` evenly spaced samples of ``dataset``
     -> {"layers": [17 ints], "counts": [[f ints] x 17], "share": SURFACE_SHARE, ...}."""
     from .geometry import backproject_pixels
-    from .inputs import prepare_targets
+    from .inputs import load_2d_sample
     counts = np.zeros((NUM_CLASSES, factor), np.int64)
     n = min(num_samples, len(dataset))
     for k in np.linspace(0, len(dataset) - 1, n).astype(int):
-        s = dataset[int(k)]
-        t = prepare_targets(spec, s.sem2d, s.depth2d, s.K, s.cam_to_ego, np.float64)
+        _, K, cam_to_ego, t = load_2d_sample(spec, dataset, int(k), np.float64)
         v, i, j = np.nonzero(t.mask)
-        pts = backproject_pixels(v, i, j, t.depth[v, i, j], s.K, s.cam_to_ego)
+        pts = backproject_pixels(v, i, j, t.depth[v, i, j], K, cam_to_ego)
         counts += layer_counts(pts, t.labels[v, i, j], spec.grid, factor)
     layers = choose_surface_layers(counts)
     return {"layers": layers.tolist(), "counts": counts.tolist(), "share": SURFACE_SHARE,
