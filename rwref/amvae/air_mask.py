@@ -49,10 +49,14 @@ def split_air(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return o_air, o_nair
 
 
-def merge_air(air_logits: np.ndarray, nair_logits: np.ndarray, class_axis: int = 1) -> np.ndarray:
+def merge_air(air_logits: np.ndarray, nair_logits: np.ndarray, class_axis: int = 1,
+              non_air_only: bool = False) -> np.ndarray:
     """Eq. 13: the merged class grid from the two heads' logits.
 
     air_logits (B, 2, ...) with channel 1 = "air"; nair_logits (B, 18, ...).
+    ``non_air_only``: where the mask says "not air", take the argmax over classes
+    0..16 only (for a non-air head trained on non-air voxels alone, whose air logit
+    is never scored); by default the argmax is over all 18, as DESIGN.md §5 reads it.
     """
     if air_logits.shape[class_axis] != 2:
         raise ValueError(f"air_logits: class axis {class_axis} has size "
@@ -66,5 +70,7 @@ def merge_air(air_logits: np.ndarray, nair_logits: np.ndarray, class_axis: int =
         raise ValueError(f"air_logits {air_logits.shape} and nair_logits {nair_logits.shape} "
                          "disagree outside the class axis")
     mask = air_pred != 0
+    if non_air_only:
+        nair_logits = np.delete(nair_logits, FREE, axis=class_axis)   # FREE is the last class
     nair_pred = np.argmax(nair_logits, axis=class_axis)
     return np.where(mask, FREE, nair_pred).astype(np.uint8)

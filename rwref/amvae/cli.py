@@ -40,6 +40,9 @@ def register(subparsers, groups) -> None:
                    help="G code indices per latent cell (split between the passes of an "
                         "air-mask variant); D stays the preset's unless --latent-channels")
     t.add_argument("--attention", action="store_true", help="spatial attention at latent resolution")
+    t.add_argument("--nair-target", default=None, choices=("all", "non_air"),
+                   help="voxels that score the non-air head of an air-mask variant: all "
+                        "(default, DESIGN.md §5) or non_air (an off-pin ablation)")
     t.add_argument("--restart-dead", type=int, default=0, metavar="EVERY",
                    help="restart dead codes every EVERY steps (default 0: off)")
     t.add_argument("--checkpoint-every", type=int, default=50)
@@ -78,7 +81,8 @@ def cmd_train(args) -> int:
     from .train import train_tokenizer
     overrides = {k: v for k, v in (("downsample", args.downsample),
                                    ("codebook_size", args.codebook_size),
-                                   ("groups", args.groups)) if v is not None}
+                                   ("groups", args.groups),
+                                   ("nair_target", args.nair_target)) if v is not None}
     if args.attention:
         overrides["attention"] = True
     try:

@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rwref.data.classes import FREE
 from rwref.eval.occupancy_metrics import check_occupancy
 from rwref.nn.module import Module, init_normal, prefix_grads
 
@@ -70,6 +71,7 @@ class TokenizerCache(NamedTuple):
     dec: tuple
     heads: list            # per pass: TiedLogitsCache
     recons: list           # per pass: ReconLossCache
+    loss_rows: list        # per pass: the voxels (flat indices) its loss scores, None = all
     logits: list           # per pass: (B, X, Y, Z, V)
     targets: list          # per pass: (B, X, Y, Z) int
     s: np.ndarray          # (B, G D, h, w) encoder latents
@@ -163,15 +165,25 @@ class SceneTokenizer(Module):
         (q, indices, l_vq), c_vq = self.quantize(s, frozen)
         logits, c_dec, heads = self.decode(q)
         recons, terms, loss = [], {"vq": l_vq}, l_vq
+        loss_rows = []
         for p, lg, target in zip(self.passes, logits, grids):
-            (l, ce, lov), c = recon_loss_forward(lg.reshape(-1, p.num_classes),
-                                                 target.reshape(-1), self.cfg.lambda_lovasz)
+            flat_logits, flat_target = lg.reshape(-1, p.num_classes), target.reshape(-1)
+            rows = None
+            if p.name == "nair" and self.cfg.nair_target == "non_air":
+                rows = np.flatnonzero(flat_target != FREE)        # air is the air head's job
+                flat_logits, flat_target = flat_logits[rows], flat_target[rows]
+            if flat_target.size:
+                (l, ce, lov), c = recon_loss_forward(flat_logits, flat_target,
+                                                     self.cfg.lambda_lovasz)
+            else:                                                 # a batch of pure air
+                (l, ce, lov), c = (0.0, 0.0, 0.0), None
             recons.append(c)
+            loss_rows.append(rows)
             terms[f"ce_{p.name}"], terms[f"lovasz_{p.name}"] = ce, lov
             loss += l
         terms["codebook"], terms["commitment"] = float(c_vq.terms[:, 0].sum()), float(c_vq.terms[:, 1].sum())
-        cache = TokenizerCache(embeds, c_enc, c_vq, c_dec, heads, recons, logits, grids, s, q,
-                               indices, terms)
+        cache = TokenizerCache(embeds, c_enc, c_vq, c_dec, heads, recons, loss_rows, logits,
+                               grids, s, q, indices, terms)
         return float(loss), cache
 
     # ---------------------------------------------------------------- backward
@@ -181,9 +193,16 @@ class SceneTokenizer(Module):
         grads = {}
         tables = {}
         dfs = []
-        for p, c_rec, c_head in zip(self.passes, cache.recons, cache.heads):
-            dlogits = recon_loss_backward(dloss, c_rec).dlogits.reshape(c_head.F.shape[:-1]
-                                                                      + (p.num_classes,))
+        for p, c_rec, rows, c_head in zip(self.passes, cache.recons, cache.loss_rows,
+                                          cache.heads):
+            shape = c_head.F.shape[:-1] + (p.num_classes,)
+            if rows is None:
+                dlogits = recon_loss_backward(dloss, c_rec).dlogits.reshape(shape)
+            else:                                   # only the scored voxels get a gradient
+                dflat = np.zeros((int(np.prod(shape[:-1])), p.num_classes), c_head.F.dtype)
+                if c_rec is not None:
+                    dflat[rows] = recon_loss_backward(dloss, c_rec).dlogits
+                dlogits = dflat.reshape(shape)
             g = tied_logits_backward(dlogits, c_head)
             dfs.append(g.df)
             tables[p.embedding] = g.dtable                    # output side of the tied table
@@ -207,7 +226,8 @@ class SceneTokenizer(Module):
     def predict_from_logits(self, logits: list) -> np.ndarray:
         """Per-pass logits -> the reconstructed class grid (B, X, Y, Z) uint8 (Eq. 13 or argmax)."""
         if self.variant.air_mask:
-            return merge_air(logits[0], logits[1], class_axis=-1)
+            return merge_air(logits[0], logits[1], class_axis=-1,
+                             non_air_only=self.cfg.nair_target == "non_air")
         return np.argmax(logits[0], axis=-1).astype(np.uint8)
 
     def reconstruct(self, occ: np.ndarray):

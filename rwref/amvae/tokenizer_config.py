@@ -31,6 +31,11 @@ class TokenizerConfig:
     lambda_lovasz: float = 1.0  # lambda1 (Eq. 19)
     attention: bool = False     # single-head spatial attention at latent resolution
     norm_groups: int = 8        # max GroupNorm groups (gcd with the width is used)
+    # Which voxels score the non-air head (air-mask variants). "all" is DESIGN.md §5's
+    # reading: every voxel, air ones with the air class. "non_air" (an off-pin ablation,
+    # docs/paper-notes.md) scores only the non-air voxels and leaves air to the air
+    # head; the merge (Eq. 13) then takes the argmax over classes 0..16 only.
+    nair_target: str = "all"
 
     def __post_init__(self):
         d = self.downsample
@@ -39,6 +44,8 @@ class TokenizerConfig:
         for name in ("embed_dim", "code_dim", "codebook_size", "groups", "norm_groups"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.nair_target not in ("all", "non_air"):
+            raise ValueError(f"nair_target must be 'all' or 'non_air', got {self.nair_target!r}")
         if len(self.grid) != 3 or min(self.grid) < 1:
             raise ValueError(f"grid must be (X, Y, Z) with positive sizes, got {self.grid}")
         object.__setattr__(self, "grid", tuple(int(g) for g in self.grid))
@@ -81,5 +88,6 @@ class TokenizerConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TokenizerConfig":
         d = dict(d)
+        d.setdefault("nair_target", "all")       # checkpoints written before the switch
         d["grid"], d["channels"] = tuple(d["grid"]), tuple(d["channels"])
         return cls(**d)

@@ -79,12 +79,28 @@ def _child(conn, fn):
         conn.close()
 
 
+def _check_forkable() -> None:
+    """Refuse to fork once this process has started Numba's GNU OpenMP threads: the child
+    would abort in its first parallel kernel (see ``_child``) with no useful message."""
+    import numba
+    try:
+        layer = numba.threading_layer()
+    except ValueError:                     # no parallel kernel has run yet: safe to fork
+        return
+    if layer == "omp":
+        raise RuntimeError("measure() forks, and this process has already run Numba parallel "
+                           "kernels on the GNU OpenMP threading layer, which a forked child "
+                           "cannot use; measure in a fresh process (as `rwref bench img2occ` "
+                           "does)")
+
+
 def measure(fn):
     """(seconds, traced peak MB, peak RSS growth MB, fn's return) of ``fn()`` in a forked child.
 
     tracemalloc slows NumPy allocation a little; the time includes that. A child
     that fails raises here (with its exception, or its exit code if it died).
     """
+    _check_forkable()
     ctx = mp.get_context("fork")
     a, b = ctx.Pipe(duplex=False)
     p = ctx.Process(target=_child, args=(b, fn))

@@ -121,3 +121,51 @@ def test_bad_grids_are_named():
         SceneTokenizer(np.random.default_rng(0), SMALL, "vae2")
     with pytest.raises(ValueError, match="indices"):
         model.decode_indices(np.zeros((1, 2, 3, 3), np.int64))
+
+
+# --- the off-pin ablation: the non-air head scored on non-air voxels only ---------------
+SMALL_NON_AIR = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid,
+                                   "channels": SMALL.channels, "nair_target": "non_air"})
+
+
+@pytest.mark.parametrize("variant", ["amvae", "airmask_only"])
+def test_non_air_target_gradcheck_every_parameter(variant):
+    model = SceneTokenizer(np.random.default_rng(SEED), SMALL_NON_AIR, variant, dtype=np.float64)
+    occ = _occ()
+    _, cache = model.forward(occ)
+    rows = cache.loss_rows[1]
+    logits = cache.logits[1].reshape(-1, 18)[rows]
+    assert lovasz_margin(logits, cache.targets[1].reshape(-1)[rows]) > 1e-4
+    assert_gradcheck_module(model, {"occ": occ, "frozen": frozen_from_cache(cache.vq)},
+                            tol="model")
+
+
+def test_non_air_target_scores_only_non_air_voxels():
+    """Same parameters, two readings: the air head's loss is the same, the non-air head's
+    is the recon loss of the non-air voxels alone, and air voxels get no gradient."""
+    from rwref.amvae.recon_loss import recon_loss_forward
+    occ = _occ()
+    pinned = SceneTokenizer(np.random.default_rng(3), SMALL, "amvae", dtype=np.float64)
+    ablation = SceneTokenizer(np.random.default_rng(3), SMALL_NON_AIR, "amvae", dtype=np.float64)
+    _, c_pin = pinned.forward(occ)
+    _, c_abl = ablation.forward(occ)
+    assert c_abl.terms["ce_air"] == c_pin.terms["ce_air"]
+    keep = occ.reshape(-1) != 17
+    assert 0 < keep.sum() < keep.size
+    (_, ce, lov), _ = recon_loss_forward(c_pin.logits[1].reshape(-1, 18)[keep],
+                                         occ.reshape(-1)[keep], SMALL.lambda_lovasz)
+    assert c_abl.terms["ce_nair"] == pytest.approx(ce, rel=1e-12)
+    assert c_abl.terms["lovasz_nair"] == pytest.approx(lov, rel=1e-12)
+    assert c_abl.terms["ce_nair"] != pytest.approx(c_pin.terms["ce_nair"], rel=1e-3)
+    # the merge ignores the (never scored) air logit of the non-air head
+    pred, _ = ablation.reconstruct(occ)
+    air = np.argmax(c_abl.logits[0], -1) == 1
+    assert np.array_equal(pred, np.where(air, 17, np.argmax(c_abl.logits[1][..., :17], -1)))
+
+
+def test_nair_target_is_checked_and_old_configs_load():
+    with pytest.raises(ValueError, match="nair_target"):
+        TokenizerConfig(grid=(8, 8, 2), nair_target="air")
+    d = SMALL.to_dict()
+    del d["nair_target"]                      # a checkpoint written before the switch
+    assert TokenizerConfig.from_dict(d).nair_target == "all"
