@@ -19,13 +19,16 @@ Layout (what makes it fast, none of it changes a result)
   front in the backward), pixel inner, with per-pixel state (T, S, D, done).
   Each tile first gathers its Gaussians' parameters into small contiguous
   arrays.
-* A Gaussian only visits the pixels of a box around its mean outside of which
-  alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among those only the pixels
-  still active (not stopped in the forward; last_count > m in the backward),
-  kept per pixel row in a compact list. The pixels with sigma <= cut are
-  collected first; their G = exp(-sigma) are then evaluated in one
-  branch-free batch (``_exp_neg`` is a long chain of multiply-adds, and a
-  batch keeps many of them in flight), and only then composited.
+* In the forward a Gaussian only visits the pixels of a box around its mean
+  outside of which alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among
+  those only the pixels that have not stopped, kept per pixel row in a compact
+  list. The pixels with sigma <= cut are collected first; their G = exp(-sigma)
+  are then evaluated in one branch-free batch (``_exp_neg`` is a long chain of
+  multiply-adds, and a batch keeps many of them in flight), and only then
+  composited.
+* The forward writes down every pair it composites, (pixel, G), per tile-list
+  entry (``pair_list``). The backward walks those lists back to front and does
+  no search and no exp at all: it visits exactly the composited pairs.
 * Backward race-freedom: tile-list entry m owns row m of a per-intersection
   array ``rows`` (M, 7 + C): [dmean_x, dmean_y, da, db, dc, dopacity, ddepth,
   dcolors...]. Every row belongs to exactly one tile, hence to one thread. A
@@ -42,6 +45,8 @@ from numba import njit, prange
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, prepare_composite)
+from .pair_list import allocate_pairs, compact_pairs
+from .pair_list import pixel_range as _pixel_range
 from .pixel_box import cut_and_box as _cut_and_box  # noqa: F401  (the tests' reference)
 from .pixel_box import cut_and_box_numba
 from .tiles import TILE_SIZE
@@ -54,9 +59,10 @@ _MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH, _HX, _HY = range(10)
 _NPARAM = 10
 
 
-def _interleaved_tile_order(num_tiles: int) -> np.ndarray:
-    """Tiles 0, k, 2k, ..., 1, k+1, ... so each thread's chunk samples the whole image."""
-    k = max(1, numba.get_num_threads())
+def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
+    """Tiles 0, k, 2k, ..., 1, k+1, ... so each thread's chunk samples the whole image
+    (k = the number of threads unless given)."""
+    k = max(1, numba.get_num_threads() if k is None else k)
     return np.concatenate([np.arange(w, num_tiles, k) for w in range(k)]).astype(np.int64)
 
 
@@ -126,18 +132,6 @@ def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, 
 
 
 @njit(cache=True, inline="always")
-def _pixel_range(centre, half, lo, hi):
-    """Pixels i in [lo, hi) whose centre i + 0.5 may lie within centre +- half (widened 1 px)."""
-    if half < 0.0:
-        return lo, lo
-    if not (half < 1e30):
-        return lo, hi
-    a = min(max(centre - half - 0.5, lo - 2.0), hi + 2.0)
-    b = min(max(centre + half - 0.5, lo - 2.0), hi + 2.0)
-    return max(lo, int(np.floor(a)) - 1), min(hi, int(np.floor(b)) + 2)
-
-
-@njit(cache=True, inline="always")
 def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_r, cand_x,
                 cand_s):
     """Pixels of rows ra..rb-1 (tile-local), listed in act_x[r, :n_act[r]], with x in
@@ -187,7 +181,9 @@ def _exp_batch(cand_s, cand_g, nc):
 @njit(cache=True)
 def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
                   opacities, cut, hx, hy, colors, depths, background, consts,
-                  image, depth_img, T_final, last_count, n_visited):
+                  image, depth_img, T_final, last_count, n_visited, slot, pair_start,
+                  pair_pixel, pair_G, entry_end):
+    """One tile of Eq. 4-5; its composited pairs go to ``slot`` on. Returns the next free slot."""
     half, one, alpha_max, alpha_min, t_min = consts[0], consts[1], consts[2], consts[3], consts[4]
     C = colors.shape[1]
     ty = t // tiles_x
@@ -220,8 +216,12 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     cand_x = np.empty(P, np.int64)
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
+    w = slot                              # next free slot of the worker's pair region
+    pair_start[t] = slot
     for m in range(L):
         if n_done == P:
+            for rest in range(m, L):      # stopped: the remaining entries own no pairs
+                entry_end[start + rest] = w
             break
         xa, xb = _pixel_range(np.float64(par[m, _MX]), np.float64(par[m, _HX]), x0, x0 + tw)
         ya, yb = _pixel_range(np.float64(par[m, _MY]), np.float64(par[m, _HY]), y0, y0 + th)
@@ -258,6 +258,10 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             D[p] += vis * d_m
             T[p] = next_T
             last[p] = m + 1
+            pair_pixel[w] = p
+            pair_G[w] = cand_g[j]
+            w += 1
+        entry_end[start + m] = w
     for r in range(th):
         for x in range(tw):
             p = r * tw + x
@@ -267,112 +271,100 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             T_final[y0 + r, x0 + x] = T[p]
             last_count[y0 + r, x0 + x] = last[p]
             n_visited[y0 + r, x0 + x] = stop[p]
+    return w
 
 
-# Two drivers per kernel: a prange over tiles, and a plain loop for tiny workloads, where
-# waking the thread pool costs more than the work (and, on a busy machine, much more).
+# Two drivers per kernel: a prange over workers (each a fixed, interleaved share of the
+# tiles, with its own region of the pair list, filled densely front to back), and a
+# plain loop for tiny workloads, where waking the thread pool costs more than the work.
 @njit(parallel=True, cache=True)
-def _forward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                             conics, opacities, cut, hx, hy, colors, depths, background, consts,
-                             image, depth_img, T_final, last_count, n_visited):
-    for k in prange(tile_order.shape[0]):
-        _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                      conics, opacities, cut, hx, hy, colors, depths, background, consts, image,
-                      depth_img, T_final, last_count, n_visited)
+def _forward_kernel_parallel(tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
+                             width, height, means2d, conics, opacities, cut, hx, hy, colors,
+                             depths, background, consts, image, depth_img, T_final, last_count,
+                             n_visited, pair_start, pair_pixel, pair_G, entry_end, ends):
+    for worker in prange(chunks.shape[0] - 1):
+        slot = regions[worker]
+        for k in range(chunks[worker], chunks[worker + 1]):
+            slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
+                                 means2d, conics, opacities, cut, hx, hy, colors, depths,
+                                 background, consts, image, depth_img, T_final, last_count,
+                                 n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
+        ends[worker] = slot
 
 
 @njit(cache=True)
-def _forward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                           conics, opacities, cut, hx, hy, colors, depths, background, consts,
-                           image, depth_img, T_final, last_count, n_visited):
-    for k in range(tile_order.shape[0]):
-        _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                      conics, opacities, cut, hx, hy, colors, depths, background, consts, image,
-                      depth_img, T_final, last_count, n_visited)
+def _forward_kernel_serial(tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
+                           width, height, means2d, conics, opacities, cut, hx, hy, colors,
+                           depths, background, consts, image, depth_img, T_final, last_count,
+                           n_visited, pair_start, pair_pixel, pair_G, entry_end, ends):
+    for worker in range(chunks.shape[0] - 1):
+        slot = regions[worker]
+        for k in range(chunks[worker], chunks[worker + 1]):
+            slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
+                                 means2d, conics, opacities, cut, hx, hy, colors, depths,
+                                 background, consts, image, depth_img, T_final, last_count,
+                                 n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
+        ends[worker] = slot
 
 
 @njit(cache=True)
 def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                   opacities, cut, hx, hy, colors, depths, background, consts, T_final,
-                   last_count, dimage, ddepth, dalpha, rows):
+                   opacities, colors, depths, background, consts, T_final, last_count,
+                   pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth, dalpha, rows):
     half, one, alpha_max = consts[0], consts[1], consts[2]
-    alpha_min = consts[3]
     dt = means2d.dtype.type
     C = colors.shape[1]
     ty = t // tiles_x
     tx = t - ty * tiles_x
-    start, end = offsets[t], offsets[t + 1]
-    L = end - start
-    par = np.empty((L, _NPARAM), means2d.dtype)
-    col = np.empty((L, C), means2d.dtype)
-    _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
+    start = offsets[t]
     x0, y0 = tx * tile_size, ty * tile_size
     tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
     P = tw * th
     # Per-pixel state of the back-to-front loop: T (recovered), B (loss behind).
     T = np.empty(P, means2d.dtype)
     B = np.empty(P, means2d.dtype)
-    last = np.empty(P, np.int32)
+    row_of = np.empty(P, np.int64)         # pixel index -> image row and column
+    col_of = np.empty(P, np.int64)
     n_max = 0
     for r in range(th):
         for x in range(tw):
             p = r * tw + x
+            row_of[p], col_of[p] = y0 + r, x0 + x
             T[p] = T_final[y0 + r, x0 + x]
-            last[p] = last_count[y0 + r, x0 + x]
-            n_max = max(n_max, last[p])
+            n_max = max(n_max, last_count[y0 + r, x0 + x])
             dot_bg = dt(0.0)
             for ch in range(C):
                 dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
             B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
-    # Per row, the pixels sorted by last_count, largest first: entry m concerns the
-    # pixels with last > m, a prefix that grows as m goes down.
-    act_x = np.empty((th, tw), np.int64)
-    n_act = np.zeros(th, np.int64)
-    for r in range(th):
-        for x in range(tw):
-            j = x                          # insertion sort (16 entries)
-            while j > 0 and last[r * tw + act_x[r, j - 1]] < last[r * tw + x]:
-                act_x[r, j] = act_x[r, j - 1]
-                j -= 1
-            act_x[r, j] = x
-    cand_p = np.empty(P, np.int64)
-    cand_r = np.empty(P, np.int64)
-    cand_x = np.empty(P, np.int64)
-    cand_s = np.empty(P, means2d.dtype)
-    cand_g = np.empty(P, means2d.dtype)
     gcol = np.empty(C, means2d.dtype)
     for m in range(n_max - 1, -1, -1):
-        mx, my = par[m, _MX], par[m, _MY]
-        a, b, c = par[m, _CA], par[m, _CB], par[m, _CC]
-        o_m, d_m = par[m, _OP], par[m, _DEPTH]
-        xa, xb = _pixel_range(np.float64(mx), np.float64(par[m, _HX]), x0, x0 + tw)
-        ya, yb = _pixel_range(np.float64(my), np.float64(par[m, _HY]), y0, y0 + th)
-        for r in range(ya - y0, yb - y0):
-            while n_act[r] < tw and last[r * tw + act_x[r, n_act[r]]] > m:
-                n_act[r] += 1
-        nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
-                       tw, half, cand_p, cand_r, cand_x, cand_s)
-        _exp_batch(cand_s, cand_g, nc)
+        e = start + m                                # this tile's own row: no race
+        k0 = pair_start[t] if m == 0 else entry_end[e - 1]
+        k1 = entry_end[e]
+        if k0 == k1:                                 # composited nowhere: its row stays 0
+            continue
+        g = ids[e]
+        mx, my = means2d[g, 0], means2d[g, 1]
+        a, b, c = conics[g, 0], conics[g, 1], conics[g, 2]
+        o_m, d_m = opacities[g], depths[g]
         g_mx = g_my = g_a = g_b = g_c = g_o = g_d = dt(0.0)
         for ch in range(C):
             gcol[ch] = 0.0
-        for j in range(nc):
-            p = cand_p[j]
-            G = cand_g[j]
+        for k in range(k0, k1):                      # the pixels entry m was composited into
+            p = np.int64(pair_pixel[k])
+            G = pair_G[k]
             raw = o_m * G
             alpha = raw
             if alpha > alpha_max:
                 alpha = alpha_max
-            if not (alpha >= alpha_min):
-                continue
-            py, px = y0 + cand_r[j], x0 + cand_x[j]
+            py, px = row_of[p], col_of[p]
             dx = dt(px + 0.5) - mx
             dy = dt(py + 0.5) - my
             one_minus = one - alpha
             T_before = T[p] / one_minus          # T_i from T_{i+1}
             vis = alpha * T_before
             dD = ddepth[py, px]
-            gval = dD * d_m + _dot(dimage[py, px], col[m])   # g_i = dS . s_i + dD d_i
+            gval = dD * d_m + _dot(dimage[py, px], colors[g])   # g_i = dS . s_i + dD d_i
             dal = gval * T_before - B[p] / one_minus
             B[p] = B[p] + gval * vis
             T[p] = T_before
@@ -387,7 +379,6 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 g_c += dsig * half * dy * dy
                 g_mx += -dsig * (a * dx + b * dy)
                 g_my += -dsig * (b * dx + c * dy)
-        e = start + m                                # this tile's own row: no race
         rows[e, 0] = g_mx
         rows[e, 1] = g_my
         rows[e, 2] = g_a
@@ -401,22 +392,26 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
 
 @njit(parallel=True, cache=True)
 def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                              conics, opacities, cut, hx, hy, colors, depths, background, consts,
-                              T_final, last_count, dimage, ddepth, dalpha, rows):
+                              conics, opacities, colors, depths, background, consts, T_final,
+                              last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
+                              ddepth, dalpha, rows):
     for k in prange(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, cut, hx, hy, colors, depths, background, consts, T_final,
-                       last_count, dimage, ddepth, dalpha, rows)
+                       conics, opacities, colors, depths, background, consts, T_final,
+                       last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
+                       dalpha, rows)
 
 
 @njit(cache=True)
 def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                            conics, opacities, cut, hx, hy, colors, depths, background, consts,
-                            T_final, last_count, dimage, ddepth, dalpha, rows):
+                            conics, opacities, colors, depths, background, consts, T_final,
+                            last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
+                            ddepth, dalpha, rows):
     for k in range(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, cut, hx, hy, colors, depths, background, consts, T_final,
-                       last_count, dimage, ddepth, dalpha, rows)
+                       conics, opacities, colors, depths, background, consts, T_final,
+                       last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
+                       dalpha, rows)
 
 
 @njit(cache=True)
@@ -440,12 +435,9 @@ def _consts_array(dtype) -> np.ndarray:
     return np.array([0.5, 1.0, ALPHA_MAX, ALPHA_MIN, T_MIN], dtype=dtype)
 
 
-def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE):
-    """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward."""
-    (means2d, conics, opacities, colors, depths, background), bins = prepare_composite(
-        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
-        binner=bin_gaussians_numba)
+def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, width, height):
+    """Run the forward kernel on prepared arrays: (image, depth, T_final, last_count,
+    n_visited, PairList)."""
     dt = means2d.dtype
     C = colors.shape[1]
     image = np.empty((height, width, C), dt)
@@ -454,29 +446,55 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     last_count = np.empty((height, width), np.int32)
     n_visited = np.empty((height, width), np.int32)
     cut, hx, hy = cut_and_box_numba(conics, opacities, dt)
-    kernel = _forward_kernel_parallel if _use_threads(bins) else _forward_kernel_serial
-    kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
-           bins.tiles_x, bins.tile_size, int(width), int(height), means2d, conics, opacities,
-           cut, hx, hy, colors, depths, background, _consts_array(dt), image, depth, T_final,
-           last_count, n_visited)
+    threads = _use_threads(bins)
+    workers = numba.get_num_threads() if threads else 1
+    tile_order = _interleaved_tile_order(bins.num_tiles, workers)
+    pairs, chunks, regions = allocate_pairs(bins, means2d, hx, hy, width, height, dt,
+                                            tile_order, workers)
+    ends = np.empty(workers, np.int64)
+    kernel = _forward_kernel_parallel if threads else _forward_kernel_serial
+    kernel(tile_order, chunks, regions, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
+           bins.tile_size, int(width), int(height), means2d, conics, opacities, cut, hx, hy,
+           colors, depths, background, _consts_array(dt), image, depth, T_final, last_count,
+           n_visited, *pairs, ends)
+    pairs = compact_pairs(pairs, bins, tile_order, chunks, regions, ends)
+    return image, depth, T_final, last_count, n_visited, pairs
+
+
+def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
+                      background, tile_size: int = TILE_SIZE):
+    """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward;
+    the cache also holds the composited pairs (``pair_list``) for the backward."""
+    arrays, bins = prepare_composite(
+        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
+        binner=bin_gaussians_numba)
+    image, depth, T_final, last_count, n_visited, pairs = _forward_pass(*arrays, bins,
+                                                                        int(width), int(height))
+    dt = arrays[0].dtype
     out = CompositeOutputs(image, depth, (dt.type(1.0) - T_final).astype(dt))
-    cache = CompositeCache(means2d, conics, opacities, colors, depths, background, bins,
-                           T_final, last_count, n_visited, int(width), int(height))
+    cache = CompositeCache(*arrays, bins, T_final, last_count, n_visited, int(width),
+                           int(height), pairs)
     return out, cache
 
 
 def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> CompositeGrads:
-    """Back to front from T_final, parallel over tiles, race-free (per-entry rows)."""
+    """Back to front from T_final over the recorded pairs, parallel over tiles, race-free
+    (per-entry rows). A cache without pairs (from ``composite_numpy``) gets them from one
+    run of the forward kernel on its inputs: the same bins give the same pairs."""
     dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache)
     bins, dt = cache.bins, cache.means2d.dtype
+    pairs = cache.pairs
+    if pairs is None:
+        pairs = _forward_pass(cache.means2d, cache.conics, cache.opacities, cache.colors,
+                              cache.depths, cache.background, bins, cache.width,
+                              cache.height)[-1]
     N, C = cache.colors.shape
-    rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)   # rows past last_count stay 0
-    cut, hx, hy = cut_and_box_numba(cache.conics, cache.opacities, dt)
+    rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)   # entries composited nowhere stay 0
     kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
-           cache.opacities, cut, hx, hy, cache.colors, cache.depths, cache.background,
-           _consts_array(dt), cache.T_final, cache.last_count, dimage, ddepth, dalpha, rows)
+           cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
+           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, rows)
     out = np.zeros((N, 7 + C), dt)
     _reduce_rows(bins.flatten_ids, rows, out)
     return CompositeGrads(out[:, 0:2].copy(), out[:, 2:5].copy(), out[:, 5].copy(),

@@ -104,6 +104,8 @@ class CompositeCache(NamedTuple):
     n_visited: np.ndarray   # (H, W) int32: tile-list entries evaluated (Gaussian-pixel pairs)
     width: int
     height: int
+    pairs: tuple | None = None   # composite_numba's PairList (the composited pairs); the
+                                 # reference records none, its backward needs none
 
 
 class _Consts(NamedTuple):
