@@ -76,6 +76,8 @@ def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerCo
             raise ValueError(f"{ckpt} was trained with {key}={meta.get(key)!r}, this run asks "
                              f"for {key}={want!r}; choose another --out to start a new run")
     old = meta.get("tokenizer", {})
+    if old:                                  # read it as a checkpoint load would
+        old = TokenizerConfig.from_dict(old).to_dict()
     diff = {k: (old.get(k), v) for k, v in cfg.to_dict().items() if old.get(k) != v}
     if diff:
         raise ValueError(f"{ckpt} was trained with other tokenizer sizes "

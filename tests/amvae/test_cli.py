@@ -173,3 +173,25 @@ def test_groups_flag_gives_each_pass_more_codes(data_root, tmp_path):
                "--groups", "3", "--out", str(tmp_path / "g3"), "--steps", "1", "--no-progress"])
     assert rc != 0
     assert not (tmp_path / "g3").exists()          # refused before anything was written
+
+
+def test_nair_target_flag_reaches_the_checkpoint(data_root, tmp_path):
+    """--nair-target non_air (the off-pin ablation) is stored in the tokenizer config and
+    comes back with the checkpoint; the default stays DESIGN.md's reading."""
+    from rwref.amvae.train import load_tokenizer
+    rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
+               "--nair-target", "non_air", "--out", str(tmp_path / "na"), "--steps", "1",
+               "--no-progress"])
+    assert rc == 0
+    model, _ = load_tokenizer(tmp_path / "na" / "checkpoint.npz")
+    assert model.cfg.nair_target == "non_air"
+    m = json.loads((tmp_path / "na" / "metrics.json").read_text())
+    assert m["tokenizer"]["nair_target"] == "non_air"
+    assert m["loss_history"][0] > 0
+
+
+def test_resume_refuses_another_nair_target(runs, data_root, capsys):
+    rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
+               "--nair-target", "non_air", "--out", str(runs / "amvae"), "--steps", "3",
+               "--no-progress"])
+    assert rc == 2 and "nair_target=all (this run: non_air)" in capsys.readouterr().err
