@@ -274,37 +274,35 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     return w
 
 
-# Two drivers per kernel: a prange over workers (each a fixed, interleaved share of the
-# tiles, with its own region of the pair list, filled densely front to back), and a
-# plain loop for tiny workloads, where waking the thread pool costs more than the work.
+@njit(cache=True)
+def _forward_worker(worker, tile_order, chunks, regions, offsets, ids, tiles_x, tile_size, width,
+                    height, means2d, conics, opacities, cut, hx, hy, colors, depths, background,
+                    consts, image, depth_img, T_final, last_count, n_visited, pair_start,
+                    pair_pixel, pair_G, entry_end, ends):
+    """One worker's share of the tiles, its pairs filling its region front to back."""
+    slot = regions[worker]
+    for k in range(chunks[worker], chunks[worker + 1]):
+        slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
+                             means2d, conics, opacities, cut, hx, hy, colors, depths,
+                             background, consts, image, depth_img, T_final, last_count,
+                             n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
+    ends[worker] = slot
+
+
+# Two drivers per kernel: a prange over workers (the forward: each a fixed, interleaved
+# share of the tiles with its own region of the pair list) or tiles (the backward), and a
+# serial one for tiny workloads, where waking the thread pool costs more than the work
+# (the forward's: one ``_forward_worker`` with all the tiles).
 @njit(parallel=True, cache=True)
 def _forward_kernel_parallel(tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
                              width, height, means2d, conics, opacities, cut, hx, hy, colors,
                              depths, background, consts, image, depth_img, T_final, last_count,
                              n_visited, pair_start, pair_pixel, pair_G, entry_end, ends):
     for worker in prange(chunks.shape[0] - 1):
-        slot = regions[worker]
-        for k in range(chunks[worker], chunks[worker + 1]):
-            slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
-                                 means2d, conics, opacities, cut, hx, hy, colors, depths,
-                                 background, consts, image, depth_img, T_final, last_count,
-                                 n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
-        ends[worker] = slot
-
-
-@njit(cache=True)
-def _forward_kernel_serial(tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
-                           width, height, means2d, conics, opacities, cut, hx, hy, colors,
-                           depths, background, consts, image, depth_img, T_final, last_count,
-                           n_visited, pair_start, pair_pixel, pair_G, entry_end, ends):
-    for worker in range(chunks.shape[0] - 1):
-        slot = regions[worker]
-        for k in range(chunks[worker], chunks[worker + 1]):
-            slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
-                                 means2d, conics, opacities, cut, hx, hy, colors, depths,
-                                 background, consts, image, depth_img, T_final, last_count,
-                                 n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
-        ends[worker] = slot
+        _forward_worker(worker, tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
+                        width, height, means2d, conics, opacities, cut, hx, hy, colors, depths,
+                        background, consts, image, depth_img, T_final, last_count, n_visited,
+                        pair_start, pair_pixel, pair_G, entry_end, ends)
 
 
 @njit(cache=True)
@@ -452,11 +450,14 @@ def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, 
     pairs, chunks, regions = allocate_pairs(bins, means2d, hx, hy, width, height, dt,
                                             tile_order, workers)
     ends = np.empty(workers, np.int64)
-    kernel = _forward_kernel_parallel if threads else _forward_kernel_serial
-    kernel(tile_order, chunks, regions, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
-           bins.tile_size, int(width), int(height), means2d, conics, opacities, cut, hx, hy,
-           colors, depths, background, _consts_array(dt), image, depth, T_final, last_count,
-           n_visited, *pairs, ends)
+    args = (tile_order, chunks, regions, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
+            bins.tile_size, int(width), int(height), means2d, conics, opacities, cut, hx, hy,
+            colors, depths, background, _consts_array(dt), image, depth, T_final, last_count,
+            n_visited, *pairs, ends)
+    if threads:
+        _forward_kernel_parallel(*args)
+    else:
+        _forward_worker(0, *args)
     pairs = compact_pairs(pairs, bins, tile_order, chunks, regions, ends)
     return image, depth, T_final, last_count, n_visited, pairs
 
