@@ -17,8 +17,8 @@ Layout (what makes it fast, none of it changes a result)
   bins as the NumPy ``tiles.bin_gaussians``, 2.4-3.0x faster in ``rwref bench splat``).
 * Within a tile, like the reference: Gaussian outer (front to back, or back to
   front in the backward), pixel inner, with per-pixel state (T, S, D, done).
-  Each tile first gathers its Gaussians' parameters into small contiguous
-  arrays.
+  In the forward each tile first gathers its Gaussians' parameters into small
+  contiguous arrays.
 * In the forward a Gaussian only visits the pixels of a box around its mean
   outside of which alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among
   those only the pixels that have not stopped, kept per pixel row in a compact
