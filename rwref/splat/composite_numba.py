@@ -8,11 +8,10 @@ either backward) and the same numbers up to the order of floating-point sums
 
 Layout (what makes it fast, none of it changes a result)
 --------------------------------------------------------
-* ``prange`` over tiles; a tile is one task. Tiles are visited in an
-  interleaved order (0, k, 2k, ..., 1, k+1, ...; k threads) because Numba
-  splits a ``prange`` into equal contiguous chunks, one per thread: without it
-  the thread that gets the lower half of the image (the ground, where most
-  Gaussians are) would do most of the work.
+* Each of k threads gets an interleaved share of the tiles (0, k, 2k, ...; 1, k+1,
+  ...): the forward's ``prange`` is over these k workers, the backward's over the
+  tiles in that order, which Numba splits into the same k chunks. Otherwise the
+  thread with the lower half of the image (the ground) would do most of the work.
 * The tiles are binned by the Numba counting sort of ``tiles_numba`` (the same
   bins as the NumPy ``tiles.bin_gaussians``, 2.4-3.0x faster in ``rwref bench splat``).
 * Within a tile, like the reference: Gaussian outer (front to back, or back to
@@ -46,9 +45,8 @@ from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, 
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, prepare_composite)
 from .pair_list import allocate_pairs, compact_pairs
-from .pair_list import pixel_range as _pixel_range
-from .pixel_box import cut_and_box as _cut_and_box  # noqa: F401  (the tests' reference)
 from .pixel_box import cut_and_box_numba
+from .pixel_box import pixel_range as _pixel_range
 from .tiles import TILE_SIZE
 from .tiles_numba import bin_gaussians_numba
 

@@ -40,6 +40,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .pixel_box import pixel_range
+
 __all__ = ["PairList", "allocate_pairs", "compact_pairs", "MAX_TILE_PIXELS"]
 
 MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored as uint16
@@ -47,21 +49,9 @@ MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored as uint1
 
 class PairList(NamedTuple):
     pair_start: np.ndarray   # (tiles,) int64: first slot of each tile's pairs
-    pixel: np.ndarray        # (capacity,) uint16: pixel index inside the tile
-    G: np.ndarray            # (capacity,) float: exp(-sigma) of the pair
+    pixel: np.ndarray        # (pairs,) uint16: pixel index inside the tile
+    G: np.ndarray            # (pairs,) float: exp(-sigma) of the pair
     entry_end: np.ndarray    # (M,) int64: one past the last pair of each tile-list entry
-
-
-@njit(cache=True, inline="always")
-def pixel_range(centre, half, lo, hi):
-    """Pixels i in [lo, hi) whose centre i + 0.5 may lie within centre +- half (widened 1 px)."""
-    if half < 0.0:
-        return lo, lo
-    if not (half < 1e30):
-        return lo, hi
-    a = min(max(centre - half - 0.5, lo - 2.0), hi + 2.0)
-    b = min(max(centre + half - 0.5, lo - 2.0), hi + 2.0)
-    return max(lo, int(np.floor(a)) - 1), min(hi, int(np.floor(b)) + 2)
 
 
 @njit(parallel=True, cache=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["cut_and_box", "cut_and_box_numba"]
+__all__ = ["cut_and_box", "cut_and_box_numba", "pixel_range"]
 
 _CUT_MARGIN = 1e-3
 _BOX_INFLATE = 1.01      # the pixel box uses a 1 % larger sigma than the cut, plus 1 px
@@ -78,3 +78,15 @@ def cut_and_box_numba(conics: np.ndarray, opacities: np.ndarray, dtype):
     _cut_and_box_kernel(np.ascontiguousarray(conics), np.ascontiguousarray(opacities), cut, hx,
                         hy)
     return cut, hx, hy
+
+
+@njit(cache=True, inline="always")
+def pixel_range(centre, half, lo, hi):
+    """Pixels i in [lo, hi) whose centre i + 0.5 may lie within centre +- half (widened 1 px)."""
+    if half < 0.0:
+        return lo, lo
+    if not (half < 1e30):
+        return lo, hi
+    a = min(max(centre - half - 0.5, lo - 2.0), hi + 2.0)
+    b = min(max(centre + half - 0.5, lo - 2.0), hi + 2.0)
+    return max(lo, int(np.floor(a)) - 1), min(hi, int(np.floor(b)) + 2)

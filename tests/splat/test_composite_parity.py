@@ -18,6 +18,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
 from _composite_scenes import make_scene, random_covariances, random_scene  # noqa: E402
 from rwref.splat import composite_numba, composite_numpy  # noqa: E402
+from rwref.splat.pixel_box import cut_and_box  # noqa: E402
 
 TOL = {np.float32: 1e-5, np.float64: 1e-10}
 DTYPES = [pytest.param(np.float32, id="f32"), pytest.param(np.float64, id="f64")]
@@ -133,7 +134,7 @@ def test_parity(make, dtype):
     if make is early_stop:
         assert stopped_early(cache).mean() > 0.5                     # most pixels stop early
     if make is needles:       # both the pixel-box test and its whole-tile fallback are used
-        _, hx, _ = composite_numba._cut_and_box(scene["conics"], scene["opacities"])
+        _, hx, _ = cut_and_box(scene["conics"], scene["opacities"])
         assert np.isinf(hx).any() and np.isfinite(hx).any()
     if make is straddling:
         assert cache.last_count[:, -1].any() and cache.last_count[-1, :].any()
