@@ -129,16 +129,26 @@ def _time(fn, repeats: int, warmup: int = 1):
 
 
 def _composite_inputs(gaussians, viewmats, Ks, width, height):
-    """Project once per camera: the compositor's inputs, one tuple per camera."""
+    """Project once per camera: the compositor's inputs, one tuple per camera.
+
+    As in render(), each camera gets only its candidates (``camera_candidates``, the
+    pre-cull): the Gaussians it drops would be culled by the projection anyway (radii
+    0), so the pairs are the same, but checking, binning and zeroing the gradients of
+    every Gaussian of the scene in every camera is work render() never does. (Until
+    session 7 these rows passed every Gaussian; docs/performance.md has both.)"""
     from rwref.splat.projection import project_forward
+    from rwref.splat.render import camera_candidates
     means, quats, scales, opac, colors = gaussians
     dt = means.dtype
     inputs = []
     for v in range(viewmats.shape[0]):
-        p, _ = project_forward(means, quats, scales, viewmats[v], Ks[v], width, height)
+        idx = camera_candidates(means, scales, viewmats[v], Ks[v], width, height, 0.01, 1e10)
+        p, _ = project_forward(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v], width,
+                               height)
         inputs.append((p.means2d.astype(dt), p.conics.astype(dt),
-                       opac if opac.ndim == 1 else opac[v],
-                       colors if colors.ndim == 2 else colors[v], p.depths.astype(dt), p.radii))
+                       (opac if opac.ndim == 1 else opac[v])[idx],
+                       (colors if colors.ndim == 2 else colors[v])[idx], p.depths.astype(dt),
+                       p.radii))
     return inputs
 
 
@@ -146,9 +156,14 @@ def _composite_all(backend, inputs, width, height, background):
     return [backend.composite_forward(*x, width, height, background) for x in inputs]
 
 
-def _composite_all_backward(backend, results):
-    return [backend.composite_backward(np.ones_like(o.image), np.ones_like(o.depth),
-                                       np.ones_like(o.alpha), c) for o, c in results]
+def _cotangents(results):
+    """All-ones cotangents of every camera, made once: not part of the timed backward."""
+    return [(np.ones_like(o.image), np.ones_like(o.depth), np.ones_like(o.alpha))
+            for o, _ in results]
+
+
+def _composite_all_backward(backend, results, cotangents):
+    return [backend.composite_backward(*cot, c) for cot, (_, c) in zip(cotangents, results)]
 
 
 def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads):
@@ -161,6 +176,7 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
     cot = [np.ones_like(x) for x in out]
     inputs = _composite_inputs(gaussians, viewmats, Ks, width, height)
     results = _composite_all(composite_numba, inputs, width, height, background)
+    cots = _cotangents(results)
     pairs_f = sum(int(c.n_visited.sum()) for _, c in results)
     pairs_b = sum(int(c.last_count.sum()) for _, c in results)
     isects = sum(int(c.bins.flatten_ids.size) for _, c in results)
@@ -176,7 +192,8 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
         rb, rb_cpu = _time(lambda: render_backward(*cot, cache), repeats)
         cf, cf_cpu = _time(lambda: _composite_all(composite_numba, inputs, width, height,
                                                   background), repeats)
-        cb, cb_cpu = _time(lambda: _composite_all_backward(composite_numba, results), repeats)
+        cb, cb_cpu = _time(lambda: _composite_all_backward(composite_numba, results, cots),
+                           repeats)
         times[t] = (rf, rb, cf, cb)
         print(format_row(f"{label}: render numba {t} thr", fwd_s=rf, bwd_s=rb, fwd_bwd_s=rf + rb,
                          cpu_fwd_s=rf_cpu, cpu_bwd_s=rb_cpu, rss_mb=peak_rss_mb()))
@@ -261,7 +278,8 @@ def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):
         results = _composite_all(backend, inputs, wc, hc, background)
         reps, warm = (1, 0) if name == "numpy" else (repeats, 1)
         f, f_cpu = _time(lambda: _composite_all(backend, inputs, wc, hc, background), reps, warm)
-        b, b_cpu = _time(lambda: _composite_all_backward(backend, results), reps, warm)
+        cots = _cotangents(results)
+        b, b_cpu = _time(lambda: _composite_all_backward(backend, results, cots), reps, warm)
         res[name] = (f, b)
         pairs = sum(int(c.n_visited.sum()) for _, c in results)
         print(format_row(f"ratio crop {wc}x{hc}: {name}", fwd_s=f, bwd_s=b, cpu_fwd_s=f_cpu,

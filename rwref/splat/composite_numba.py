@@ -28,11 +28,12 @@ Layout (what makes it fast, none of it changes a result)
 * The forward writes down every pair it composites, (pixel, G), per tile-list
   entry (``pair_list``). The backward walks those lists back to front and does
   no search and no exp at all: it visits exactly the composited pairs.
-* Backward race-freedom: tile-list entry m owns row m of a per-intersection
-  array ``rows`` (M, 7 + C): [dmean_x, dmean_y, da, db, dc, dopacity, ddepth,
-  dcolors...]. Every row belongs to exactly one tile, hence to one thread. A
-  serial pass then adds the rows into the per-Gaussian gradients in tile
-  order, so the result does not depend on the number of threads.
+* Backward race-freedom: each tile-list entry with composited pairs owns one row
+  of an array ``rows`` (entries with pairs, 7 + C): [dmean_x, dmean_y, da, db, dc,
+  dopacity, ddepth, dcolors...] (``entry_rows``). Every row belongs to exactly one
+  tile, hence to one thread. Then
+  ``entry_rows.reduce_rows`` adds the rows into the per-Gaussian gradients, each
+  Gaussian's in tile order, so the result does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from numba import njit, prange
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, prepare_composite)
+from .entry_rows import composited_entries, reduce_rows
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
@@ -130,11 +132,10 @@ def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, 
 
 
 @njit(cache=True, inline="always")
-def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_r, cand_x,
-                cand_s):
+def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_s):
     """Pixels of rows ra..rb-1 (tile-local), listed in act_x[r, :n_act[r]], with x in
-    [xa, xb) and 0 <= sigma <= cut: their index p = r * tw + x, row, column and sigma.
-    Returns how many."""
+    [xa, xb) and 0 <= sigma <= cut: their index p = r * tw + x and sigma. Returns how
+    many."""
     dt = cand_s.dtype.type
     mx, my = par[m, _MX], par[m, _MY]
     a, b, c, cut_m = par[m, _CA], par[m, _CB], par[m, _CC], par[m, _CUT]
@@ -150,8 +151,6 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, 
             if not (sigma >= 0.0) or sigma > cut_m:
                 continue
             cand_p[nc] = r * tw + x
-            cand_r[nc] = r
-            cand_x[nc] = x
             cand_s[nc] = sigma
             nc += 1
     return nc
@@ -210,8 +209,6 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         for x in range(tw):
             act_x[r, x] = x
     cand_p = np.empty(P, np.int64)
-    cand_r = np.empty(P, np.int64)
-    cand_x = np.empty(P, np.int64)
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
     w = slot                              # next free slot of the worker's pair region
@@ -233,7 +230,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 n_act[r] = n
                 dirty[r] = False
         nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
-                       tw, half, cand_p, cand_r, cand_x, cand_s)
+                       tw, half, cand_p, cand_s)
         _exp_batch(cand_s, cand_g, nc)
         o_m, d_m = par[m, _OP], par[m, _DEPTH]
         for j in range(nc):
@@ -248,7 +245,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 done[p] = True
                 stop[p] = m + 1
                 n_done += 1
-                dirty[cand_r[j]] = True
+                dirty[p // tw] = True      # its row's list drops it next time
                 continue
             vis = alpha * T[p]
             for ch in range(C):
@@ -306,7 +303,8 @@ def _forward_kernel_parallel(tile_order, chunks, regions, offsets, ids, tiles_x,
 @njit(cache=True)
 def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
                    opacities, colors, depths, background, consts, T_final, last_count,
-                   pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth, dalpha, rows):
+                   pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth, dalpha,
+                   row_of_entry, rows):
     half, one, alpha_max = consts[0], consts[1], consts[2]
     dt = means2d.dtype.type
     C = colors.shape[1]
@@ -375,48 +373,40 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 g_c += dsig * half * dy * dy
                 g_mx += -dsig * (a * dx + b * dy)
                 g_my += -dsig * (b * dx + c * dy)
-        rows[e, 0] = g_mx
-        rows[e, 1] = g_my
-        rows[e, 2] = g_a
-        rows[e, 3] = g_b
-        rows[e, 4] = g_c
-        rows[e, 5] = g_o
-        rows[e, 6] = g_d
+        row = row_of_entry[e]
+        rows[row, 0] = g_mx
+        rows[row, 1] = g_my
+        rows[row, 2] = g_a
+        rows[row, 3] = g_b
+        rows[row, 4] = g_c
+        rows[row, 5] = g_o
+        rows[row, 6] = g_d
         for ch in range(C):
-            rows[e, 7 + ch] = gcol[ch]
+            rows[row, 7 + ch] = gcol[ch]
 
 
 @njit(parallel=True, cache=True)
 def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                               conics, opacities, colors, depths, background, consts, T_final,
                               last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
-                              ddepth, dalpha, rows):
+                              ddepth, dalpha, row_of_entry, rows):
     for k in prange(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
                        last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
-                       dalpha, rows)
+                       dalpha, row_of_entry, rows)
 
 
 @njit(cache=True)
 def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                             conics, opacities, colors, depths, background, consts, T_final,
                             last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
-                            ddepth, dalpha, rows):
+                            ddepth, dalpha, row_of_entry, rows):
     for k in range(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
                        last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
-                       dalpha, rows)
-
-
-@njit(cache=True)
-def _reduce_rows(ids, rows, out):
-    """out[ids[m]] += rows[m] in entry order (serial: no two writers)."""
-    for m in range(ids.shape[0]):
-        g = ids[m]
-        for j in range(rows.shape[1]):
-            out[g, j] += rows[m, j]
+                       dalpha, row_of_entry, rows)
 
 
 PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
@@ -488,13 +478,11 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> Composi
                               cache.depths, cache.background, bins, cache.width,
                               cache.height)[-1]
     N, C = cache.colors.shape
-    rows = np.zeros((bins.flatten_ids.shape[0], 7 + C), dt)   # entries composited nowhere stay 0
+    row_of_entry, row_ids = composited_entries(bins.tile_offsets, bins.flatten_ids, pairs)
+    rows = np.empty((row_ids.shape[0], 7 + C), dt)      # every row is written once
     kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
            cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
-           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, rows)
-    out = np.zeros((N, 7 + C), dt)
-    _reduce_rows(bins.flatten_ids, rows, out)
-    return CompositeGrads(out[:, 0:2].copy(), out[:, 2:5].copy(), out[:, 5].copy(),
-                          out[:, 7:].copy(), out[:, 6].copy())
+           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, row_of_entry, rows)
+    return reduce_rows(row_ids, rows, N)

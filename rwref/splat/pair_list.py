@@ -27,7 +27,8 @@ no page that holds no pair, while a slice per tile would touch a page (or a 2 MB
 huge page) per tile. Which worker stored a tile's pairs changes no result.
 After the forward, ``compact_pairs`` moves the regions together and gives the
 unused tail back (``ndarray.resize``, a realloc that shrinks in place), so a
-cache holds only the pairs it has: ~6 bytes per pair in float32.
+cache holds only the pairs it has: 5 bytes per pair in float32 with 16 x 16 tiles
+(``pixel_index_dtype``).
 
 Changing nothing in the results: the backward computes the same floating-point
 operations on the same G values as the one that recomputed them.
@@ -42,14 +43,26 @@ from numba import njit, prange
 
 from .pixel_box import pixel_range
 
-__all__ = ["PairList", "allocate_pairs", "compact_pairs", "MAX_TILE_PIXELS"]
+__all__ = ["PairList", "allocate_pairs", "compact_pairs", "pixel_index_dtype",
+           "MAX_TILE_PIXELS"]
 
-MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored as uint16
+MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored in at most 16 bits
+
+
+def pixel_index_dtype(tile_size: int):
+    """The smallest unsigned type for a pixel index inside a tile: uint8 for the 16 x 16
+    tiles of DESIGN.md (256 pixels; one byte less per pair to write and read, which
+    made the forward 2-3 % faster in session 7), uint16 up to 256 x 256."""
+    P = int(tile_size) * int(tile_size)
+    if P > MAX_TILE_PIXELS:
+        raise ValueError(f"tile_size {tile_size}: a tile must have at most "
+                         f"{MAX_TILE_PIXELS} pixels (pixel indices are at most uint16)")
+    return np.uint8 if P <= 256 else np.uint16
 
 
 class PairList(NamedTuple):
     pair_start: np.ndarray   # (tiles,) int64: first slot of each tile's pairs
-    pixel: np.ndarray        # (pairs,) uint16: pixel index inside the tile
+    pixel: np.ndarray        # (pairs,) uint8 or uint16: pixel index inside the tile
     G: np.ndarray            # (pairs,) float: exp(-sigma) of the pair
     entry_end: np.ndarray    # (M,) int64: one past the last pair of each tile-list entry
 
@@ -76,9 +89,7 @@ def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_o
     workers' shares: ``chunks`` (workers + 1,) into ``tile_order`` (worker w composites
     tiles tile_order[chunks[w]:chunks[w + 1]]) and ``regions`` (workers,), the first slot of
     each worker's region of the list."""
-    if bins.tile_size * bins.tile_size > MAX_TILE_PIXELS:
-        raise ValueError(f"tile_size {bins.tile_size}: a tile must have at most "
-                         f"{MAX_TILE_PIXELS} pixels (pixel indices are uint16)")
+    index_dtype = pixel_index_dtype(bins.tile_size)
     cap = np.empty(bins.num_tiles, np.int64)
     _capacity_kernel(bins.tile_offsets, bins.flatten_ids, bins.tiles_x, bins.tile_size,
                      int(width), int(height), means2d, hx, hy, cap)
@@ -91,7 +102,7 @@ def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_o
                            for w in range(workers)], np.int64)
     regions = np.concatenate([[0], np.cumsum(per_worker)[:-1]]).astype(np.int64)
     n = int(per_worker.sum())
-    pairs = PairList(np.zeros(n_tiles, np.int64), np.empty(n, np.uint16), np.empty(n, dtype),
+    pairs = PairList(np.zeros(n_tiles, np.int64), np.empty(n, index_dtype), np.empty(n, dtype),
                      np.empty(bins.flatten_ids.shape[0], np.int64))
     return pairs, chunks, regions
 

@@ -98,3 +98,24 @@ def test_tiles_use_disjoint_slots_inside_the_list_and_big_tiles_are_refused():
     with pytest.raises(ValueError, match="tile_size 512"):
         allocate_pairs(big, cache.means2d, np.zeros(0), np.zeros(0), 40, 35, np.float32,
                        np.arange(1), 1)
+
+
+def test_pixel_index_type_follows_the_tile_size_and_both_give_the_reference():
+    """16 x 16 tiles store one-byte pixel indices, 32 x 32 tiles two-byte ones (1024
+    pixels do not fit a byte); both give the reference's outputs and gradients."""
+    from rwref.splat.pair_list import pixel_index_dtype
+    assert pixel_index_dtype(16) == np.uint8 and pixel_index_dtype(17) == np.uint16
+    assert pixel_index_dtype(256) == np.uint16
+    scene = random_scene(np.random.default_rng(8), 200, 70, 45, channels=3, dtype=np.float64,
+                         std=(0.7, 5.0))
+    for tile_size, kind in ((16, np.uint8), (32, np.uint16)):
+        out_nb, c_nb = composite_numba.composite_forward(**scene, tile_size=tile_size)
+        out_np, c_np = composite_numpy.composite_forward(**scene, tile_size=tile_size)
+        assert c_nb.pairs.pixel.dtype == kind
+        assert c_nb.pairs.pixel.max() > (200 if tile_size == 32 else 100)   # indices used
+        for a, b in zip(out_nb, out_np):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+        cot = [np.random.default_rng(9).standard_normal(x.shape) for x in out_np]
+        for a, b in zip(composite_numba.composite_backward(*cot, c_nb),
+                        composite_numpy.composite_backward(*cot, c_np)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
