@@ -44,7 +44,7 @@ from numba import njit, prange
 
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
-                              check_composite_cotangents, prepare_composite)
+                              check_composite_cotangents, check_out, prepare_composite)
 from .entry_rows import composited_entries, reduce_rows
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
@@ -421,13 +421,14 @@ def _consts_array(dtype) -> np.ndarray:
     return np.array([0.5, 1.0, ALPHA_MAX, ALPHA_MIN, T_MIN], dtype=dtype)
 
 
-def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, width, height):
+def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, width, height,
+                  image=None, depth=None):
     """Run the forward kernel on prepared arrays: (image, depth, T_final, last_count,
-    n_visited, PairList)."""
+    n_visited, PairList); image and depth are written into the arrays given, if any."""
     dt = means2d.dtype
     C = colors.shape[1]
-    image = np.empty((height, width, C), dt)
-    depth = np.empty((height, width), dt)
+    image = np.empty((height, width, C), dt) if image is None else image
+    depth = np.empty((height, width), dt) if depth is None else depth
     T_final = np.empty((height, width), dt)
     last_count = np.empty((height, width), np.int32)
     n_visited = np.empty((height, width), np.int32)
@@ -451,16 +452,22 @@ def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, 
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE):
-    """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward;
-    the cache also holds the composited pairs (``pair_list``) for the backward."""
+                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None):
+    """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward
+    (``out``: write the images into these arrays); the cache also holds the composited
+    pairs (``pair_list``) for the backward."""
     arrays, bins = prepare_composite(
         means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
         binner=bin_gaussians_numba)
-    image, depth, T_final, last_count, n_visited, pairs = _forward_pass(*arrays, bins,
-                                                                        int(width), int(height))
     dt = arrays[0].dtype
-    out = CompositeOutputs(image, depth, (dt.type(1.0) - T_final).astype(dt))
+    if out is not None:         # the kernel writes the image and depth in place
+        check_out(out, width, height, arrays[3].shape[1], dt)
+    into = () if out is None else (out.image, out.depth)
+    image, depth, T_final, last_count, n_visited, pairs = _forward_pass(
+        *arrays, bins, int(width), int(height), *into)
+    if out is None:
+        out = CompositeOutputs(image, depth, np.empty_like(T_final))
+    np.subtract(dt.type(1.0), T_final, out=out.alpha)
     cache = CompositeCache(*arrays, bins, T_final, last_count, n_visited, int(width),
                            int(height), pairs)
     return out, cache

@@ -154,6 +154,23 @@ def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, 
     return arrays, bins
 
 
+def check_out(out, width: int, height: int, channels: int, dtype):
+    """Validate the ``out=`` buffers of composite_forward: a CompositeOutputs of
+    C-contiguous arrays, image (H, W, C), depth and alpha (H, W), in the forward's dtype."""
+    if not isinstance(out, CompositeOutputs):
+        raise TypeError(f"out: expected CompositeOutputs, got {type(out).__name__}")
+    for name, arr, shape in (("image", out.image, (height, width, channels)),
+                             ("depth", out.depth, (height, width)),
+                             ("alpha", out.alpha, (height, width))):
+        if not isinstance(arr, np.ndarray) or arr.shape != shape or arr.dtype != dtype:
+            got = (arr.shape, arr.dtype) if isinstance(arr, np.ndarray) else type(arr).__name__
+            raise ValueError(f"out.{name}: expected a {np.dtype(dtype)} array of shape {shape}, "
+                             f"got {got}")
+        if not arr.flags.c_contiguous or not arr.flags.writeable:
+            raise ValueError(f"out.{name}: expected a writeable C-contiguous array")
+    return out
+
+
 def check_composite_cotangents(dimage, ddepth, dalpha, cache: CompositeCache):
     """Shape-check the cotangents and cast them to the forward's dtype."""
     h, w, c = cache.height, cache.width, cache.colors.shape[1]
@@ -222,10 +239,12 @@ def _alpha(px, py, mean, conic, opacity, k: _Consts):
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE):
+                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None):
     """Eq. 4-5 front to back, per tile, vectorised over the tile's pixels.
 
     Returns ``(CompositeOutputs(image (H,W,C), depth (H,W), alpha (H,W)), CompositeCache)``.
+    With ``out`` (``check_out``) the images are written into its arrays, which are
+    returned (render() passes one camera's slices of its (V, H, W, ...) outputs).
     """
     (means2d, conics, opacities, colors, depths, background), bins = prepare_composite(
         means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size)
@@ -269,7 +288,12 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
         last_count[block] = last.reshape(last_count[block].shape)
         n_visited[block] = visited.reshape(n_visited[block].shape)
 
-    out = CompositeOutputs(image, depth, (k.one - T_final).astype(dt))
+    alpha = (k.one - T_final).astype(dt)
+    if out is not None:
+        check_out(out, width, height, C, dt)
+        out.image[...], out.depth[...], out.alpha[...] = image, depth, alpha
+    else:
+        out = CompositeOutputs(image, depth, alpha)
     cache = CompositeCache(means2d, conics, opacities, colors, depths, background, bins,
                            T_final, last_count, n_visited, int(width), int(height))
     return out, cache

@@ -50,8 +50,10 @@ import numpy as np
 
 from ..nn.checks import check_array
 from . import composite_numba, composite_numpy
+from .composite_numpy import CompositeOutputs
 from .projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits, project_backward,
                          project_forward)
+from .camera_scatter import add_rows_numba, add_rows_numpy
 from .projection_numba import (camera_candidates_numba, project_backward_numba,
                                project_forward_numba)
 from .validate import validate_gaussians
@@ -165,10 +167,10 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
         idx = candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
         proj, pcache = project(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v], width,
                                height, near=near, far=far)
-        out, ccache = comp.composite_forward(
+        _, ccache = comp.composite_forward(       # straight into camera v's slices
             proj.means2d.astype(dtype), proj.conics.astype(dtype), opac_v[v][idx],
-            colors_v[v][idx], proj.depths.astype(dtype), proj.radii, width, height, background)
-        semantic[v], depth[v], alpha[v] = out.image, out.depth, out.alpha
+            colors_v[v][idx], proj.depths.astype(dtype), proj.radii, width, height, background,
+            out=CompositeOutputs(semantic[v], depth[v], alpha[v]))
         kept.append(idx)
         proj_caches.append(pcache)
         comp_caches.append(ccache)
@@ -190,6 +192,7 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
         check_array("dalpha", dalpha, (V, h, w))
     comp = BACKENDS[cache.backend]
     project_bwd = PROJECTIONS[cache.backend][1]
+    add_rows = add_rows_numba if cache.backend == "numba" else add_rows_numpy
     dmeans = np.zeros((n, 3))
     dquats = np.zeros((n, 4))
     dscales = np.zeros((n, 3))
@@ -197,21 +200,15 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
     dopac = np.zeros(n if shared_o else (V, n))
     dcolors = np.zeros((n, C) if shared_c else (V, n, C))
     for v in range(V):
-        idx = cache.kept[v]                # no repeats, so the fancy-index += below is safe
+        idx = cache.kept[v]                # strictly increasing: each row is added once
         g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v])
         pg = project_bwd(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
                                              ddepths=g.ddepths), cache.projection[v])
-        dmeans[idx] += pg.dmeans
-        dquats[idx] += pg.dquats
-        dscales[idx] += pg.dscales
-        if shared_o:
-            dopac[idx] += g.dopacities
-        else:
-            dopac[v, idx] = g.dopacities
-        if shared_c:
-            dcolors[idx] += g.dcolors
-        else:
-            dcolors[v, idx] = g.dcolors
+        add_rows(dmeans, idx, pg.dmeans)
+        add_rows(dquats, idx, pg.dquats)
+        add_rows(dscales, idx, pg.dscales)
+        add_rows(dopac if shared_o else dopac[v], idx, g.dopacities)
+        add_rows(dcolors if shared_c else dcolors[v], idx, g.dcolors)
     dts = cache.dtypes
     return RenderGrads(dmeans.astype(dts[0]), dquats.astype(dts[1]), dscales.astype(dts[2]),
                        dopac.astype(dts[3]), dcolors.astype(dts[4]))

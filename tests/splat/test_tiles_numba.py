@@ -39,6 +39,22 @@ def test_box_edges_on_tile_multiples():
     _assert_same_bins(means, radii, np.zeros(6), 64, 64)
 
 
+@pytest.mark.parametrize("tile_size", [12, 13, 32])
+def test_other_tile_sizes_divide_or_multiply_exactly(tile_size):
+    """A power of two (32) takes the reciprocal multiply, 12 and 13 divide: the boxes agree
+    bit for bit either way, also where u +- r lands on tile multiples."""
+    rng = np.random.default_rng(tile_size)
+    n, W, H = 2000, 352, 192
+    u = np.concatenate([rng.uniform(-40, W + 40, n), np.arange(0, W, tile_size) + 0.0])
+    v = np.concatenate([rng.uniform(-40, H + 40, n),
+                        np.resize(np.arange(0, H, tile_size), u.size - n)])
+    radii = np.concatenate([rng.integers(0, 30, (n, 2)),
+                            np.full((u.size - n, 2), tile_size)]).astype(np.int32)
+    depths = np.round(rng.uniform(0.5, 4.0, u.size), 1)
+    bins = _assert_same_bins(np.stack([u, v], 1) / 3.0 * 3.0, radii, depths, W, H, tile_size)
+    assert bins.flatten_ids.size > n
+
+
 def test_voxel_grid_head_on_and_odd_sizes():
     xs, ys, zs = np.meshgrid(np.arange(12) * 5.0 + 1, np.arange(9) * 5.0, [4.0, 5.0, 6.0],
                              indexing="ij")
@@ -50,3 +66,17 @@ def test_voxel_grid_head_on_and_odd_sizes():
 def test_empty_and_all_culled():
     _assert_same_bins(np.zeros((0, 2)), np.zeros((0, 2), np.int32), np.zeros(0), 20, 18)
     _assert_same_bins(np.ones((4, 2)), np.zeros((4, 2), np.int32), np.arange(4.0), 20, 18)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_depth_order_is_the_stable_argsort(dtype):
+    """Ties by index, negative depths, -0.0 beside +0.0 (equal as floats), huge and tiny."""
+    from rwref.splat.tiles_numba import depth_order
+    rng = np.random.default_rng(0)
+    d = np.round(rng.uniform(-5, 5, 4000), 1)
+    d[:6] = [0.0, -0.0, 0.0, -0.0, 3e38 if dtype == np.float32 else 1e300, -1e-40]
+    d = d.astype(dtype)
+    got = depth_order(d)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, np.argsort(d, kind="stable"))
+    assert depth_order(np.zeros(0, dtype)).shape == (0,)

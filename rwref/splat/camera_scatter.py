@@ -1,0 +1,59 @@
+"""Adding one camera's gradients into the scene's: ``dst[idx] += src`` (render backward).
+
+render() gives each camera only its candidates, the Gaussians ``idx`` that can reach its
+image (``render.camera_candidates``), so the backward of camera v returns gradients for
+those rows only and adds them into the scene's gradient arrays:
+
+    dst[idx[i]] += src[i]        i = 0 .. len(idx) - 1, idx strictly increasing
+
+The NumPy twin is that line (fancy indexing). The Numba twin is a plain loop: at the
+bench's (b) scene (6 cameras, ~15k candidates each, 33 gradient values per Gaussian)
+NumPy's gather-add-scatter took 11.4 ms of a 102 ms two-thread render backward, all of
+it serial (docs/performance.md, session 7). Both add in float64 when dst is float64;
+each row is touched once, so the two agree bitwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["add_rows_numpy", "add_rows_numba"]
+
+
+def _check(dst, idx, src):
+    if idx.ndim != 1 or idx.dtype.kind not in "iu":
+        raise ValueError(f"idx: expected a 1-D integer array, got {idx.dtype} {idx.shape}")
+    if src.shape != (idx.shape[0],) + dst.shape[1:]:
+        raise ValueError(f"src: expected shape {(idx.shape[0],) + dst.shape[1:]}, "
+                         f"got {src.shape}")
+    if idx.size:
+        if idx[0] < 0 or idx[-1] >= dst.shape[0]:
+            raise ValueError(f"idx: rows must lie in [0, {dst.shape[0]}), got "
+                             f"[{idx[0]}, {idx[-1]}]")
+        if not np.all(idx[1:] > idx[:-1]):
+            raise ValueError("idx: expected strictly increasing rows (no repeats)")
+
+
+def add_rows_numpy(dst, idx, src) -> None:
+    """dst[idx] += src in place (the reference)."""
+    _check(dst, idx, src)
+    dst[idx] += src
+
+
+@njit(cache=True)
+def _add_rows_kernel(dst, idx, src):
+    for i in range(idx.shape[0]):
+        r = idx[i]
+        for j in range(src.shape[1]):
+            dst[r, j] += src[i, j]
+
+
+def add_rows_numba(dst, idx, src) -> None:
+    """dst[idx] += src in place (the fast twin; dst must be C-contiguous)."""
+    _check(dst, idx, src)
+    if not dst.flags.c_contiguous:
+        raise ValueError("dst: expected a C-contiguous array")
+    k = int(np.prod(dst.shape[1:], dtype=np.int64))
+    _add_rows_kernel(dst.reshape(dst.shape[0], k), idx,
+                     np.ascontiguousarray(src).reshape(src.shape[0], k))
