@@ -188,14 +188,18 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     start, end = offsets[t], offsets[t + 1]
     L = end - start
     par = np.empty((L, _NPARAM), means2d.dtype)
-    col = np.empty((L, C), means2d.dtype)
+    # The channels padded with zeros to a multiple of 8 (18 -> 24): the colour loop
+    # below then runs in whole SIMD vectors, no scalar tail (the (a) forward 66 -> 55 ms
+    # on one thread; the padded channels are never output, the others keep their bits).
+    Cp = (C + 7) // 8 * 8
+    col = np.zeros((L, Cp), means2d.dtype)
     _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
     x0, y0 = tx * tile_size, ty * tile_size
     tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
     P = tw * th
     # Per-pixel state of the front-to-back loop (Gaussian outer, pixel inner).
     T = np.ones(P, means2d.dtype)
-    S = np.zeros((P, C), means2d.dtype)
+    S = np.zeros((P, Cp), means2d.dtype)
     D = np.zeros(P, means2d.dtype)
     last = np.zeros(P, np.int32)
     stop = np.full(P, L, np.int32)        # entries visited: L unless the pixel stopped
@@ -248,7 +252,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 dirty[p // tw] = True      # its row's list drops it next time
                 continue
             vis = alpha * T[p]
-            for ch in range(C):
+            for ch in range(Cp):
                 S[p, ch] += vis * col[m, ch]
             D[p] += vis * d_m
             T[p] = next_T
@@ -319,6 +323,11 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
     B = np.empty(P, means2d.dtype)
     row_of = np.empty(P, np.int64)         # pixel index -> image row and column
     col_of = np.empty(P, np.int64)
+    # The tile's dS and dD, channels padded with zeros to a multiple of 8 as in the
+    # forward (whole SIMD vectors in the two colour loops below).
+    Cp = (C + 7) // 8 * 8
+    dS = np.zeros((P, Cp), means2d.dtype)
+    dD_px = np.empty(P, means2d.dtype)
     n_max = 0
     for r in range(th):
         for x in range(tw):
@@ -328,9 +337,12 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
             n_max = max(n_max, last_count[y0 + r, x0 + x])
             dot_bg = dt(0.0)
             for ch in range(C):
+                dS[p, ch] = dimage[y0 + r, x0 + x, ch]
                 dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
+            dD_px[p] = ddepth[y0 + r, x0 + x]
             B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
-    gcol = np.empty(C, means2d.dtype)
+    gcol = np.empty(Cp, means2d.dtype)
+    col = np.zeros(Cp, means2d.dtype)
     for m in range(n_max - 1, -1, -1):
         e = start + m                                # this tile's own row: no race
         k0 = pair_start[t] if m == 0 else entry_end[e - 1]
@@ -343,6 +355,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
         o_m, d_m = opacities[g], depths[g]
         g_mx = g_my = g_a = g_b = g_c = g_o = g_d = dt(0.0)
         for ch in range(C):
+            col[ch] = colors[g, ch]
+        for ch in range(Cp):
             gcol[ch] = 0.0
         for k in range(k0, k1):                      # the pixels entry m was composited into
             p = np.int64(pair_pixel[k])
@@ -357,14 +371,14 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
             one_minus = one - alpha
             T_before = T[p] / one_minus          # T_i from T_{i+1}
             vis = alpha * T_before
-            dD = ddepth[py, px]
-            gval = dD * d_m + _dot(dimage[py, px], colors[g])   # g_i = dS . s_i + dD d_i
+            dD = dD_px[p]
+            gval = dD * d_m + _dot(dS[p], col)   # g_i = dS . s_i + dD d_i
             dal = gval * T_before - B[p] / one_minus
             B[p] = B[p] + gval * vis
             T[p] = T_before
             g_d += dD * vis
-            for ch in range(C):
-                gcol[ch] += dimage[py, px, ch] * vis
+            for ch in range(Cp):
+                gcol[ch] += dS[p, ch] * vis
             if raw <= alpha_max:                 # the clamp kills the gradient
                 g_o += dal * G
                 dsig = -dal * raw
