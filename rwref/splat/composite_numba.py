@@ -45,7 +45,7 @@ from numba import njit, prange
 from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
                               T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, check_out, prepare_composite)
-from .entry_rows import composited_entries, reduce_rows
+from .entry_rows import reduce_rows
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
@@ -179,7 +179,7 @@ def _exp_batch(cand_s, cand_g, nc):
 def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
                   opacities, cut, hx, hy, colors, depths, background, consts,
                   image, depth_img, T_final, last_count, n_visited, slot, pair_start,
-                  pair_pixel, pair_G, entry_end):
+                  pair_pixel, pair_G, entry_end, tile_rows):
     """One tile of Eq. 4-5; its composited pairs go to ``slot`` on. Returns the next free slot."""
     half, one, alpha_max, alpha_min, t_min = consts[0], consts[1], consts[2], consts[3], consts[4]
     C = colors.shape[1]
@@ -217,11 +217,13 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     cand_g = np.empty(P, means2d.dtype)
     w = slot                              # next free slot of the worker's pair region
     pair_start[t] = slot
+    n_rows = 0
     for m in range(L):
         if n_done == P:
             for rest in range(m, L):      # stopped: the remaining entries own no pairs
                 entry_end[start + rest] = w
             break
+        entry_start = w
         xa, xb = _pixel_range(np.float64(par[m, _MX]), np.float64(par[m, _HX]), x0, x0 + tw)
         ya, yb = _pixel_range(np.float64(par[m, _MY]), np.float64(par[m, _HY]), y0, y0 + th)
         for r in range(ya - y0, yb - y0):
@@ -260,6 +262,8 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             pair_pixel[w] = p
             pair_G[w] = cand_g[j]
             w += 1
+        if w > entry_start:              # this entry composited: it gets a gradient row
+            n_rows += 1
         entry_end[start + m] = w
     for r in range(th):
         for x in range(tw):
@@ -270,21 +274,23 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             T_final[y0 + r, x0 + x] = T[p]
             last_count[y0 + r, x0 + x] = last[p]
             n_visited[y0 + r, x0 + x] = stop[p]
+    tile_rows[t] = n_rows
     return w
 
 
 @njit(cache=True)
-def _forward_worker(worker, tile_order, chunks, regions, offsets, ids, tiles_x, tile_size, width,
+def _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size, width,
                     height, means2d, conics, opacities, cut, hx, hy, colors, depths, background,
                     consts, image, depth_img, T_final, last_count, n_visited, pair_start,
-                    pair_pixel, pair_G, entry_end, ends):
-    """One worker's share of the tiles, its pairs filling its region front to back."""
-    slot = regions[worker]
+                    pair_pixel, pair_G, entry_end, tile_worker, tile_rows, ends):
+    """One worker's share of the tiles, its pairs filling its own arrays front to back."""
+    pixel_w, G_w = pair_pixel[worker], pair_G[worker]
+    slot = 0
     for k in range(chunks[worker], chunks[worker + 1]):
         slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
                              means2d, conics, opacities, cut, hx, hy, colors, depths,
                              background, consts, image, depth_img, T_final, last_count,
-                             n_visited, slot, pair_start, pair_pixel, pair_G, entry_end)
+                             n_visited, slot, pair_start, pixel_w, G_w, entry_end, tile_rows)
     ends[worker] = slot
 
 
@@ -293,22 +299,23 @@ def _forward_worker(worker, tile_order, chunks, regions, offsets, ids, tiles_x, 
 # serial one for tiny workloads, where waking the thread pool costs more than the work
 # (the forward's: one ``_forward_worker`` with all the tiles).
 @njit(parallel=True, cache=True)
-def _forward_kernel_parallel(tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
+def _forward_kernel_parallel(tile_order, chunks, offsets, ids, tiles_x, tile_size,
                              width, height, means2d, conics, opacities, cut, hx, hy, colors,
                              depths, background, consts, image, depth_img, T_final, last_count,
-                             n_visited, pair_start, pair_pixel, pair_G, entry_end, ends):
+                             n_visited, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
+                             tile_rows, ends):
     for worker in prange(chunks.shape[0] - 1):
-        _forward_worker(worker, tile_order, chunks, regions, offsets, ids, tiles_x, tile_size,
+        _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size,
                         width, height, means2d, conics, opacities, cut, hx, hy, colors, depths,
                         background, consts, image, depth_img, T_final, last_count, n_visited,
-                        pair_start, pair_pixel, pair_G, entry_end, ends)
+                        pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, ends)
 
 
 @njit(cache=True)
 def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
                    opacities, colors, depths, background, consts, T_final, last_count,
-                   pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth, dalpha,
-                   row_of_entry, rows):
+                   pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, dimage,
+                   ddepth, dalpha, row_start, rows, row_ids):
     half, one, alpha_max = consts[0], consts[1], consts[2]
     dt = means2d.dtype.type
     C = colors.shape[1]
@@ -341,13 +348,15 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
             dD_px[p] = ddepth[y0 + r, x0 + x]
             B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
+    pixel_w, G_w = pair_pixel[tile_worker[t]], pair_G[tile_worker[t]]   # this tile's pairs
+    row = row_start[t] + tile_rows[t]        # one past this tile's last gradient row
     gcol = np.empty(Cp, means2d.dtype)
     col = np.zeros(Cp, means2d.dtype)
     for m in range(n_max - 1, -1, -1):
         e = start + m                                # this tile's own row: no race
         k0 = pair_start[t] if m == 0 else entry_end[e - 1]
         k1 = entry_end[e]
-        if k0 == k1:                                 # composited nowhere: its row stays 0
+        if k0 == k1:                                 # composited nowhere: no row, no gradient
             continue
         g = ids[e]
         mx, my = means2d[g, 0], means2d[g, 1]
@@ -359,8 +368,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
         for ch in range(Cp):
             gcol[ch] = 0.0
         for k in range(k0, k1):                      # the pixels entry m was composited into
-            p = np.int64(pair_pixel[k])
-            G = pair_G[k]
+            p = np.int64(pixel_w[k])
+            G = G_w[k]
             raw = o_m * G
             alpha = raw
             if alpha > alpha_max:
@@ -387,7 +396,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 g_c += dsig * half * dy * dy
                 g_mx += -dsig * (a * dx + b * dy)
                 g_my += -dsig * (b * dx + c * dy)
-        row = row_of_entry[e]
+        row -= 1                                     # the tile's rows, filled from the end
+        row_ids[row] = g
         rows[row, 0] = g_mx
         rows[row, 1] = g_my
         rows[row, 2] = g_a
@@ -402,25 +412,25 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
 @njit(parallel=True, cache=True)
 def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                               conics, opacities, colors, depths, background, consts, T_final,
-                              last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
-                              ddepth, dalpha, row_of_entry, rows):
+                              last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
+                              tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids):
     for k in prange(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
-                       dalpha, row_of_entry, rows)
+                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
+                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids)
 
 
 @njit(cache=True)
 def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                             conics, opacities, colors, depths, background, consts, T_final,
-                            last_count, pair_start, pair_pixel, pair_G, entry_end, dimage,
-                            ddepth, dalpha, row_of_entry, rows):
+                            last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
+                            tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids):
     for k in range(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, dimage, ddepth,
-                       dalpha, row_of_entry, rows)
+                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
+                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids)
 
 
 PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
@@ -450,10 +460,10 @@ def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, 
     threads = _use_threads(bins)
     workers = numba.get_num_threads() if threads else 1
     tile_order = _interleaved_tile_order(bins.num_tiles, workers)
-    pairs, chunks, regions = allocate_pairs(bins, means2d, hx, hy, width, height, dt,
-                                            tile_order, workers)
+    pairs, chunks = allocate_pairs(bins, means2d, hx, hy, width, height, dt, tile_order,
+                                   workers)
     ends = np.empty(workers, np.int64)
-    args = (tile_order, chunks, regions, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
+    args = (tile_order, chunks, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
             bins.tile_size, int(width), int(height), means2d, conics, opacities, cut, hx, hy,
             colors, depths, background, _consts_array(dt), image, depth, T_final, last_count,
             n_visited, *pairs, ends)
@@ -461,7 +471,7 @@ def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, 
         _forward_kernel_parallel(*args)
     else:
         _forward_worker(0, *args)
-    pairs = compact_pairs(pairs, bins, tile_order, chunks, regions, ends)
+    pairs = compact_pairs(pairs, ends)
     return image, depth, T_final, last_count, n_visited, pairs
 
 
@@ -487,11 +497,13 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     return out, cache
 
 
-def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> CompositeGrads:
+def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
+                       check_finite: bool = True) -> CompositeGrads:
     """Back to front from T_final over the recorded pairs, parallel over tiles, race-free
     (per-entry rows). A cache without pairs (from ``composite_numpy``) gets them from one
     run of the forward kernel on its inputs: the same bins give the same pairs."""
-    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache)
+    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache,
+                                                        check_finite)
     bins, dt = cache.bins, cache.means2d.dtype
     pairs = cache.pairs
     if pairs is None:
@@ -499,11 +511,13 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> Composi
                               cache.depths, cache.background, bins, cache.width,
                               cache.height)[-1]
     N, C = cache.colors.shape
-    row_of_entry, row_ids = composited_entries(bins.tile_offsets, bins.flatten_ids, pairs)
-    rows = np.empty((row_ids.shape[0], 7 + C), dt)      # every row is written once
+    row_start = np.concatenate([[0], np.cumsum(pairs.tile_rows)]).astype(np.int64)
+    rows = np.empty((row_start[-1], 7 + C), dt)        # every row is written once,
+    row_ids = np.empty(row_start[-1], np.int64)        # with the Gaussian it belongs to
     kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
            cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
-           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, row_of_entry, rows)
+           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, row_start, rows,
+           row_ids)
     return reduce_rows(row_ids, rows, N)

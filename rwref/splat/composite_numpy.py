@@ -171,12 +171,15 @@ def check_out(out, width: int, height: int, channels: int, dtype):
     return out
 
 
-def check_composite_cotangents(dimage, ddepth, dalpha, cache: CompositeCache):
-    """Shape-check the cotangents and cast them to the forward's dtype."""
+def check_composite_cotangents(dimage, ddepth, dalpha, cache: CompositeCache,
+                               finite: bool = True):
+    """Shape-check the cotangents (and that they are finite, unless ``finite`` is False:
+    render_backward has checked all its cameras' at once) and cast them to the
+    forward's dtype."""
     h, w, c = cache.height, cache.width, cache.colors.shape[1]
-    check_array("dimage", dimage, (h, w, c))
-    check_array("ddepth", ddepth, (h, w))
-    check_array("dalpha", dalpha, (h, w))
+    check_array("dimage", dimage, (h, w, c), finite=finite)
+    check_array("ddepth", ddepth, (h, w), finite=finite)
+    check_array("dalpha", dalpha, (h, w), finite=finite)
     dt = cache.means2d.dtype
     return (np.ascontiguousarray(dimage, dt), np.ascontiguousarray(ddepth, dt),
             np.ascontiguousarray(dalpha, dt))
@@ -299,9 +302,13 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     return out, cache
 
 
-def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache) -> CompositeGrads:
-    """Back to front from T_final (3DGS style). dimage (H,W,C), ddepth (H,W), dalpha (H,W)."""
-    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache)
+def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
+                       check_finite: bool = True) -> CompositeGrads:
+    """Back to front from T_final (3DGS style). dimage (H,W,C), ddepth (H,W), dalpha (H,W).
+    ``check_finite=False`` skips the finiteness check of the cotangents (their shapes are
+    always checked): for callers that have checked them already, as render_backward."""
+    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache,
+                                                        check_finite)
     means2d, conics, opacities, colors, depths = (cache.means2d, cache.conics, cache.opacities,
                                                   cache.colors, cache.depths)
     bins, dt = cache.bins, means2d.dtype

@@ -8,11 +8,14 @@ Instead, tile-list entry m (one Gaussian in one tile) writes its own row m of
 
 Only the entries with at least one composited pair get a row (about 43 % of the
 entries in ``rwref bench splat`` (b): the rest lie behind pixels that had already
-stopped, or miss every pixel's 1/255 test); ``composited_entries`` numbers them in
-entry order. This module then sums the rows of each Gaussian straight into the five
-gradient arrays:
+stopped, or miss every pixel's 1/255 test). The forward counts them per tile
+(``PairList.tile_rows``); tile t's rows are ``row_start[t] .. row_start[t + 1]``
+(prefix sums of the counts), in entry order, and the backward writes each row with
+its Gaussian's index (``row_ids``). ``composited_entries`` is the NumPy reference of
+that numbering. This module then sums the rows of each Gaussian straight into the
+five gradient arrays:
 
-    d[g] = sum over the entries m with ids[m] = g, in increasing m, of rows[m]
+    d[g] = sum over the rows r with row_ids[r] = g, in increasing r, of rows[r]
 
 The sum runs serially in entry order (tile order), so the gradients do not depend on
 the number of threads; the NumPy reference (``composite_numpy``) accumulates in the
@@ -36,32 +39,27 @@ from .composite_numpy import CompositeGrads
 __all__ = ["composited_entries", "reduce_rows", "reduce_rows_numpy"]
 
 
-@njit(cache=True)
-def _composited_entries_kernel(offsets, pair_start, entry_end, live):
-    for t in range(offsets.shape[0] - 1):
-        k0 = pair_start[t]
-        for e in range(offsets[t], offsets[t + 1]):
-            live[e] = entry_end[e] > k0
-            k0 = entry_end[e]
-
-
 def composited_entries(offsets, ids, pairs):
-    """Which tile-list entries own composited pairs, and their rows.
+    """The NumPy reference of the rows' numbering: which tile-list entries own composited
+    pairs, in entry order.
 
     Entry e of tile t owns the pairs ``entry_end[e - 1] .. entry_end[e]`` (from
-    ``pair_start[t]`` for the tile's first entry; ``pair_list``). Returns
-    ``row_of_entry`` (M,) int64, the row of each such entry (entries in order; -1 for
-    the others), and ``row_ids`` (rows,) int64, the Gaussian of each row.
+    ``pair_start[t]`` for the tile's first entry; ``pair_list``). Returns ``row_of_entry``
+    (M,) int64, the row of each such entry (-1 for the others), and ``row_ids`` (rows,)
+    int64, the Gaussian of each row.
     """
     M = ids.shape[0]
-    if pairs.entry_end.shape != (M,) or pairs.pair_start.shape != (offsets.shape[0] - 1,):
+    n_tiles = offsets.shape[0] - 1
+    if pairs.entry_end.shape != (M,) or pairs.pair_start.shape != (n_tiles,):
         raise ValueError(f"pairs: entry_end {pairs.entry_end.shape} and pair_start "
                          f"{pairs.pair_start.shape} do not match {M} entries in "
-                         f"{offsets.shape[0] - 1} tiles")
-    live = np.empty(M, np.bool_)
-    _composited_entries_kernel(offsets, pairs.pair_start, pairs.entry_end, live)
-    row_of_entry = np.cumsum(live) - 1
-    row_of_entry[~live] = -1
+                         f"{n_tiles} tiles")
+    entry_start = np.empty(M, np.int64)
+    entry_start[1:] = pairs.entry_end[:-1]
+    first = np.flatnonzero(np.diff(offsets) > 0)          # tiles with entries
+    entry_start[offsets[first]] = pairs.pair_start[first]
+    live = pairs.entry_end > entry_start
+    row_of_entry = np.where(live, np.cumsum(live) - 1, -1)
     return row_of_entry, ids[live]
 
 
@@ -81,8 +79,8 @@ def _reduce_rows_kernel(ids, rows, dmeans2d, dconics, dopacities, ddepths, dcolo
 
 
 def reduce_rows(ids, rows, n_gaussians: int) -> CompositeGrads:
-    """Per-Gaussian gradients from the per-entry rows: ids (M,) int64, the Gaussian of each
-    tile-list entry (each in [0, n_gaussians)); rows (M, 7 + C)."""
+    """Per-Gaussian gradients from the gradient rows: ids (R,) int64, the Gaussian of each
+    row (each in [0, n_gaussians)); rows (R, 7 + C)."""
     if rows.ndim != 2 or rows.shape[1] < 7:
         raise ValueError(f"rows: expected shape (M, 7 + C), got {rows.shape}")
     M, width = rows.shape

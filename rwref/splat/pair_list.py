@@ -16,19 +16,22 @@ backward walks the entries of a tile back to front and, within an entry, its
 pairs; it never evaluates a pixel that was not composited.
 
 The parallel forward has one worker per thread, each with a fixed share of the
-tiles and its own region of the list, which it fills densely, tile after tile:
-no two workers write the same slot. A region is sized by an upper bound known
-before compositing: the pixels of each entry's box inside its tile
-(``pixel_box``), summed over the worker's tiles. Why regions per worker and
-not a slice per tile: the bound is loose (2-6x on the bench's scenes, since
-most pixels stop early or fall outside the ellipse), and ``np.empty`` memory
-is only made resident where it is written; one dense prefix per worker touches
-no page that holds no pair, while a slice per tile would touch a page (or a 2 MB
-huge page) per tile. Which worker stored a tile's pairs changes no result.
-After the forward, ``compact_pairs`` moves the regions together and gives the
-unused tail back (``ndarray.resize``, a realloc that shrinks in place), so a
-cache holds only the pairs it has: 5 bytes per pair in float32 with 16 x 16 tiles
-(``pixel_index_dtype``).
+tiles and its own pair arrays (``pixel[w]``, ``G[w]``; ``tile_worker[t]`` says whose
+arrays hold tile t, and ``pair_start`` and ``entry_end`` are slots in them), which it
+fills densely, tile after tile: no two workers write the same array. Each is sized by
+an upper bound known before compositing: the pixels of each entry's box inside its
+tile (``pixel_box``), summed over the worker's tiles. Why arrays per worker and not
+a slice per tile: the bound is loose (2-6x on the bench's scenes, since most pixels
+stop early or fall outside the ellipse), and ``np.empty`` memory is only made
+resident where it is written; one dense prefix per worker touches no page that holds
+no pair, while a slice per tile would touch a page (or a 2 MB huge page) per tile.
+After the forward, ``compact_pairs`` gives each array's unused tail back
+(``ndarray.resize``, a realloc that shrinks in place, no copy), so a cache holds only
+the pairs it has: 5 bytes per pair in float32 with 16 x 16 tiles
+(``pixel_index_dtype``). (Until session 7 the workers shared one array in regions,
+which ``compact_pairs`` then moved together: 3-5 ms of serial copying per 6 cameras
+of ``rwref bench splat`` (b).) Which worker stored a tile's pairs changes no result.
+``PairList.flat()`` gives the same pairs in one array, for reading and tests.
 
 Changing nothing in the results: the backward computes the same floating-point
 operations on the same G values as the one that recomputed them.
@@ -43,7 +46,7 @@ from numba import njit, prange
 
 from .pixel_box import pixel_range
 
-__all__ = ["PairList", "allocate_pairs", "compact_pairs", "pixel_index_dtype",
+__all__ = ["PairList", "FlatPairs", "allocate_pairs", "compact_pairs", "pixel_index_dtype",
            "MAX_TILE_PIXELS"]
 
 MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored in at most 16 bits
@@ -60,11 +63,31 @@ def pixel_index_dtype(tile_size: int):
     return np.uint8 if P <= 256 else np.uint16
 
 
+class FlatPairs(NamedTuple):
+    """A PairList's pairs in one array: tile t's from ``pair_start[t]`` on."""
+    pair_start: np.ndarray   # (tiles,) int64
+    pixel: np.ndarray        # (pairs,) pixel index inside the tile
+    G: np.ndarray            # (pairs,) exp(-sigma)
+    entry_end: np.ndarray    # (M,) int64
+
+
 class PairList(NamedTuple):
-    pair_start: np.ndarray   # (tiles,) int64: first slot of each tile's pairs
-    pixel: np.ndarray        # (pairs,) uint8 or uint16: pixel index inside the tile
-    G: np.ndarray            # (pairs,) float: exp(-sigma) of the pair
+    pair_start: np.ndarray   # (tiles,) int64: first slot of each tile's pairs (worker's arrays)
+    pixel: tuple             # per worker, (pairs_w,) uint8 or uint16: pixel index in the tile
+    G: tuple                 # per worker, (pairs_w,) float: exp(-sigma) of the pair
     entry_end: np.ndarray    # (M,) int64: one past the last pair of each tile-list entry
+    tile_worker: np.ndarray  # (tiles,) int64: the worker whose arrays hold the tile's pairs
+    tile_rows: np.ndarray    # (tiles,) int64: the tile's entries with pairs (gradient rows)
+
+    def flat(self, tile_offsets) -> FlatPairs:
+        """The pairs of all workers in one array (worker 0's, then worker 1's, ...), with
+        the slots moved to match; ``tile_offsets`` are the bins' (tiles + 1,) offsets."""
+        sizes = np.array([a.shape[0] for a in self.G], np.int64)
+        base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        tile_base = base[self.tile_worker]
+        entry_base = np.repeat(tile_base, np.diff(tile_offsets))
+        return FlatPairs(self.pair_start + tile_base, np.concatenate(self.pixel),
+                         np.concatenate(self.G), self.entry_end + entry_base)
 
 
 @njit(parallel=True, cache=True)
@@ -86,9 +109,8 @@ def _capacity_kernel(offsets, ids, tiles_x, tile_size, width, height, means2d, h
 def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_order,
                    workers: int):
     """An empty PairList with room for every pair the forward can composite, and the
-    workers' shares: ``chunks`` (workers + 1,) into ``tile_order`` (worker w composites
-    tiles tile_order[chunks[w]:chunks[w + 1]]) and ``regions`` (workers,), the first slot of
-    each worker's region of the list."""
+    workers' shares ``chunks`` (workers + 1,) into ``tile_order``: worker w composites
+    tiles tile_order[chunks[w]:chunks[w + 1]] into ``pixel[w]`` and ``G[w]``."""
     index_dtype = pixel_index_dtype(bins.tile_size)
     cap = np.empty(bins.num_tiles, np.int64)
     _capacity_kernel(bins.tile_offsets, bins.flatten_ids, bins.tiles_x, bins.tile_size,
@@ -98,30 +120,23 @@ def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_o
     # composite_numba._interleaved_tile_order), so each worker samples the whole image.
     sizes = [len(range(w, n_tiles, workers)) for w in range(workers)]
     chunks = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    per_worker = np.array([cap[tile_order[chunks[w]:chunks[w + 1]]].sum()
-                           for w in range(workers)], np.int64)
-    regions = np.concatenate([[0], np.cumsum(per_worker)[:-1]]).astype(np.int64)
-    n = int(per_worker.sum())
-    pairs = PairList(np.zeros(n_tiles, np.int64), np.empty(n, index_dtype), np.empty(n, dtype),
-                     np.empty(bins.flatten_ids.shape[0], np.int64))
-    return pairs, chunks, regions
+    tile_worker = np.empty(n_tiles, np.int64)
+    pixel, G = [], []
+    for w in range(workers):
+        share = tile_order[chunks[w]:chunks[w + 1]]
+        tile_worker[share] = w
+        n = int(cap[share].sum())
+        pixel.append(np.empty(n, index_dtype))
+        G.append(np.empty(n, dtype))
+    pairs = PairList(np.zeros(n_tiles, np.int64), tuple(pixel), tuple(G),
+                     np.empty(bins.flatten_ids.shape[0], np.int64), tile_worker,
+                     np.zeros(n_tiles, np.int64))
+    return pairs, chunks
 
 
-def compact_pairs(pairs: PairList, bins, tile_order, chunks, regions, ends) -> PairList:
-    """Close the gaps between the workers' regions (``ends[w]``: one past worker w's last
-    pair) and shrink the arrays to the pairs written; the slots of the tiles and entries
-    move with their pairs."""
-    pixel, G = pairs.pixel, pairs.G
-    shift = np.zeros(bins.num_tiles, np.int64)      # how far each tile's pairs move down
-    pos = 0
-    for w in range(regions.shape[0]):
-        a, b = int(regions[w]), int(ends[w])
-        if a != pos:                                # numpy copes with the overlap
-            pixel[pos:pos + b - a] = pixel[a:b]
-            G[pos:pos + b - a] = G[a:b]
-            shift[tile_order[chunks[w]:chunks[w + 1]]] = a - pos
-        pos += b - a
-    pixel.resize(pos, refcheck=False)               # in place: no copy of what is kept
-    G.resize(pos, refcheck=False)
-    entry_shift = np.repeat(shift, np.diff(bins.tile_offsets))
-    return PairList(pairs.pair_start - shift, pixel, G, pairs.entry_end - entry_shift)
+def compact_pairs(pairs: PairList, ends) -> PairList:
+    """Shrink each worker's arrays to the pairs it wrote (``ends[w]``), in place."""
+    for w, n in enumerate(ends):
+        pairs.pixel[w].resize(int(n), refcheck=False)    # a realloc: no copy of what is kept
+        pairs.G[w].resize(int(n), refcheck=False)
+    return pairs

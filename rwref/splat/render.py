@@ -201,7 +201,8 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
     dcolors = np.zeros((n, C) if shared_c else (V, n, C))
     for v in range(V):
         idx = cache.kept[v]                # strictly increasing: each row is added once
-        g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v])
+        g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v],
+                                    check_finite=False)      # checked above, all cameras
         pg = project_bwd(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
                                              ddepths=g.ddepths), cache.projection[v])
         add_rows(dmeans, idx, pg.dmeans)

@@ -237,6 +237,14 @@ def test_bad_input_is_named(backend):
         backend.composite_backward(np.zeros((18, 20, 2)), out.depth, out.alpha, cache)
     with pytest.raises(ValueError, match="ddepth"):
         backend.composite_backward(out.image, np.zeros((20, 18)), out.alpha, cache)
+    nan_image = np.full_like(out.image, np.nan)
+    with pytest.raises(ValueError, match="dimage: non-finite"):
+        backend.composite_backward(nan_image, out.depth, out.alpha, cache)
+    g = backend.composite_backward(nan_image, out.depth, out.alpha, cache, check_finite=False)
+    assert np.isnan(g.dcolors).any()          # unchecked, as asked: the NaN flows through
+    with pytest.raises(ValueError, match="ddepth"):   # shapes are checked all the same
+        backend.composite_backward(out.image, np.zeros((20, 18)), out.alpha, cache,
+                                   check_finite=False)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -42,8 +42,8 @@ def test_composited_entries_by_hand():
     # tile 2 has entry 3 with no pairs and entry 4 with pairs 5..6.
     offsets = np.array([0, 3, 3, 5])
     ids = np.array([7, 8, 9, 7, 4])
-    pairs = PairList(np.array([0, 5, 5]), np.zeros(6, np.uint8), np.zeros(6),
-                     np.array([3, 3, 5, 5, 6]))
+    pairs = PairList(np.array([0, 5, 5]), (np.zeros(6, np.uint8),), (np.zeros(6),),
+                     np.array([3, 3, 5, 5, 6]), np.zeros(3, np.int64), np.array([2, 0, 1]))
     row_of_entry, row_ids = composited_entries(offsets, ids, pairs)
     np.testing.assert_array_equal(row_of_entry, [0, -1, 1, -1, 2])
     np.testing.assert_array_equal(row_ids, [7, 9, 4])
@@ -52,8 +52,9 @@ def test_composited_entries_by_hand():
 def test_composited_entries_of_a_render_match_the_pairs():
     scene = random_scene(np.random.default_rng(1), 300, 60, 40, channels=3, std=(0.7, 5.0))
     _, cache = composite_numba.composite_forward(**scene)
-    pl, bins = cache.pairs, cache.bins
-    row_of_entry, row_ids = composited_entries(bins.tile_offsets, bins.flatten_ids, pl)
+    bins = cache.bins
+    row_of_entry, row_ids = composited_entries(bins.tile_offsets, bins.flatten_ids, cache.pairs)
+    pl = cache.pairs.flat(bins.tile_offsets)
     live = row_of_entry >= 0
     assert 0 < live.sum() < live.size                 # some entries composite nothing
     start = np.concatenate([[0], pl.entry_end[:-1]])
@@ -62,6 +63,9 @@ def test_composited_entries_of_a_render_match_the_pairs():
     np.testing.assert_array_equal(live, pl.entry_end > start)
     np.testing.assert_array_equal(row_of_entry[live], np.arange(live.sum()))
     np.testing.assert_array_equal(row_ids, bins.flatten_ids[live])
+    # The forward's per-tile counts number the same rows the backward writes.
+    per_tile = np.add.reduceat(live, bins.tile_offsets[:-1]) * (np.diff(bins.tile_offsets) > 0)
+    np.testing.assert_array_equal(cache.pairs.tile_rows, per_tile)
 
 
 def test_bad_shapes_are_refused():
@@ -71,6 +75,7 @@ def test_bad_shapes_are_refused():
         reduce_rows(np.zeros(2, np.int64), np.zeros((3, 9)), 4)
     with pytest.raises(ValueError, match=r"ids: values must lie in \[0, 4\)"):
         reduce_rows(np.array([0, 4, 1]), np.zeros((3, 9)), 4)
-    pairs = PairList(np.zeros(2, np.int64), np.zeros(0, np.uint8), np.zeros(0), np.zeros(3))
+    pairs = PairList(np.zeros(2, np.int64), (np.zeros(0, np.uint8),), (np.zeros(0),),
+                     np.zeros(3), np.zeros(2, np.int64), np.zeros(2, np.int64))
     with pytest.raises(ValueError, match="pairs: entry_end"):
         composited_entries(np.array([0, 2, 4]), np.zeros(4, np.int64), pairs)

@@ -48,7 +48,8 @@ def _expected_pairs(cache):
 def test_recorded_pairs_are_the_composited_pairs(dtype):
     scene = _scene(dtype)
     _, cache = composite_numba.composite_forward(**scene)
-    pl, bins = cache.pairs, cache.bins
+    bins = cache.bins
+    pl = cache.pairs.flat(bins.tile_offsets)
     got = {}
     for t in range(bins.num_tiles):
         start, end = bins.tile_offsets[t], bins.tile_offsets[t + 1]
@@ -82,7 +83,8 @@ def test_reference_cache_has_no_pairs_and_still_feeds_the_numba_backward():
 def test_tiles_use_disjoint_slots_inside_the_list_and_big_tiles_are_refused():
     scene = _scene(np.float32, n=400, seed=6)
     _, cache = composite_numba.composite_forward(**scene)
-    pl, bins = cache.pairs, cache.bins
+    bins = cache.bins
+    pl = cache.pairs.flat(bins.tile_offsets)
     spans = []
     for t in range(bins.num_tiles):
         start, end = bins.tile_offsets[t], bins.tile_offsets[t + 1]
@@ -111,8 +113,9 @@ def test_pixel_index_type_follows_the_tile_size_and_both_give_the_reference():
     for tile_size, kind in ((16, np.uint8), (32, np.uint16)):
         out_nb, c_nb = composite_numba.composite_forward(**scene, tile_size=tile_size)
         out_np, c_np = composite_numpy.composite_forward(**scene, tile_size=tile_size)
-        assert c_nb.pairs.pixel.dtype == kind
-        assert c_nb.pairs.pixel.max() > (200 if tile_size == 32 else 100)   # indices used
+        pixel = c_nb.pairs.flat(c_nb.bins.tile_offsets).pixel
+        assert pixel.dtype == kind
+        assert pixel.max() > (200 if tile_size == 32 else 100)   # the indices are used
         for a, b in zip(out_nb, out_np):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
         cot = [np.random.default_rng(9).standard_normal(x.shape) for x in out_np]

@@ -211,6 +211,14 @@ def test_bad_input_is_named():
     out, cache = render(**scene)
     with pytest.raises(ValueError, match="dsemantic"):
         render_backward(out.semantic[:1], out.depth, out.alpha, cache)
+    bad = out.semantic.copy()
+    bad[1, 2, 3, 1] = np.inf                        # the last camera's: checked up front
+    with pytest.raises(ValueError, match=r"dsemantic: non-finite value inf at index \(1, 2, 3"):
+        render_backward(bad, out.depth, out.alpha, cache)
+    bad_depth = out.depth.copy()
+    bad_depth[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="ddepth: non-finite"):
+        render_backward(out.semantic, bad_depth, out.alpha, cache)
 
 
 def test_camera_candidates_keep_every_gaussian_the_projection_keeps():
