@@ -22,7 +22,7 @@ Layout (what makes it fast, none of it changes a result)
   outside of which alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among
   those only the pixels that have not stopped, kept per pixel row in a compact
   list. The pixels with sigma <= cut are collected first; their G = exp(-sigma)
-  are then evaluated in one branch-free batch (``_exp_neg`` is a long chain of
+  are then evaluated in one branch-free batch (``exp_neg_scalar`` is a long chain of
   multiply-adds, and a batch keeps many of them in flight), and only then
   composited.
 * The forward writes down every pair it composites, (pixel, G), per tile-list
@@ -42,10 +42,10 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .composite_numpy import (_INV_LN2, _LN2_HI, _LN2_LO, ALPHA_MAX, ALPHA_MIN, EXP_COEFS,
-                              T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
+from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
                               check_composite_cotangents, check_out, prepare_composite)
 from .entry_rows import reduce_rows
+from .exp_neg_numba import exp_neg_numba, exp_neg_scalar
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
@@ -64,53 +64,6 @@ def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
     (k = the number of threads unless given)."""
     k = max(1, numba.get_num_threads() if k is None else k)
     return np.concatenate([np.arange(w, num_tiles, k) for w in range(k)]).astype(np.int64)
-
-
-_C = EXP_COEFS
-
-
-@njit(cache=True, inline="always")
-def _exp_neg(s):
-    """Scalar twin of composite_numpy.exp_neg: the same operations in the same order
-    (Numba does not contract a * b + c into an FMA, so the results are bitwise equal)."""
-    k = np.floor(s * _INV_LN2 + 0.5)
-    r = (k * _LN2_HI - s) + k * _LN2_LO
-    p = _C[13]
-    p = p * r + _C[12]
-    p = p * r + _C[11]
-    p = p * r + _C[10]
-    p = p * r + _C[9]
-    p = p * r + _C[8]
-    p = p * r + _C[7]
-    p = p * r + _C[6]
-    p = p * r + _C[5]
-    p = p * r + _C[4]
-    p = p * r + _C[3]
-    p = p * r + _C[2]
-    p = p * r + _C[1]
-    p = p * r + _C[0]
-    scale = 1.0
-    if k >= 8.0:
-        scale = scale * 2.0 ** -8
-        k = k - 8.0
-    if k >= 4.0:
-        scale = scale * 2.0 ** -4
-        k = k - 4.0
-    if k >= 2.0:
-        scale = scale * 2.0 ** -2
-        k = k - 2.0
-    if k >= 1.0:
-        scale = scale * 2.0 ** -1
-    return p * scale
-
-
-@njit(cache=True)
-def exp_neg_numba(s):
-    """exp_neg over a float64 array (for the parity test of the twin)."""
-    out = np.empty_like(s)
-    for i in range(s.shape[0]):
-        out[i] = _exp_neg(s[i])
-    return out
 
 
 @njit(cache=True, inline="always")
@@ -172,7 +125,7 @@ def _exp_batch(cand_s, cand_g, nc):
     """G = exp(-sigma) for a batch: branch-free, so many exps are in flight at once."""
     dt = cand_g.dtype.type
     for j in range(nc):
-        cand_g[j] = dt(_exp_neg(np.float64(cand_s[j])))   # sigma <= cut < 6: no clip needed
+        cand_g[j] = dt(exp_neg_scalar(np.float64(cand_s[j])))   # sigma <= cut < 6: no clip needed
 
 
 @njit(cache=True)
