@@ -85,21 +85,20 @@ def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, 
 
 
 @njit(cache=True, inline="always")
-def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, x0, y0, tw, half, cand_p, cand_s):
+def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, cand_s):
     """Pixels of rows ra..rb-1 (tile-local), listed in act_x[r, :n_act[r]], with x in
     [xa, xb) and 0 <= sigma <= cut: their index p = r * tw + x and sigma. Returns how
-    many."""
-    dt = cand_s.dtype.type
+    many. cx, cy: the tile's pixel-centre coordinates (x0 + x + 0.5, y0 + r + 0.5)."""
     mx, my = par[m, _MX], par[m, _MY]
     a, b, c, cut_m = par[m, _CA], par[m, _CB], par[m, _CC], par[m, _CUT]
     nc = 0
     for r in range(ra, rb):
-        dy = dt(y0 + r + 0.5) - my
+        dy = cy[r] - my
         for j in range(n_act[r]):
             x = act_x[r, j]
             if x < xa or x >= xb:
                 continue
-            dx = dt(x0 + x + 0.5) - mx
+            dx = cx[x] - mx
             sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
             if not (sigma >= 0.0) or sigma > cut_m:
                 continue
@@ -166,6 +165,12 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         for x in range(tw):
             act_x[r, x] = x
     cand_p = np.empty(P, np.int64)
+    cx = np.empty(tw, means2d.dtype)      # pixel centres, converted once per tile
+    cy = np.empty(th, means2d.dtype)
+    for x in range(tw):
+        cx[x] = x0 + x + 0.5
+    for r in range(th):
+        cy[r] = y0 + r + 0.5
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
     w = slot                              # next free slot of the worker's pair region
@@ -188,8 +193,8 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                       n += 1
                 n_act[r] = n
                 dirty[r] = False
-        nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, x0, y0,
-                       tw, half, cand_p, cand_s)
+        nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, cx, cy,
+                         tw, half, cand_p, cand_s)
         _exp_batch(cand_s, cand_g, nc)
         o_m, d_m = par[m, _OP], par[m, _DEPTH]
         for j in range(nc):
@@ -281,8 +286,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
     # Per-pixel state of the back-to-front loop: T (recovered), B (loss behind).
     T = np.empty(P, means2d.dtype)
     B = np.empty(P, means2d.dtype)
-    row_of = np.empty(P, np.int64)         # pixel index -> image row and column
-    col_of = np.empty(P, np.int64)
+    cx_of = np.empty(P, means2d.dtype)     # pixel index -> its centre (x + 0.5, y + 0.5)
+    cy_of = np.empty(P, means2d.dtype)
     # The tile's dS and dD, channels padded with zeros to a multiple of 8 as in the
     # forward (whole SIMD vectors in the two colour loops below).
     Cp = (C + 7) // 8 * 8
@@ -292,7 +297,7 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
     for r in range(th):
         for x in range(tw):
             p = r * tw + x
-            row_of[p], col_of[p] = y0 + r, x0 + x
+            cx_of[p], cy_of[p] = dt(x0 + x + 0.5), dt(y0 + r + 0.5)
             T[p] = T_final[y0 + r, x0 + x]
             n_max = max(n_max, last_count[y0 + r, x0 + x])
             dot_bg = dt(0.0)
@@ -327,9 +332,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
             alpha = raw
             if alpha > alpha_max:
                 alpha = alpha_max
-            py, px = row_of[p], col_of[p]
-            dx = dt(px + 0.5) - mx
-            dy = dt(py + 0.5) - my
+            dx = cx_of[p] - mx
+            dy = cy_of[p] - my
             one_minus = one - alpha
             T_before = T[p] / one_minus          # T_i from T_{i+1}
             vis = alpha * T_before
