@@ -94,6 +94,16 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
     nc = 0
     for r in range(ra, rb):
         dy = cy[r] - my
+        if n_act[r] == tw:                 # no pixel of the row has stopped: x = xa .. xb-1
+            for x in range(xa, xb):
+                dx = cx[x] - mx
+                sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
+                if not (sigma >= 0.0) or sigma > cut_m:
+                    continue
+                cand_p[nc] = r * tw + x
+                cand_s[nc] = sigma
+                nc += 1
+            continue
         for j in range(n_act[r]):
             x = act_x[r, j]
             if x < xa or x >= xb:
