@@ -31,9 +31,11 @@ Layout (what makes it fast, none of it changes a result)
 * Backward race-freedom: each tile-list entry with composited pairs owns one row
   of an array ``rows`` (entries with pairs, 7 + C): [dmean_x, dmean_y, da, db, dc,
   dopacity, ddepth, dcolors...] (``entry_rows``). Every row belongs to exactly one
-  tile, hence to one thread. Then
-  ``entry_rows.reduce_rows`` adds the rows into the per-Gaussian gradients, each
-  Gaussian's in tile order, so the result does not depend on the number of threads.
+  tile, hence to one thread. Then ``entry_rows.reduce_rows`` adds the rows into the
+  per-Gaussian gradients, each Gaussian's in tile order, so the result does not
+  depend on the number of threads.
+* The colour channels are padded with zeros to a multiple of 8 inside each tile
+  (C = 18 -> 24), so the colour loops run in whole SIMD vectors.
 """
 
 from __future__ import annotations
@@ -94,6 +96,8 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
     nc = 0
     for r in range(ra, rb):
         dy = cy[r] - my
+        # Two copies of the same test: a helper function for it made the whole
+        # forward 3-4x slower in Numba (session 7), so the fast path repeats it.
         if n_act[r] == tw:                 # no pixel of the row has stopped: x = xa .. xb-1
             for x in range(xa, xb):
                 dx = cx[x] - mx
@@ -183,7 +187,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         cy[r] = y0 + r + 0.5
     cand_s = np.empty(P, means2d.dtype)
     cand_g = np.empty(P, means2d.dtype)
-    w = slot                              # next free slot of the worker's pair region
+    w = slot                              # next free slot of the worker's pair arrays
     pair_start[t] = slot
     n_rows = 0
     for m in range(L):
@@ -263,7 +267,7 @@ def _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size
 
 
 # Two drivers per kernel: a prange over workers (the forward: each a fixed, interleaved
-# share of the tiles with its own region of the pair list) or tiles (the backward), and a
+# share of the tiles with its own pair arrays) or tiles (the backward), and a
 # serial one for tiny workloads, where waking the thread pool costs more than the work
 # (the forward's: one ``_forward_worker`` with all the tiles).
 @njit(parallel=True, cache=True)

@@ -2,9 +2,9 @@
 
 The Numba backward of ``composite_numba`` is parallel over tiles. Two tiles can hold
 the same Gaussian, so two threads adding into one Gaussian's gradient would race.
-Instead, tile-list entry m (one Gaussian in one tile) writes its own row m of
+Instead, each tile-list entry (one Gaussian in one tile) writes its own row of
 
-    rows (M, 7 + C) = [dmean_x, dmean_y, da, db, dc, dopacity, ddepth, dcolor_0..C-1]
+    rows (R, 7 + C) = [dmean_x, dmean_y, da, db, dc, dopacity, ddepth, dcolor_0..C-1]
 
 Only the entries with at least one composited pair get a row (about 43 % of the
 entries in ``rwref bench splat`` (b): the rest lie behind pixels that had already
