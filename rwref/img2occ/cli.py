@@ -6,6 +6,8 @@
         [--split all|train|val] [--threshold P] [--full-blocks]
     rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
         [--out-md FILE]
+    rwref eval occ-sources --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
+        [--out FILE.json]     (carving study: rendered or LiDAR depth x classes, carve.py)
 
 Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
 exactly where it stopped (same losses as an uninterrupted run). Bad input (a
@@ -86,6 +88,15 @@ def register(subparsers, groups) -> None:
                    help="also write the table to this file (and the numbers to a .json beside it)")
     e.set_defaults(func=cmd_eval)
 
+    c = groups["eval"].add_parser(
+        "occ-sources", help="split Img2Occ's 3D error into depth and classes (carving study)")
+    c.add_argument("--checkpoint", required=True, help="RUN_DIR/checkpoint.npz of Img2Occ")
+    c.add_argument("--data", required=True)
+    c.add_argument("--split", default="val", choices=("train", "val", "all"))
+    c.add_argument("--out", default=None, help="also write the numbers to this .json")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=cmd_eval_sources)
+
 
 def _fail(command: str, exc: Exception) -> int:
     print(f"rwref {command}: error: {exc}", file=sys.stderr)
@@ -148,4 +159,37 @@ def cmd_eval(args) -> int:
                           {"method": label, "split": args.split, "grid": args.grid,
                            "samples": res["samples"], "miou": float(res["miou"]),
                            "iou_per_class": ious, "confusion": res["conf"].tolist()})
+    return 0
+
+
+def cmd_eval_sources(args) -> int:
+    from ..data.classes import OCC3D_CLASSES
+    from ..eval.tables import occupancy_table
+    from ..nn.atomic import atomic_write_json
+    from .carve import source_study
+    try:
+        res = source_study(args.checkpoint, args.data, args.split,
+                           progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("eval occ-sources", exc)
+    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {res['samples']} {args.split} "
+          "samples; the carvings use the pixels the 2D labels supervise:")
+    print(occupancy_table([{"method": k, "gt": "2D", "miou": r["miou"], "ious": r["ious"]}
+                           for k, r in res["rules"].items()]))
+    pc = res["per_class"]
+    print("\nper LiDAR class, at its supervised pixels: pixels, rendered class = LiDAR class, "
+          "median relative error of the rendered depth, share within 10 %")
+    for c in range(len(pc["pixels"])):
+        if pc["pixels"][c]:
+            print(f"  {OCC3D_CLASSES[c]:<20} {pc['pixels'][c]:>8}  {pc['class_agreement'][c]:.2f}"
+                  f"  {pc['median_rel_depth_error'][c]:.3f}  {pc['within_10pct'][c]:.2f}")
+    if args.out:
+        atomic_write_json(args.out, {
+            "checkpoint": os.path.abspath(args.checkpoint), "split": args.split,
+            "samples": res["samples"], "threshold": res["threshold"],
+            "rules": {k: {"miou": r["miou"],
+                          "iou_per_class": [None if not np.isfinite(x) else float(x)
+                                            for x in r["ious"]]}
+                      for k, r in res["rules"].items()},
+            "per_class": res["per_class"]})
     return 0
