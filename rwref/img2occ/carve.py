@@ -109,19 +109,16 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     from ..data.occ3d import read_annotations, read_labels_npz
     from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
     from .inputs import load_2d_sample, prepare_inputs
-    from .labels import upsample_to_occ3d
-    from .predict import DEFAULT_THRESHOLD, load_img2occ, occupancy_from_volume
-    from .surface_layers import apply_surface_layers
-    from .train import read_surface_layers, read_threshold
+    from .labels import occ3d_factor, run_threshold, to_occ3d_grid
+    from .predict import load_img2occ, occupancy_from_volume
+    from .train import read_surface_layers
     if split not in ("train", "val", "all"):
         raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
     model, meta = load_img2occ(checkpoint)
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))
     layers = read_surface_layers(run_dir)
-    thr = read_threshold(run_dir)
-    thr = float(meta.get("options", {}).get("threshold") or DEFAULT_THRESHOLD) if thr is None \
-        else thr
-    grid, factor = model.spec.grid, int(round(model.spec.voxel_size / 0.4))
+    thr = run_threshold(run_dir, meta)            # as `rwref labels generate` reads it
+    grid, factor = model.spec.grid, occ3d_factor(model.spec)
     ds = TinyDataset(data_root, get_preset(meta["preset"]), split)
     ann = read_annotations(os.path.join(os.fspath(data_root), "annotations.json"))
     density = "density rule (rwref labels generate)"
@@ -151,10 +148,7 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
         gt = read_labels_npz(os.path.join(os.fspath(data_root),
                                           ann["scene_infos"][name][rec.token]["gt_path"]))
         for k, g in grids.items():
-            up = upsample_to_occ3d(g, factor)
-            if layers is not None:
-                up = apply_surface_layers(up, layers, factor)
-            confs[k].update(gt.semantics, up, gt.mask_camera)
+            confs[k].update(gt.semantics, to_occ3d_grid(g, factor, layers), gt.mask_camera)
     if len(ds) == 0:
         raise ValueError(f"{data_root}: the {split} split has no samples")
     rules = {}

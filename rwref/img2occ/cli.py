@@ -98,6 +98,11 @@ def register(subparsers, groups) -> None:
     c.set_defaults(func=cmd_eval_sources)
 
 
+def _ious_json(ious) -> list:
+    """Absent classes have IoU NaN; JSON has no NaN, so they are written as null."""
+    return [None if not np.isfinite(x) else float(x) for x in ious]
+
+
 def _fail(command: str, exc: Exception) -> int:
     print(f"rwref {command}: error: {exc}", file=sys.stderr)
     return 2
@@ -153,8 +158,7 @@ def cmd_eval(args) -> int:
     print(md)
     if args.out_md:
         atomic_write_text(args.out_md, md + "\n")
-        # absent classes have IoU NaN; JSON has no NaN, so they are written as null
-        ious = [None if not np.isfinite(x) else float(x) for x in res["ious"]]
+        ious = _ious_json(res["ious"])
         atomic_write_json(os.path.splitext(args.out_md)[0] + ".json",
                           {"method": label, "split": args.split, "grid": args.grid,
                            "samples": res["samples"], "miou": float(res["miou"]),
@@ -187,9 +191,7 @@ def cmd_eval_sources(args) -> int:
         atomic_write_json(args.out, {
             "checkpoint": os.path.abspath(args.checkpoint), "split": args.split,
             "samples": res["samples"], "threshold": res["threshold"],
-            "rules": {k: {"miou": r["miou"],
-                          "iou_per_class": [None if not np.isfinite(x) else float(x)
-                                            for x in r["ious"]]}
+            "rules": {k: {"miou": r["miou"], "iou_per_class": _ious_json(r["ious"])}
                       for k, r in res["rules"].items()},
             "per_class": res["per_class"]})
     return 0

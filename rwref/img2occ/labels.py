@@ -49,7 +49,8 @@ from .inputs import prepare_inputs
 from .predict import DEFAULT_THRESHOLD, load_img2occ, predict_occupancy
 from .surface_layers import apply_surface_layers
 
-__all__ = ["upsample_to_occ3d", "camera_mask", "generate_labels", "MANIFEST"]
+__all__ = ["upsample_to_occ3d", "to_occ3d_grid", "occ3d_factor", "run_threshold", "camera_mask",
+           "generate_labels", "MANIFEST"]
 
 MANIFEST = "img2occ_labels.json"
 
@@ -89,6 +90,36 @@ def _camera_mask(K, cam_to_ego, image_hw, grid):
     return inside.any(axis=0).reshape(grid.shape).astype(np.uint8)
 
 
+def run_threshold(run_dir, meta: dict, threshold: float | None = None) -> float:
+    """The occupancy threshold of a run: ``threshold`` if given, else the run's
+    calibration.json, else the one its options name, else DEFAULT_THRESHOLD."""
+    from .train import read_threshold
+    thr = threshold
+    if thr is None:
+        thr = read_threshold(run_dir)
+    if thr is None:
+        thr = meta.get("options", {}).get("threshold") or DEFAULT_THRESHOLD
+    return float(thr)
+
+
+def occ3d_factor(spec) -> int:
+    """How many 0.4 m Occ3D voxels a model voxel spans per axis; refuses a grid that
+    does not up-sample to Occ3D's."""
+    factor = int(round(spec.voxel_size / OCC3D_GRID.voxel_size))
+    if (tuple(n * factor for n in spec.grid.shape) != OCC3D_GRID.shape
+            or tuple(spec.range_min) != tuple(OCC3D_GRID.range_min)):
+        raise ValueError(f"checkpoint grid {spec.grid.shape} at {spec.voxel_size} m "
+                         f"does not up-sample to Occ3D's {OCC3D_GRID.shape}")
+    return factor
+
+
+def to_occ3d_grid(classes: np.ndarray, factor: int, layers=None) -> np.ndarray:
+    """A preset-grid class grid at Occ3D's 0.4 m: each voxel copied into its f^3 block,
+    then, with ``layers`` (17,), each flat class kept in its surface layer only."""
+    sem = upsample_to_occ3d(classes, factor)
+    return sem if layers is None else apply_surface_layers(sem, layers, factor)
+
+
 def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
                     threshold: float | None = None, progress: bool = True,
                     surface_layers: bool = True) -> int:
@@ -99,23 +130,14 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     from tqdm import tqdm
 
     from ..data.dataset import TinyDataset
-    from .train import read_surface_layers, read_threshold
+    from .train import read_surface_layers
     model, meta = load_img2occ(checkpoint)
     preset = get_preset(meta["preset"])
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))
     layers = read_surface_layers(run_dir) if surface_layers else None
-    thr = threshold
-    if thr is None:
-        thr = read_threshold(run_dir)
-    if thr is None:
-        thr = meta.get("options", {}).get("threshold") or DEFAULT_THRESHOLD
-    thr = float(thr)
+    thr = run_threshold(run_dir, meta, threshold)
     ds = TinyDataset(data_root, preset, split)
-    factor = int(round(model.spec.voxel_size / OCC3D_GRID.voxel_size))
-    if (tuple(n * factor for n in model.spec.grid.shape) != OCC3D_GRID.shape
-            or tuple(model.spec.range_min) != tuple(OCC3D_GRID.range_min)):
-        raise ValueError(f"checkpoint grid {model.spec.grid.shape} at {model.spec.voxel_size} m "
-                         f"does not up-sample to Occ3D's {OCC3D_GRID.shape}")
+    factor = occ3d_factor(model.spec)
     ann = read_annotations(os.path.join(os.fspath(data_root), "annotations.json"))
     os.makedirs(out_dir, exist_ok=True)
     written = 0
@@ -124,9 +146,7 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
         images, K, c2e = ds.cameras(i)
         inputs = prepare_inputs(model.spec, images, K, c2e, model.dtype)
         pred, _ = predict_occupancy(model, inputs, thr)
-        sem = upsample_to_occ3d(pred, factor)
-        if layers is not None:
-            sem = apply_surface_layers(sem, layers, factor)
+        sem = to_occ3d_grid(pred, factor, layers)
         mask = camera_mask(K, c2e, model.spec.image_hw)
         write_labels_npz(os.path.join(out_dir, gt_relpath(name, rec.token)), sem, mask, mask)
         written += 1

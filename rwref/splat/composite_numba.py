@@ -44,8 +44,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads, CompositeOutputs,
-                              check_composite_cotangents, check_out, prepare_composite)
+from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads,
+                              CompositeOutputs, check_composite_cotangents, check_out,
+                              prepare_composite)
 from .entry_rows import reduce_rows
 from .exp_neg_numba import exp_neg_numba, exp_neg_scalar
 from .pair_list import allocate_pairs, compact_pairs

@@ -254,6 +254,8 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
     dt = means2d.dtype
     k = _consts(dt)
     C = colors.shape[1]
+    if out is not None:                   # a bad buffer is refused before any work
+        check_out(out, width, height, C, dt)
     image = np.zeros((height, width, C), dt)
     depth = np.zeros((height, width), dt)
     T_final = np.ones((height, width), dt)
@@ -293,7 +295,6 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
 
     alpha = (k.one - T_final).astype(dt)
     if out is not None:
-        check_out(out, width, height, C, dt)
         out.image[...], out.depth[...], out.alpha[...] = image, depth, alpha
     else:
         out = CompositeOutputs(image, depth, alpha)

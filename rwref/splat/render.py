@@ -50,10 +50,10 @@ import numpy as np
 
 from ..nn.checks import check_array
 from . import composite_numba, composite_numpy
+from .camera_scatter import add_rows_numba, add_rows_numpy
 from .composite_numpy import CompositeOutputs
 from .projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits, project_backward,
                          project_forward)
-from .camera_scatter import add_rows_numba, add_rows_numpy
 from .projection_numba import (camera_candidates_numba, project_backward_numba,
                                project_forward_numba)
 from .validate import validate_gaussians
