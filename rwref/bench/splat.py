@@ -111,21 +111,40 @@ def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 40):
     return tuple(a.astype(dtype) for a in arrays), occ.size
 
 
-def _time(fn, repeats: int, warmup: int = 1):
-    """Best wall time and best CPU time (all threads) of fn() in seconds.
+def _time(fn, repeats: int, warmup: int = 1, min_s: float = 0.0):
+    """Best wall time and best CPU time (all threads) of fn() in seconds, over at least
+    ``repeats`` calls and, if ``min_s`` is given, over at least that many seconds.
 
-    On a loaded machine wall > CPU / threads: the CPU column shows the work done.
+    On a loaded machine wall > CPU / threads: the CPU column shows the work done. The
+    machine's slow phases last up to a second (docs/performance.md), so a best of a few
+    0.1 s calls can fall entirely inside one; ``min_s`` widens the window.
     """
     for _ in range(warmup):
         fn()
     wall, cpu = [], []
-    for _ in range(repeats):
+    t_end = time.perf_counter() + min_s
+    while len(wall) < repeats or (time.perf_counter() < t_end and len(wall) < 100):
         gc.collect()
         w0, c0 = time.perf_counter(), time.process_time()
         fn()
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
     return min(wall), min(cpu)
+
+
+def _settle(fn, seconds: float) -> int:
+    """Call fn() untimed until ``seconds`` have passed (at least once); returns the calls.
+
+    Run at the start of each thread count. On this 2-core VM, after a second or more
+    with one thread busy, the first ~0.5 s of two-thread calls run at about one-thread
+    speed (render, the compositor alone, and now and then a pure arithmetic kernel
+    alike; docs/performance.md, session 8). Without this the first two-thread row of a
+    scene, the render forward, was timed in that phase in most runs."""
+    calls, t_end = 0, time.perf_counter() + seconds
+    while calls == 0 or time.perf_counter() < t_end:
+        fn()
+        calls += 1
+    return calls
 
 
 def _composite_inputs(gaussians, viewmats, Ks, width, height):
@@ -166,7 +185,8 @@ def _composite_all_backward(backend, results, cotangents):
     return [backend.composite_backward(*cot, c) for cot, (_, c) in zip(cotangents, results)]
 
 
-def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads):
+def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads,
+                 settle_s: float = 1.0, window_s: float = 1.5):
     from rwref.splat import composite_numba
     from rwref.splat.render import render, render_backward
 
@@ -188,12 +208,13 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
     times = {}
     for t in threads:
         set_numba_threads(t)
-        rf, rf_cpu = _time(fwd, repeats)
-        rb, rb_cpu = _time(lambda: render_backward(*cot, cache), repeats)
+        _settle(lambda: render_backward(*cot, fwd()[1]), settle_s)
+        rf, rf_cpu = _time(fwd, repeats, min_s=window_s)
+        rb, rb_cpu = _time(lambda: render_backward(*cot, cache), repeats, min_s=window_s)
         cf, cf_cpu = _time(lambda: _composite_all(composite_numba, inputs, width, height,
-                                                  background), repeats)
+                                                  background), repeats, min_s=window_s)
         cb, cb_cpu = _time(lambda: _composite_all_backward(composite_numba, results, cots),
-                           repeats)
+                           repeats, min_s=window_s)
         times[t] = (rf, rb, cf, cb)
         print(format_row(f"{label}: render numba {t} thr", fwd_s=rf, bwd_s=rb, fwd_bwd_s=rf + rb,
                          cpu_fwd_s=rf_cpu, cpu_bwd_s=rb_cpu, rss_mb=peak_rss_mb()))
@@ -294,6 +315,8 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     dtype = np.dtype(args.dtype)
     repeats = 1 if args.quick else 5
+    settle = 0.3 if args.quick else 1.0     # seconds of untimed calls per thread count
+    window = 0.0 if args.quick else 1.5     # seconds of timed calls per row, at least
     max_threads = numba.config.NUMBA_NUM_THREADS
     threads = sorted({1, min(2, max_threads)})
     old = numba.get_num_threads()
@@ -309,7 +332,8 @@ def run(args) -> int:
     try:
         if args.scene in ("all", "random"):
             scene = random_scene(rng, 20_000, args.channels, dtype)
-            _bench_scene("(a) random", scene, viewmats[:1], Ks[:1], W, H, bg, repeats, threads)
+            _bench_scene("(a) random", scene, viewmats[:1], Ks[:1], W, H, bg, repeats, threads,
+                         settle, window)
             set_numba_threads(max(threads))
             _bench_ratio(scene, viewmats, Ks, (W, H), (96, 64) if args.quick else (176, 96), bg,
                          repeats)
@@ -317,7 +341,8 @@ def run(args) -> int:
             scene, anchors = voxel_scene(rng, args.channels, dtype)
             print(format_row("(b) voxels: occupancy", anchors=anchors, occupied=scene[0].shape[0],
                              fraction=scene[0].shape[0] / anchors))
-            _bench_scene("(b) voxels", scene, viewmats, Ks, W, H, bg, repeats, threads)
+            _bench_scene("(b) voxels", scene, viewmats, Ks, W, H, bg, repeats, threads,
+                         settle, window)
     finally:
         numba.set_num_threads(old)
     return 0
