@@ -323,6 +323,8 @@ def run(args) -> int:
     print(f"# rwref bench splat: numba {numba.__version__}, {max_threads} threads available, "
           f"dtype {dtype}, C={args.channels}, load average {os.getloadavg()[0]:.1f}; "
           "timings on a shared machine are noisy (compare wall with cpu)")
+    print(f"# each thread count starts with {settle:g} s of untimed calls; each row is the best "
+          f"of at least {repeats} calls{f' and {window:g} s' if window else ''}")
     print("# pairs = Gaussian-pixel pairs of the contract: per pixel, the tile-list entries "
           "visited until it stops (fwd: sum n_visited; bwd: sum last_count)")
     bg = np.zeros(args.channels, dtype)
