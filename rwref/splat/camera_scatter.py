@@ -16,7 +16,7 @@ each row is touched once, so the two agree bitwise.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 __all__ = ["add_rows_numpy", "add_rows_numba"]
 
@@ -41,19 +41,41 @@ def add_rows_numpy(dst, idx, src) -> None:
     dst[idx] += src
 
 
-@njit(cache=True)
-def _add_rows_kernel(dst, idx, src):
-    for i in range(idx.shape[0]):
+@njit(cache=True, inline="always")
+def _add_row_range(dst, idx, src, lo, hi):
+    for i in range(lo, hi):
         r = idx[i]
         for j in range(src.shape[1]):
             dst[r, j] += src[i, j]
 
 
-def add_rows_numba(dst, idx, src) -> None:
-    """dst[idx] += src in place (the fast twin; dst must be C-contiguous)."""
+@njit(cache=True)
+def _add_rows_kernel(dst, idx, src):
+    _add_row_range(dst, idx, src, 0, idx.shape[0])
+
+
+_CHUNK = 2048                   # rows per parallel task
+PARALLEL_MIN_ROWS = 4096        # below this, waking the second thread costs more
+
+
+@njit(cache=True, parallel=True)
+def _add_rows_parallel(dst, idx, src):
+    # Race-free: idx is strictly increasing (checked), so no two rows of src share a
+    # row of dst, and each dst row gets exactly one add: the same bits as the serial loop.
+    # Two threads: 0.21 -> 0.08 ms for a (16k, 18) camera gradient (session 8).
+    n = idx.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _add_row_range(dst, idx, src, c * _CHUNK, min(n, (c + 1) * _CHUNK))
+
+
+def add_rows_numba(dst, idx, src, parallel: bool | None = None) -> None:
+    """dst[idx] += src in place (the fast twin; dst must be C-contiguous). ``parallel``:
+    split the rows over the threads (default: for PARALLEL_MIN_ROWS rows or more)."""
     _check(dst, idx, src)
     if not dst.flags.c_contiguous:
         raise ValueError("dst: expected a C-contiguous array")
     k = int(np.prod(dst.shape[1:], dtype=np.int64))
-    _add_rows_kernel(dst.reshape(dst.shape[0], k), idx,
-                     np.ascontiguousarray(src).reshape(src.shape[0], k))
+    if parallel is None:
+        parallel = idx.shape[0] >= PARALLEL_MIN_ROWS
+    kernel = _add_rows_parallel if parallel else _add_rows_kernel
+    kernel(dst.reshape(dst.shape[0], k), idx, np.ascontiguousarray(src).reshape(src.shape[0], k))

@@ -137,6 +137,13 @@ def camera_candidates(means, scales, viewmat, K, width: int, height: int, near: 
     return np.flatnonzero(ok)
 
 
+def _rows(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """a[idx] along axis 0. np.take gives the same rows 5-10x faster than fancy indexing
+    for these narrow (n, 3..18) arrays: ~0.6 ms less per camera of the (b) scene of
+    ``rwref bench splat`` (session 8)."""
+    return np.take(a, idx, axis=0)
+
+
 def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, height: int,
            background, backend: str = "numba", near: float = 0.01, far: float = 1e10):
     """Render V cameras. Returns ``(RenderOutputs, RenderCache)``; see the module docstring."""
@@ -162,15 +169,18 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     semantic = np.empty((V, height, width, C), dtype)
     depth = np.empty((V, height, width), dtype)
     alpha = np.empty((V, height, width), dtype)
+    # Made contiguous once, not once per camera inside the candidate pass (a column-major
+    # means cost a 62k-row copy per camera in the (b) scene of `rwref bench splat`).
+    means, quats, scales = (np.ascontiguousarray(a) for a in (means, quats, scales))
     kept, proj_caches, comp_caches = [], [], []
     for v in range(V):
         idx = candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
-        proj, pcache = project(means[idx], quats[idx], scales[idx], viewmats[v], Ks[v], width,
-                               height, near=near, far=far)
+        proj, pcache = project(_rows(means, idx), _rows(quats, idx), _rows(scales, idx),
+                               viewmats[v], Ks[v], width, height, near=near, far=far)
         _, ccache = comp.composite_forward(       # straight into camera v's slices
-            proj.means2d.astype(dtype), proj.conics.astype(dtype), opac_v[v][idx],
-            colors_v[v][idx], proj.depths.astype(dtype), proj.radii, width, height, background,
-            out=CompositeOutputs(semantic[v], depth[v], alpha[v]))
+            proj.means2d.astype(dtype), proj.conics.astype(dtype), _rows(opac_v[v], idx),
+            _rows(colors_v[v], idx), proj.depths.astype(dtype), proj.radii, width, height,
+            background, out=CompositeOutputs(semantic[v], depth[v], alpha[v]))
         kept.append(idx)
         proj_caches.append(pcache)
         comp_caches.append(ccache)

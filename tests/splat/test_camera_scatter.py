@@ -17,16 +17,17 @@ def test_by_hand():
         np.testing.assert_array_equal(vec, [0.5, 0, -1.0, 0])
 
 
+@pytest.mark.parametrize("parallel", [None, False, True])
 @pytest.mark.parametrize("shape", [(), (3,), (18,)])
-def test_numba_twin_equals_numpy_bitwise(shape):
+def test_numba_twin_equals_numpy_bitwise(shape, parallel):
     rng = np.random.default_rng(0)
-    n = 1000
+    n = 20000                      # ~6000 rows: three parallel chunks, the last one partial
     idx = np.flatnonzero(rng.random(n) < 0.3)
     src = rng.standard_normal((idx.size,) + shape).astype(np.float32)   # added into float64
     a = rng.standard_normal((n,) + shape)
     b = a.copy()
     add_rows_numpy(a, idx, src)
-    add_rows_numba(b, idx, src)
+    add_rows_numba(b, idx, src, parallel=parallel)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a[idx], b[idx] * 0)      # something was added
 
