@@ -111,19 +111,15 @@ def voxel_scene(rng, channels: int = 18, dtype=np.float32, n_boxes: int = 40):
     return tuple(a.astype(dtype) for a in arrays), occ.size
 
 
-def _time(fn, repeats: int, warmup: int = 1, min_s: float = 0.0):
-    """Best wall time and best CPU time (all threads) of fn() in seconds, over at least
-    ``repeats`` calls and, if ``min_s`` is given, over at least that many seconds.
+def _time(fn, repeats: int, warmup: int = 1):
+    """Best wall time and best CPU time (all threads) of fn() in seconds.
 
-    On a loaded machine wall > CPU / threads: the CPU column shows the work done. The
-    machine's slow phases last up to a second (docs/performance.md), so a best of a few
-    0.1 s calls can fall entirely inside one; ``min_s`` widens the window.
+    On a loaded machine wall > CPU / threads: the CPU column shows the work done.
     """
     for _ in range(warmup):
         fn()
     wall, cpu = [], []
-    t_end = time.perf_counter() + min_s
-    while len(wall) < repeats or (time.perf_counter() < t_end and len(wall) < 100):
+    for _ in range(repeats):
         gc.collect()
         w0, c0 = time.perf_counter(), time.process_time()
         fn()
@@ -135,16 +131,40 @@ def _time(fn, repeats: int, warmup: int = 1, min_s: float = 0.0):
 def _settle(fn, seconds: float) -> int:
     """Call fn() untimed until ``seconds`` have passed (at least once); returns the calls.
 
-    Run at the start of each thread count. On this 2-core VM, after a second or more
-    with one thread busy, the first ~0.5 s of two-thread calls run at about one-thread
-    speed (render, the compositor alone, and now and then a pure arithmetic kernel
-    alike; docs/performance.md, session 8). Without this the first two-thread row of a
-    scene, the render forward, was timed in that phase in most runs."""
+    Run before a scene's timed rows. On this 2-core VM, after a second or more with one
+    thread busy, the first ~0.5 s of two-thread calls ran at about one-thread speed
+    (render, the compositor alone, and now and then a pure arithmetic kernel alike;
+    docs/performance.md, session 8)."""
     calls, t_end = 0, time.perf_counter() + seconds
     while calls == 0 or time.perf_counter() < t_end:
         fn()
         calls += 1
     return calls
+
+
+def _time_threads(fn, threads, repeats: int, min_s: float = 0.0) -> dict:
+    """{t: (best wall, best CPU)} of fn() at each thread count t, the counts taken in turn
+    call by call (1, 2, 1, 2, ...) for at least ``repeats`` rounds and ``min_s`` seconds.
+
+    Alternating puts both counts of a scaling ratio under the same machine conditions.
+    Timed one block after the other, ~10 s apart, the ratio moved by +-0.1 between runs
+    with the machine's phases (session 8)."""
+    for t in threads:                                      # one untimed call each
+        set_numba_threads(t)
+        fn()
+    wall = {t: [] for t in threads}
+    cpu = {t: [] for t in threads}
+    t_end = time.perf_counter() + min_s
+    while len(wall[threads[0]]) < repeats or (time.perf_counter() < t_end
+                                             and len(wall[threads[0]]) < 100):
+        for t in threads:
+            set_numba_threads(t)
+            gc.collect()
+            w0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            wall[t].append(time.perf_counter() - w0)
+            cpu[t].append(time.process_time() - c0)
+    return {t: (min(wall[t]), min(cpu[t])) for t in threads}
 
 
 def _composite_inputs(gaussians, viewmats, Ks, width, height):
@@ -186,7 +206,7 @@ def _composite_all_backward(backend, results, cotangents):
 
 
 def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads,
-                 settle_s: float = 1.0, window_s: float = 1.5):
+                 settle_s: float = 1.0, window_s: float = 2.0):
     from rwref.splat import composite_numba
     from rwref.splat.render import render, render_backward
 
@@ -205,16 +225,16 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
                      intersections=isects, pairs_fwd=pairs_f, pairs_bwd=pairs_b))
     _bench_binning(label, inputs, width, height, repeats)
     _bench_projection(label, gaussians, viewmats, Ks, width, height, repeats)
+    set_numba_threads(max(threads))
+    _settle(lambda: render_backward(*cot, fwd()[1]), settle_s)
+    rows = {name: _time_threads(fn, threads, repeats, window_s) for name, fn in (
+        ("rf", fwd), ("rb", lambda: render_backward(*cot, cache)),
+        ("cf", lambda: _composite_all(composite_numba, inputs, width, height, background)),
+        ("cb", lambda: _composite_all_backward(composite_numba, results, cots)))}
     times = {}
     for t in threads:
-        set_numba_threads(t)
-        _settle(lambda: render_backward(*cot, fwd()[1]), settle_s)
-        rf, rf_cpu = _time(fwd, repeats, min_s=window_s)
-        rb, rb_cpu = _time(lambda: render_backward(*cot, cache), repeats, min_s=window_s)
-        cf, cf_cpu = _time(lambda: _composite_all(composite_numba, inputs, width, height,
-                                                  background), repeats, min_s=window_s)
-        cb, cb_cpu = _time(lambda: _composite_all_backward(composite_numba, results, cots),
-                           repeats, min_s=window_s)
+        (rf, rf_cpu), (rb, rb_cpu), (cf, cf_cpu), (cb, cb_cpu) = (rows[k][t]
+                                                                  for k in ("rf", "rb", "cf", "cb"))
         times[t] = (rf, rb, cf, cb)
         print(format_row(f"{label}: render numba {t} thr", fwd_s=rf, bwd_s=rb, fwd_bwd_s=rf + rb,
                          cpu_fwd_s=rf_cpu, cpu_bwd_s=rb_cpu, rss_mb=peak_rss_mb()))
@@ -315,16 +335,17 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     dtype = np.dtype(args.dtype)
     repeats = 1 if args.quick else 5
-    settle = 0.3 if args.quick else 1.0     # seconds of untimed calls per thread count
-    window = 0.0 if args.quick else 1.5     # seconds of timed calls per row, at least
+    settle = 0.3 if args.quick else 1.0     # seconds of untimed two-thread calls per scene
+    window = 0.0 if args.quick else 2.0     # seconds of timed rounds per row, at least
     max_threads = numba.config.NUMBA_NUM_THREADS
     threads = sorted({1, min(2, max_threads)})
     old = numba.get_num_threads()
     print(f"# rwref bench splat: numba {numba.__version__}, {max_threads} threads available, "
           f"dtype {dtype}, C={args.channels}, load average {os.getloadavg()[0]:.1f}; "
           "timings on a shared machine are noisy (compare wall with cpu)")
-    print(f"# each thread count starts with {settle:g} s of untimed calls; each row is the best "
-          f"of at least {repeats} calls{f' and {window:g} s' if window else ''}")
+    print(f"# render/composite rows: {settle:g} s of untimed calls first, then the thread counts "
+          f"in turn call by call, best of at least {repeats} rounds"
+          f"{f' and {window:g} s' if window else ''}")
     print("# pairs = Gaussian-pixel pairs of the contract: per pixel, the tile-list entries "
           "visited until it stops (fwd: sum n_visited; bwd: sum last_count)")
     bg = np.zeros(args.channels, dtype)

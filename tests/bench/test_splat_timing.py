@@ -1,23 +1,26 @@
-"""``rwref bench splat``'s timing helpers: best of a window of calls, and the settling
-calls made before each thread count (docs/performance.md, session 8)."""
+"""``rwref bench splat``'s timing helpers: the settling calls made before a scene's rows,
+and the thread counts timed in turn (docs/performance.md, session 8)."""
 
 import time
 
-from rwref.bench.splat import _settle, _time
+import numba
+
+from rwref.bench.splat import _settle, _time, _time_threads
 
 
 def _sleeper(durations):
-    """fn() that sleeps for the next of ``durations`` each call (then the last one)."""
+    """fn() that sleeps for the next of ``durations`` each call (then the last one), and
+    records the Numba thread count it was called with."""
     calls = []
 
     def fn():
         d = durations[min(len(calls), len(durations) - 1)]
-        calls.append(d)
+        calls.append((d, numba.get_num_threads()))
         time.sleep(d)
     return fn, calls
 
 
-def test_time_takes_the_best_of_at_least_repeats_calls():
+def test_time_takes_the_best_of_repeats_after_the_warmup():
     fn, calls = _sleeper([0.0, 0.03, 0.01, 0.02])
     wall, cpu = _time(fn, repeats=3, warmup=1)
     assert len(calls) == 4                      # 1 warm-up, 3 timed
@@ -25,12 +28,23 @@ def test_time_takes_the_best_of_at_least_repeats_calls():
     assert cpu < wall                           # sleeping uses no CPU
 
 
-def test_time_keeps_calling_for_min_s():
-    fn, calls = _sleeper([0.01])
-    t0 = time.perf_counter()
-    _time(fn, repeats=2, warmup=0, min_s=0.1)
-    assert time.perf_counter() - t0 >= 0.1
-    assert len(calls) > 2                       # went on past repeats (each call also runs gc)
+def test_time_threads_alternates_the_counts_and_keeps_each_best():
+    old = numba.get_num_threads()
+    try:
+        top = min(2, numba.config.NUMBA_NUM_THREADS)
+        threads = sorted({1, top})
+        # untimed: one call per count; then rounds of (1, top): 0.03, 0.01 | 0.02, 0.005 ...
+        fn, calls = _sleeper([0.0] * len(threads) + [0.03, 0.01, 0.02, 0.005])
+        best = _time_threads(fn, threads, repeats=2, min_s=0.0)
+        assert [t for _, t in calls] == threads + threads * 2
+        if top == 2:
+            assert 0.019 <= best[1][0] < 0.03 and 0.004 <= best[2][0] < 0.01
+        t0 = time.perf_counter()
+        fn, calls = _sleeper([0.005])
+        _time_threads(fn, threads, repeats=1, min_s=0.1)
+        assert time.perf_counter() - t0 >= 0.1 and len(calls) > 2 * len(threads)
+    finally:
+        numba.set_num_threads(old)
 
 
 def test_settle_calls_at_least_once_and_for_the_given_time():
