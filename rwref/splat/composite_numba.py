@@ -35,7 +35,8 @@ Layout (what makes it fast, none of it changes a result)
   per-Gaussian gradients, each Gaussian's in tile order, so the result does not
   depend on the number of threads.
 * The colour channels are padded with zeros to a multiple of 8 inside each tile
-  (C = 18 -> 24), so the colour loops run in whole SIMD vectors.
+  (C = 18 -> 24), so the colour loops run in whole SIMD vectors. In the forward the
+  depth is one more channel of that padding (column C), accumulated by the same loop.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ from .tiles_numba import bin_gaussians_numba
 __all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
 
 # Columns of the gathered per-entry parameters.
-_MX, _MY, _CA, _CB, _CC, _OP, _CUT, _DEPTH, _HX, _HY = range(10)
-_NPARAM = 10
+_MX, _MY, _CA, _CB, _CC, _OP, _CUT, _HX, _HY = range(9)
+_NPARAM = 9
 
 
 def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
@@ -80,11 +81,11 @@ def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, 
         par[m, _CC] = conics[g, 2]
         par[m, _OP] = opacities[g]
         par[m, _CUT] = cut[g]
-        par[m, _DEPTH] = depths[g]
         par[m, _HX] = hx[g]
         par[m, _HY] = hy[g]
         for ch in range(colors.shape[1]):
             col[m, ch] = colors[g, ch]
+        col[m, colors.shape[1]] = depths[g]      # the depth rides as channel C (see below)
 
 
 @njit(cache=True, inline="always")
@@ -158,7 +159,10 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     # The channels padded with zeros to a multiple of 8 (18 -> 24): the colour loop
     # below then runs in whole SIMD vectors, no scalar tail (the (a) forward 66 -> 55 ms
     # on one thread; the padded channels are never output, the others keep their bits).
-    Cp = (C + 7) // 8 * 8
+    # Column C holds the depth, so that loop also accumulates D = sum vis * depth, with
+    # the same float operations as a scalar D[p] += vis * d_m (bitwise the same; the
+    # forward 2-3 % faster, session 8).
+    Cp = (C + 1 + 7) // 8 * 8
     col = np.zeros((L, Cp), means2d.dtype)
     _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
     x0, y0 = tx * tile_size, ty * tile_size
@@ -166,8 +170,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     P = tw * th
     # Per-pixel state of the front-to-back loop (Gaussian outer, pixel inner).
     T = np.ones(P, means2d.dtype)
-    S = np.zeros((P, Cp), means2d.dtype)
-    D = np.zeros(P, means2d.dtype)
+    S = np.zeros((P, Cp), means2d.dtype)   # colours, then the depth in column C
     last = np.zeros(P, np.int32)
     stop = np.full(P, L, np.int32)        # entries visited: L unless the pixel stopped
     done = np.zeros(P, np.bool_)
@@ -211,7 +214,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, cx, cy,
                          tw, half, cand_p, cand_s)
         _exp_batch(cand_s, cand_g, nc)
-        o_m, d_m = par[m, _OP], par[m, _DEPTH]
+        o_m = par[m, _OP]
         for j in range(nc):
             p = cand_p[j]
             alpha = o_m * cand_g[j]
@@ -229,7 +232,6 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             vis = alpha * T[p]
             for ch in range(Cp):
                 S[p, ch] += vis * col[m, ch]
-            D[p] += vis * d_m
             T[p] = next_T
             last[p] = m + 1
             pair_pixel[w] = p
@@ -243,7 +245,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             p = r * tw + x
             for ch in range(C):
                 image[y0 + r, x0 + x, ch] = S[p, ch] + T[p] * background[ch]
-            depth_img[y0 + r, x0 + x] = D[p]
+            depth_img[y0 + r, x0 + x] = S[p, C]
             T_final[y0 + r, x0 + x] = T[p]
             last_count[y0 + r, x0 + x] = last[p]
             n_visited[y0 + r, x0 + x] = stop[p]
