@@ -8,6 +8,9 @@
         [--out-md FILE]
     rwref eval occ-sources --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
         [--out FILE.json]     (carving study: rendered or LiDAR depth x classes, carve.py)
+    rwref eval label-ceiling --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
+        [--frames 0,2,5] [--out FILE.json]   (perfect carvings of 1 or 2k+1 frames' 2D
+        labels on the run's grid and at 0.4 m, label_ceiling.py)
 
 Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
 exactly where it stopped (same losses as an uninterrupted run). Bad input (a
@@ -96,6 +99,18 @@ def register(subparsers, groups) -> None:
     c.add_argument("--out", default=None, help="also write the numbers to this .json")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_eval_sources)
+
+    lc = groups["eval"].add_parser(
+        "label-ceiling", help="what perfectly carved 2D labels of 1 or 2k+1 frames would score")
+    lc.add_argument("--checkpoint", required=True,
+                    help="RUN_DIR/checkpoint.npz of Img2Occ (its grid and surface layers)")
+    lc.add_argument("--data", required=True)
+    lc.add_argument("--split", default="val", choices=("train", "val", "all"))
+    lc.add_argument("--frames", default="0,2,5",
+                    help="comma-separated k: carve frames t-k..t+k (static classes from t +- k)")
+    lc.add_argument("--out", default=None, help="also write the numbers to this .json")
+    lc.add_argument("--no-progress", action="store_true")
+    lc.set_defaults(func=cmd_eval_ceiling)
 
 
 def _ious_json(ious) -> list:
@@ -194,4 +209,31 @@ def cmd_eval_sources(args) -> int:
             "rules": {k: {"miou": r["miou"], "iou_per_class": _ious_json(r["ious"])}
                       for k, r in res["rules"].items()},
             "per_class": res["per_class"]})
+    return 0
+
+
+def cmd_eval_ceiling(args) -> int:
+    from ..eval.tables import occupancy_table
+    from ..nn.atomic import atomic_write_json
+    from .label_ceiling import label_ceiling
+    try:
+        try:
+            frames = [int(k) for k in args.frames.split(",") if k.strip()]
+        except ValueError:
+            raise ValueError(f"--frames: expected comma-separated integers k >= 0, got "
+                             f"{args.frames!r}") from None
+        res = label_ceiling(args.checkpoint, args.data, args.split, frames,
+                            progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("eval label-ceiling", exc)
+    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {res['samples']} {args.split} "
+          "samples: the 2D labels' LiDAR depths and classes carved perfectly")
+    print(occupancy_table([{"method": k, "gt": "2D", "miou": r["miou"], "ious": r["ious"]}
+                           for k, r in res["rows"].items()]))
+    if args.out:
+        atomic_write_json(args.out, {
+            "checkpoint": os.path.abspath(args.checkpoint), "split": args.split,
+            "samples": res["samples"],
+            "rows": {k: {"k": r["k"], "grid": r["grid"], "miou": r["miou"],
+                         "iou_per_class": _ious_json(r["ious"])} for k, r in res["rows"].items()}})
     return 0
