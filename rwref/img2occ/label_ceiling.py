@@ -111,10 +111,10 @@ def label_ceiling(checkpoint, data_root, split: str = "val", frames=(0, 2), prog
             parts = []
             for s in neighbour_frames(i, ds.scene_ranges[name], k):
                 K, c2e, e2g_s, depth, labels, valid = cache[s]
-                if s != i:
+                if s != i:                       # a neighbour: its static pixels, moved to t
                     valid = _static_only(labels, valid)
-                parts.append((depth, np.where(valid, labels, 0), valid, K,
-                              frames_to_frame(e2g_t, e2g_s, c2e)))
+                    c2e = frames_to_frame(e2g_t, e2g_s, c2e)
+                parts.append((depth, np.where(valid, labels, 0), valid, K, c2e))
             d, c, v, Ks, c2es = (np.concatenate([p[j] for p in parts]) for j in range(5))
             coarse = carve(d, c, v, Ks, c2es, grid)
             confs[(k, "run grid")].update(gt.semantics, to_occ3d_grid(coarse, factor, layers),
