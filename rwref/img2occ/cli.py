@@ -118,6 +118,14 @@ def _ious_json(ious) -> list:
     return [None if not np.isfinite(x) else float(x) for x in ious]
 
 
+def _print_rows(rows: dict, what: str) -> None:
+    """A Table 1 style table of {name: {"miou", "ious"}} rows (the diagnostics' output)."""
+    from ..eval.tables import occupancy_table
+    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {what}")
+    print(occupancy_table([{"method": k, "gt": "2D", "miou": r["miou"], "ious": r["ious"]}
+                           for k, r in rows.items()]))
+
+
 def _fail(command: str, exc: Exception) -> int:
     print(f"rwref {command}: error: {exc}", file=sys.stderr)
     return 2
@@ -183,7 +191,6 @@ def cmd_eval(args) -> int:
 
 def cmd_eval_sources(args) -> int:
     from ..data.classes import OCC3D_CLASSES
-    from ..eval.tables import occupancy_table
     from ..nn.atomic import atomic_write_json
     from .carve import source_study
     try:
@@ -191,10 +198,8 @@ def cmd_eval_sources(args) -> int:
                            progress=not args.no_progress)
     except (ValueError, FileNotFoundError, TypeError) as exc:
         return _fail("eval occ-sources", exc)
-    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {res['samples']} {args.split} "
-          "samples; the carvings use the pixels the 2D labels supervise:")
-    print(occupancy_table([{"method": k, "gt": "2D", "miou": r["miou"], "ious": r["ious"]}
-                           for k, r in res["rules"].items()]))
+    _print_rows(res["rules"], f"{res['samples']} {args.split} samples; the carvings use the "
+                "pixels the 2D labels supervise:")
     pc = res["per_class"]
     print("\nper LiDAR class, at its supervised pixels: pixels, rendered class = LiDAR class, "
           "median relative error of the rendered depth, share within 10 %")
@@ -213,7 +218,6 @@ def cmd_eval_sources(args) -> int:
 
 
 def cmd_eval_ceiling(args) -> int:
-    from ..eval.tables import occupancy_table
     from ..nn.atomic import atomic_write_json
     from .label_ceiling import label_ceiling
     try:
@@ -226,10 +230,8 @@ def cmd_eval_ceiling(args) -> int:
                             progress=not args.no_progress)
     except (ValueError, FileNotFoundError, TypeError) as exc:
         return _fail("eval label-ceiling", exc)
-    print(f"Occ3D mIoU over classes 0-16 inside mask_camera, {res['samples']} {args.split} "
-          "samples: the 2D labels' LiDAR depths and classes carved perfectly")
-    print(occupancy_table([{"method": k, "gt": "2D", "miou": r["miou"], "ious": r["ious"]}
-                           for k, r in res["rows"].items()]))
+    _print_rows(res["rows"], f"{res['samples']} {args.split} samples: the 2D labels' LiDAR "
+                "depths and classes carved perfectly")
     if args.out:
         atomic_write_json(args.out, {
             "checkpoint": os.path.abspath(args.checkpoint), "split": args.split,
