@@ -20,9 +20,10 @@ only to score):
   static background) come from the neighbours, since a moving object is elsewhere at
   time s. The dynamic ones come from frame t alone.
 
-The paper's Img2Occ may use "adjacent-frame labels for static classes" (issue 5); this
-is the ceiling such labels would give if carved perfectly. Not part of the paper: a
-diagnostic (docs/results.md, Table 1; ``rwref eval label-ceiling``).
+Issue 5 allows "adjacent-frame labels for static classes" in training (``rwref data
+labels2d --aggregate K`` draws them into frame t's cameras); this is the ceiling such
+labels would give if carved perfectly. Not part of the paper: a diagnostic
+(docs/results.md, Table 1; ``rwref eval label-ceiling``).
 """
 
 from __future__ import annotations
