@@ -23,8 +23,8 @@ Layout (what makes it fast, none of it changes a result)
   those only the pixels that have not stopped, kept per pixel row in a compact
   list. The pixels with sigma <= cut are collected first; their G = exp(-sigma)
   are then evaluated in one branch-free batch (``exp_neg_scalar`` is a long chain of
-  multiply-adds, and a batch keeps many of them in flight), and only then
-  composited.
+  multiply-adds, and a batch is a loop LLVM vectorises; in float32 the polynomial is
+  half as long and a register holds twice the lanes), and only then composited.
 * The forward writes down every pair it composites, (pixel, G), per tile-list
   entry (``pair_list``). The backward walks those lists back to front and does
   no search and no exp at all: it visits exactly the composited pairs.
@@ -49,7 +49,7 @@ from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, Compo
                               CompositeOutputs, check_composite_cotangents, check_out,
                               prepare_composite)
 from .entry_rows import reduce_rows
-from .exp_neg_numba import exp_neg_numba, exp_neg_scalar
+from .exp_neg_numba import exp_neg32_scalar, exp_neg_numba, exp_neg_scalar
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
@@ -137,10 +137,15 @@ def _dot(x, y):
 
 @njit(cache=True, inline="always")
 def _exp_batch(cand_s, cand_g, nc):
-    """G = exp(-sigma) for a batch: branch-free, so many exps are in flight at once."""
-    dt = cand_g.dtype.type
-    for j in range(nc):
-        cand_g[j] = dt(exp_neg_scalar(np.float64(cand_s[j])))   # sigma <= cut < 6: no clip needed
+    """G = exp(-sigma) for a batch, in the dtype: branch-free, so LLVM vectorises it (8
+    float32 lanes, or 4 float64 ones). sigma <= cut < 6: no clip needed."""
+    s, g = cand_s[:nc], cand_g[:nc]     # slices: Numba knows j >= 0 (no wraparound test)
+    if cand_g.itemsize == 4:            # float32 (the dtype of the whole array type)
+        for j in range(nc):
+            g[j] = exp_neg32_scalar(s[j])
+    else:
+        for j in range(nc):
+            g[j] = exp_neg_scalar(s[j])
 
 
 @njit(cache=True)

@@ -48,10 +48,10 @@ Non-differentiable points (tests keep a margin from them):
     any change of the depth order (depths crossing);
   * sigma = 0 for a conic that is not positive definite (the sigma < 0 skip).
 
-Precision: all arithmetic is in the inputs' dtype (float32 or float64), except
-G = exp(-sigma), which :func:`exp_neg` evaluates in float64 (1 ulp) with the
-same operations in both backends, then rounds to the dtype. So both backends
-get bitwise the same G and take the same discrete decisions (skip, stop).
+Precision: all arithmetic is in the inputs' dtype (float32 or float64), G =
+exp(-sigma) included: :func:`exp_neg` evaluates it with plain + and * (to 1 ulp in
+float64, 1.25 ulp in float32), with the same operations in both backends. So both
+backends get bitwise the same G and take the same discrete decisions (skip, stop).
 
 Shapes: means2d (N, 2), conics (N, 3), opacities (N,), colors (N, C),
 depths (N,), radii (N, 2) int, background (C,) -> image (H, W, C),
@@ -67,7 +67,7 @@ import numpy as np
 from ..nn.checks import check_array, check_in_range, check_shape
 from .tiles import TILE_SIZE, TileBins, bin_gaussians
 
-__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "exp_neg",
+__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "EXP32_COEFS", "exp_neg",
            "CompositeOutputs", "CompositeGrads",
            "CompositeCache", "prepare_composite", "composite_forward", "composite_backward",
            "check_composite_cotangents"]
@@ -200,31 +200,66 @@ _LN2_HI = 6.93147180369123816490e-01     # ln 2 split in two (Cody-Waite): k * _
 _LN2_LO = 1.90821492927058770002e-10
 EXP_COEFS = tuple(1.0 / float(np.prod(np.arange(1, n + 1, dtype=np.float64))) for n in range(14))
 SIGMA_CLIP = 6.0   # o exp(-6) < 1/255 for every o <= 1: beyond this G is never used
+# The float32 version: ln 2 = _LN2_HI_32 + _LN2_LO_32 with _LN2_HI_32 exact in 9 bits (so
+# k * _LN2_HI_32 is exact for k <= 9), and the Taylor polynomial up to degree 7
+# (truncation < 6e-9 relative for |r| <= 0.35, a tenth of a float32 ulp).
+_INV_LN2_32 = np.float32(_INV_LN2)
+_LN2_HI_32 = np.float32(0.693359375)
+_LN2_LO_32 = np.float32(-2.12194440e-4)
+EXP32_COEFS = tuple(np.float32(c) for c in EXP_COEFS[:8])
+_POW2_STEPS = ((8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 2.0 ** -2), (1.0, 2.0 ** -1))
 
 
-def exp_neg(s):
-    """exp(-s) in float64 for s in [0, 6], to 1 ulp, with plain + and * only.
+def exp_neg(s, dtype=np.float64):
+    """exp(-s) for s in [0, 6] in ``dtype``, with plain + and * only: to 1 ulp in
+    float64, to 1.25 ulp in float32 (``tests/splat/test_composite_parity.py``).
 
     Why not ``np.exp``: NumPy's and Numba's ``exp`` differ in the last bit for
     a few percent of inputs, and a one-bit difference in alpha can flip a skip
     or stop decision, or grow by 1/(1 - alpha) <= 1000 in the backward. This
     function is evaluated with the same operations in both backends, so G is
     bitwise equal. Method: k = round(s / ln2), r = k ln2 - s (two-part ln2),
-    exp(r) by its degree-13 Taylor polynomial (truncation < 1e-17 for
-    |r| <= 0.35), times 2^-k built from exact powers of two (k <= 9).
+    exp(r) by its Taylor polynomial (float64: degree 13, truncation < 1e-17 for
+    |r| <= 0.35; float32: degree 7, all in float32 arithmetic), times 2^-k built
+    from exact powers of two (k <= 9).
+
+    Why float32 in float32: the Numba forward spends about a tenth of its time on
+    exp, and in float32 a SIMD register holds twice the values and the polynomial
+    is half as long (``rwref bench splat``; docs/performance.md, session 9).
     """
+    dtype = np.dtype(dtype)
+    if dtype == np.float32:
+        return _exp_neg32(np.asarray(s, dtype=np.float32))
+    if dtype != np.float64:
+        raise TypeError(f"exp_neg: dtype must be float32 or float64, got {dtype}")
     s = np.asarray(s, dtype=np.float64)
     k = np.floor(s * _INV_LN2 + 0.5)
     r = (k * _LN2_HI - s) + k * _LN2_LO
     p = np.full_like(s, EXP_COEFS[13])
     for c in EXP_COEFS[12::-1]:
         p = p * r + c
-    scale = np.ones_like(s)
-    for step, factor in ((8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 2.0 ** -2), (1.0, 2.0 ** -1)):
-        big = k >= step
-        scale = np.where(big, scale * factor, scale)
-        k = np.where(big, k - step, k)
-    return p * scale
+    return p * _pow2_neg(k)
+
+
+def _exp_neg32(s):
+    """exp_neg in float32 arithmetic: every constant a float32, so no step is widened."""
+    k = np.floor(s * _INV_LN2_32 + np.float32(0.5))
+    r = (k * _LN2_HI_32 - s) + k * _LN2_LO_32
+    p = np.full_like(s, EXP32_COEFS[7])
+    for c in EXP32_COEFS[6::-1]:
+        p = p * r + c
+    return p * _pow2_neg(k)
+
+
+def _pow2_neg(k):
+    """2^-k for integer-valued k in [0, 15], as products of exact powers of two."""
+    dt = k.dtype.type
+    scale = np.ones_like(k)
+    for step, factor in _POW2_STEPS:
+        big = k >= dt(step)
+        scale = np.where(big, scale * dt(factor), scale)
+        k = np.where(big, k - dt(step), k)
+    return scale
 
 
 def _alpha(px, py, mean, conic, opacity, k: _Consts):
@@ -233,9 +268,9 @@ def _alpha(px, py, mean, conic, opacity, k: _Consts):
     dy = py - mean[1]
     a, b, c = conic
     sigma = k.half * (a * dx * dx + c * dy * dy) + b * dx * dy
-    # G = exp(-sigma), evaluated in float64 and rounded (see exp_neg). Clipping to
-    # [0, 6] changes nothing: sigma < 0 is skipped, and for sigma > 6 alpha < 1/255.
-    G = exp_neg(np.clip(sigma.astype(np.float64), 0.0, SIGMA_CLIP)).astype(px.dtype)
+    # G = exp(-sigma) in the dtype (see exp_neg). Clipping to [0, 6] changes nothing:
+    # sigma < 0 is skipped, and for sigma > 6 alpha < 1/255.
+    G = exp_neg(np.clip(sigma, 0.0, SIGMA_CLIP), px.dtype)
     raw = opacity * G
     alpha = np.minimum(raw, k.alpha_max)
     return dx, dy, sigma, G, raw, alpha

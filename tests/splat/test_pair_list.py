@@ -37,7 +37,7 @@ def _expected_pairs(cache):
                     sigma = dt(0.5) * (a * dx * dx + c * dy * dy) + b * dx * dy
                     if not sigma >= 0:
                         continue
-                    G = dt(exp_neg(np.float64(sigma)))
+                    G = dt(exp_neg(sigma, dt))
                     alpha = min(cache.opacities[g] * G, dt(ALPHA_MAX))
                     if alpha >= dt(1.0 / 255.0):
                         want[(t, m, r * tw + x)] = G
