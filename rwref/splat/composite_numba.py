@@ -16,8 +16,6 @@ Layout (what makes it fast, none of it changes a result)
   bins as the NumPy ``tiles.bin_gaussians``, 2.4-3.0x faster in ``rwref bench splat``).
 * Within a tile, like the reference: Gaussian outer (front to back, or back to
   front in the backward), pixel inner, with per-pixel state (T, S, D, done).
-  In the forward each tile first gathers its Gaussians' parameters into small
-  contiguous arrays.
 * In the forward a Gaussian only visits the pixels of a box around its mean
   outside of which alpha < 1/255 for sure (``pixel_box.cut_and_box``), and among
   those only the pixels that have not stopped, kept per pixel row in a compact
@@ -25,6 +23,10 @@ Layout (what makes it fast, none of it changes a result)
   are then evaluated in one branch-free batch (``exp_neg_scalar`` is a long chain of
   multiply-adds, and a batch is a loop LLVM vectorises; in float32 the polynomial is
   half as long and a register holds twice the lanes), and only then composited.
+* The forward gathers its entries' parameters into small contiguous arrays, 32
+  entries at a time as it reaches them: most entries of a busy tile come after all
+  its pixels have stopped and are never gathered. Pixel indices are kept unsigned, so
+  Numba adds no negative-index wraparound test to the per-pixel state's loads.
 * The forward writes down every pair it composites, (pixel, G), per tile-list
   entry (``pair_list``). The backward walks those lists back to front and does
   no search and no exp at all: it visits exactly the composited pairs.
@@ -49,7 +51,7 @@ from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, Compo
                               CompositeOutputs, check_composite_cotangents, check_out,
                               prepare_composite)
 from .entry_rows import reduce_rows
-from .exp_neg_numba import exp_neg32_scalar, exp_neg_numba, exp_neg_scalar
+from .exp_neg_numba import exp_neg_batch, exp_neg_numba
 from .pair_list import allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
@@ -61,6 +63,7 @@ __all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
 # Columns of the gathered per-entry parameters.
 _MX, _MY, _CA, _CB, _CC, _OP, _CUT, _HX, _HY = range(9)
 _NPARAM = 9
+GATHER_BLOCK = 32   # tile-list entries gathered at a time by the forward
 
 
 def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
@@ -72,6 +75,8 @@ def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
 
 @njit(cache=True, inline="always")
 def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors):
+    """Entries start..end-1 of the tile list into rows 0.. of par and col (the colours,
+    then the depth, then zeros up to col's padded width)."""
     for m in range(end - start):
         g = ids[start + m]
         par[m, _MX] = means2d[g, 0]
@@ -86,6 +91,8 @@ def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, 
         for ch in range(colors.shape[1]):
             col[m, ch] = colors[g, ch]
         col[m, colors.shape[1]] = depths[g]      # the depth rides as channel C (see below)
+        for ch in range(colors.shape[1] + 1, col.shape[1]):
+            col[m, ch] = 0.0
 
 
 @njit(cache=True, inline="always")
@@ -106,8 +113,9 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
                 sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
                 if not (sigma >= 0.0) or sigma > cut_m:
                     continue
-                cand_p[nc] = r * tw + x
-                cand_s[nc] = sigma
+                k = np.uint64(nc)          # unsigned index: no wraparound test (see cand_p)
+                cand_p[k] = r * tw + x
+                cand_s[k] = sigma
                 nc += 1
             continue
         for j in range(n_act[r]):
@@ -118,8 +126,9 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
             sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
             if not (sigma >= 0.0) or sigma > cut_m:
                 continue
-            cand_p[nc] = r * tw + x
-            cand_s[nc] = sigma
+            k = np.uint64(nc)
+            cand_p[k] = r * tw + x
+            cand_s[k] = sigma
             nc += 1
     return nc
 
@@ -133,19 +142,6 @@ def _dot(x, y):
     for ch in range(x.shape[0]):
         acc += x[ch] * y[ch]
     return acc
-
-
-@njit(cache=True, inline="always")
-def _exp_batch(cand_s, cand_g, nc):
-    """G = exp(-sigma) for a batch, in the dtype: branch-free, so LLVM vectorises it (8
-    float32 lanes, or 4 float64 ones). sigma <= cut < 6: no clip needed."""
-    s, g = cand_s[:nc], cand_g[:nc]     # slices: Numba knows j >= 0 (no wraparound test)
-    if cand_g.itemsize == 4:            # float32 (the dtype of the whole array type)
-        for j in range(nc):
-            g[j] = exp_neg32_scalar(s[j])
-    else:
-        for j in range(nc):
-            g[j] = exp_neg_scalar(s[j])
 
 
 @njit(cache=True)
@@ -168,8 +164,11 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     # the same float operations as a scalar D[p] += vis * d_m (bitwise the same; the
     # forward 2-3 % faster, session 8).
     Cp = (C + 1 + 7) // 8 * 8
-    col = np.zeros((L, Cp), means2d.dtype)
-    _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors)
+    col = np.empty((L, Cp), means2d.dtype)
+    # The entries' parameters are gathered GATHER_BLOCK at a time, when the loop reaches
+    # them: in (a) of ``rwref bench splat`` 129k of 169k entries come after their tile
+    # has stopped, and gathering all of them up front cost ~9 % of the forward (session 9).
+    gathered = 0
     x0, y0 = tx * tile_size, ty * tile_size
     tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
     P = tw * th
@@ -187,7 +186,9 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     for r in range(th):
         for x in range(tw):
             act_x[r, x] = x
-    cand_p = np.empty(P, np.int64)
+    # Unsigned: an index loaded from an array is then known to be >= 0, and Numba adds
+    # no negative-index wraparound to T[p], S[p], ... (the forward 6 % faster, session 9).
+    cand_p = np.empty(P, np.uint32)
     cx = np.empty(tw, means2d.dtype)      # pixel centres, converted once per tile
     cy = np.empty(th, means2d.dtype)
     for x in range(tw):
@@ -204,6 +205,10 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
             for rest in range(m, L):      # stopped: the remaining entries own no pairs
                 entry_end[start + rest] = w
             break
+        if m == gathered:
+            gathered = min(L, m + GATHER_BLOCK)
+            _gather(par[m:], col[m:], ids, start + m, start + gathered, means2d, conics,
+                    opacities, cut, depths, hx, hy, colors)
         entry_start = w
         xa, xb = _pixel_range(np.float64(par[m, _MX]), np.float64(par[m, _HX]), x0, x0 + tw)
         ya, yb = _pixel_range(np.float64(par[m, _MY]), np.float64(par[m, _HY]), y0, y0 + th)
@@ -218,7 +223,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
                 dirty[r] = False
         nc = _candidates(par, m, act_x, n_act, ya - y0, yb - y0, xa - x0, xb - x0, cx, cy,
                          tw, half, cand_p, cand_s)
-        _exp_batch(cand_s, cand_g, nc)
+        exp_neg_batch(cand_s, cand_g, nc)    # sigma <= cut < 6: no clip needed
         o_m = par[m, _OP]
         for j in range(nc):
             p = cand_p[j]

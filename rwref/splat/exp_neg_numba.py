@@ -17,7 +17,7 @@ from numba import njit
 from .composite_numpy import (_INV_LN2, _INV_LN2_32, _LN2_HI, _LN2_HI_32, _LN2_LO, _LN2_LO_32,
                               EXP32_COEFS, EXP_COEFS)
 
-__all__ = ["exp_neg_scalar", "exp_neg32_scalar", "exp_neg_numba"]
+__all__ = ["exp_neg_scalar", "exp_neg32_scalar", "exp_neg_batch", "exp_neg_numba"]
 
 _C = EXP_COEFS
 _C32 = EXP32_COEFS       # numpy float32 globals: Numba compiles them as float32 constants
@@ -88,14 +88,22 @@ def exp_neg32_scalar(s):
     return p * scale
 
 
+@njit(cache=True, inline="always")
+def exp_neg_batch(s, out, n):
+    """out[:n] = exp(-s[:n]) in the arrays' dtype: branch-free, so LLVM vectorises the
+    loop (8 float32 lanes or 4 float64 ones) and many exps are in flight at once."""
+    s, out = s[:n], out[:n]             # slices: Numba knows j >= 0 (no wraparound test)
+    if out.itemsize == 4:               # float32 (a constant of the array type)
+        for j in range(n):
+            out[j] = exp_neg32_scalar(s[j])
+    else:
+        for j in range(n):
+            out[j] = exp_neg_scalar(s[j])
+
+
 @njit(cache=True)
 def exp_neg_numba(s):
     """exp_neg over a float32 or float64 array, in its dtype (for the twins' parity test)."""
     out = np.empty_like(s)
-    if s.itemsize == 4:
-        for i in range(s.shape[0]):
-            out[i] = exp_neg32_scalar(s[i])
-    else:
-        for i in range(s.shape[0]):
-            out[i] = exp_neg_scalar(s[i])
+    exp_neg_batch(s, out, s.shape[0])
     return out
