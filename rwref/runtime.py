@@ -33,12 +33,22 @@ spent in the kernel; with the settings below, 3.4 s, and the step went from
   from the heap instead of ``mmap``: ``M_MMAP_THRESHOLD``;
 * keep up to 1 GiB of freed memory at the top of the heap instead of trimming
   it: ``M_TRIM_THRESHOLD``;
-* grow the heap in steps of 64 MiB: ``M_TOP_PAD`` (fewer ``brk`` calls).
+* grow the heap in steps of 64 MiB: ``M_TOP_PAD`` (fewer ``brk`` calls);
+* never use ``mmap`` at all, so that blocks above that threshold come from the heap
+  too: ``M_MMAP_MAX`` = 0. The splatting forward's pair arrays are sized by an upper
+  bound (``splat.pair_list``), 46 MB per thread for scene (a) of ``rwref bench
+  splat``; as fresh mappings, every call faulted in and zeroed the pages it wrote
+  (400-900 minor faults and 3-8 ms of system time per call). From the heap: 0 faults,
+  and the two-thread compositor forward 24.0 -> 21.7 ms (session 9). The tiny AM-VAE
+  run (12 steps) and Img2Occ run (15 steps) kept their time and peak RSS (1.22 ->
+  1.16 GB, 1.50 -> 1.49 GB).
 
 Freed memory is reused, not returned, so the resident size stays near its peak
 for the life of the process, which for a training or evaluation run is what we
 want. The same can be had without code through the environment variables
-``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` and ``MALLOC_TOP_PAD_``.
+``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``, ``MALLOC_TOP_PAD_`` and
+``MALLOC_MMAP_MAX_``. (Should the heap ever fail to grow, glibc still falls back to
+``mmap`` for the main heap.)
 On a C library without ``mallopt`` (macOS, musl) nothing changes.
 """
 
@@ -55,12 +65,13 @@ __all__ = ["tune_allocator", "ALLOCATOR_SETTINGS", "quiet_blas_threads"]
 _M_TRIM_THRESHOLD = -1
 _M_TOP_PAD = -2
 _M_MMAP_THRESHOLD = -3
+_M_MMAP_MAX = -4
 
 MIB = 1 << 20
 ALLOCATOR_SETTINGS = {"M_MMAP_THRESHOLD": 32 * MIB, "M_TRIM_THRESHOLD": 1024 * MIB,
-                      "M_TOP_PAD": 64 * MIB}
+                      "M_TOP_PAD": 64 * MIB, "M_MMAP_MAX": 0}
 _PARAMS = {"M_MMAP_THRESHOLD": _M_MMAP_THRESHOLD, "M_TRIM_THRESHOLD": _M_TRIM_THRESHOLD,
-           "M_TOP_PAD": _M_TOP_PAD}
+           "M_TOP_PAD": _M_TOP_PAD, "M_MMAP_MAX": _M_MMAP_MAX}
 
 
 def tune_allocator() -> dict:

@@ -17,24 +17,26 @@ _PROBE = textwrap.dedent("""
     if sys.argv[1] == "tuned":
         from rwref.runtime import tune_allocator
         assert all(tune_allocator().values())
-    np.ones(5_000_000, np.float32)          # warm-up: the heap or mapping exists once
+    n = int(sys.argv[2])
+    np.ones(n, np.float32)                  # warm-up: the heap or mapping exists once
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(20):
-        a = np.ones(5_000_000, np.float32)  # 20 MB, below the 32 MiB heap threshold
+        a = np.ones(n, np.float32)
         del a
     print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """)
 
 
-def _faults(mode: str) -> int:
-    out = subprocess.run([sys.executable, "-c", _PROBE, mode], capture_output=True, text=True,
-                         check=True)
+def _faults(mode: str, floats: int) -> int:
+    out = subprocess.run([sys.executable, "-c", _PROBE, mode, str(floats)], capture_output=True,
+                         text=True, check=True, env={k: v for k, v in os.environ.items()
+                                                         if not k.startswith("MALLOC_")})
     return int(out.stdout.strip())
 
 
 def test_settings_are_the_documented_ones():
     assert ALLOCATOR_SETTINGS == {"M_MMAP_THRESHOLD": 32 << 20, "M_TRIM_THRESHOLD": 1 << 30,
-                                  "M_TOP_PAD": 64 << 20}
+                                  "M_TOP_PAD": 64 << 20, "M_MMAP_MAX": 0}
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt only")
@@ -43,8 +45,9 @@ def test_glibc_accepts_every_setting():
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt only")
-def test_tuned_process_reuses_freed_memory():
-    untuned, tuned = _faults("default"), _faults("tuned")
+@pytest.mark.parametrize("floats", [5_000_000, 16_000_000])   # 20 MB; 64 MB, above 32 MiB
+def test_tuned_process_reuses_freed_memory(floats):
+    untuned, tuned = _faults("default", floats), _faults("tuned", floats)
     # Untuned, every 20 MB array is a fresh mapping (thousands of faults, or tens
     # with transparent huge pages); tuned, the freed block is handed back as is.
     assert untuned >= 20, untuned

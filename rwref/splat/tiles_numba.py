@@ -12,6 +12,12 @@ here the tiles are the buckets of a counting sort, which needs no sort at all:
    box. Within a tile the Gaussians then arrive front to back, ties by index,
    which is exactly the order the reference's stable sort by tile keeps.
 
+Passes 1 and 3 run on both threads, each over one half of the depth order, with
+its own counts and cursors; in step 2 each tile's slots go to the first half's
+Gaussians, then the second's. That is the depth order again, so the bins are the
+same for any number of threads (tested with 1, 2 and 3 parts). (a) of ``rwref
+bench splat``: 1.0 -> 0.6 ms per camera on two threads, session 9.
+
 The tile box is the reference's float64 expression ``floor(u / ts - r / ts)``,
 ``ceil(u / ts + r / ts)`` clipped to the grid, computed with the same IEEE
 operations (no fast-math), so the boxes agree bit for bit. For a power-of-two ts
@@ -26,8 +32,9 @@ two-thread compositor forward, and it limits how well that forward scales.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .tiles import TILE_SIZE, TileBins, check_bin_inputs, tile_grid
 
@@ -56,30 +63,48 @@ def _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size, inv_tile):
     return tx0, tx1, ty0, ty1
 
 
-@njit(cache=True)
-def _counting_sort(means2d, radii, by_depth, tiles_x, tiles_y, tile_size, inv_tile):
+@njit(parallel=True, cache=True)
+def _counting_sort(means2d, radii, by_depth, tiles_x, tiles_y, tile_size, inv_tile, parts):
+    """The counting sort, its two passes parallel over ``parts`` consecutive pieces of the
+    depth order. Tile t's list is part 0's Gaussians in t, then part 1's, ...: that is
+    the depth order again, so the bins are the same for any number of parts."""
     n_tiles = tiles_x * tiles_y
-    offsets = np.zeros(n_tiles + 1, np.int64)
-    boxes = np.empty((by_depth.shape[0], 4), np.int64)   # pass 1's boxes, reused by pass 3
-    for g in range(by_depth.shape[0]):                 # 1. count (any order will do)
-        tx0, tx1, ty0, ty1 = _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size,
-                                        inv_tile)
-        boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = tx0, tx1, ty0, ty1
-        for ty in range(ty0, ty1):
-            for tx in range(tx0, tx1):
-                offsets[ty * tiles_x + tx + 1] += 1
-    for t in range(n_tiles):                            # 2. prefix sums
-        offsets[t + 1] += offsets[t]
-    cursor = offsets[:n_tiles].copy()
+    n = by_depth.shape[0]
+    bounds = np.empty(parts + 1, np.int64)
+    for k in range(parts + 1):
+        bounds[k] = k * n // parts
+    counts = np.zeros((parts, n_tiles), np.int64)
+    boxes = np.empty((n, 4), np.int64)              # pass 1's boxes, reused by pass 3
+    for k in prange(parts):                         # 1. count each part's intersections
+        for j in range(bounds[k], bounds[k + 1]):
+            g = by_depth[j]
+            tx0, tx1, ty0, ty1 = _tile_box(means2d, radii, g, tiles_x, tiles_y, tile_size,
+                                            inv_tile)
+            boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = tx0, tx1, ty0, ty1
+            for ty in range(ty0, ty1):
+                for tx in range(tx0, tx1):
+                    counts[k, ty * tiles_x + tx] += 1
+    offsets = np.zeros(n_tiles + 1, np.int64)       # 2. prefix sums, tile-major, then part
+    cursor = np.empty((parts, n_tiles), np.int64)
+    for t in range(n_tiles):
+        at = offsets[t]
+        for k in range(parts):
+            cursor[k, t] = at
+            at += counts[k, t]
+        offsets[t + 1] = at
     flatten_ids = np.empty(offsets[n_tiles], np.int64)
-    for j in range(by_depth.shape[0]):                  # 3. fill, front to back
-        g = by_depth[j]
-        for ty in range(boxes[g, 2], boxes[g, 3]):
-            for tx in range(boxes[g, 0], boxes[g, 1]):
-                t = ty * tiles_x + tx
-                flatten_ids[cursor[t]] = g
-                cursor[t] += 1
+    for k in prange(parts):                         # 3. fill, front to back in each part
+        for j in range(bounds[k], bounds[k + 1]):
+            g = by_depth[j]
+            for ty in range(boxes[g, 2], boxes[g, 3]):
+                for tx in range(boxes[g, 0], boxes[g, 1]):
+                    t = ty * tiles_x + tx
+                    flatten_ids[cursor[k, t]] = g
+                    cursor[k, t] += 1
     return offsets, flatten_ids
+
+
+PARALLEL_MIN_GAUSSIANS = 4096    # below this one part (one thread) is faster
 
 
 def depth_order(depths: np.ndarray) -> np.ndarray:
@@ -115,8 +140,9 @@ def bin_gaussians_numba(means2d: np.ndarray, radii: np.ndarray, depths: np.ndarr
     check_bin_inputs(means2d, radii, depths)
     tiles_x, tiles_y = tile_grid(width, height, tile_size)
     by_depth = depth_order(np.ascontiguousarray(depths))
+    parts = numba.get_num_threads() if by_depth.shape[0] >= PARALLEL_MIN_GAUSSIANS else 1
     offsets, flatten_ids = _counting_sort(np.ascontiguousarray(means2d),
                                           np.ascontiguousarray(radii, dtype=np.int64), by_depth,
                                           tiles_x, tiles_y, int(tile_size),
-                                          _exact_inverse(tile_size))
+                                          _exact_inverse(tile_size), parts)
     return TileBins(offsets, flatten_ids, tiles_x, tiles_y, int(tile_size))

@@ -80,3 +80,42 @@ def test_depth_order_is_the_stable_argsort(dtype):
     assert got.dtype == np.int64
     np.testing.assert_array_equal(got, np.argsort(d, kind="stable"))
     assert depth_order(np.zeros(0, dtype)).shape == (0,)
+
+
+@pytest.mark.parametrize("parts", [1, 2, 3, 7])
+def test_any_number_of_parts_gives_the_reference_bins(parts):
+    """The parallel counting sort splits the depth order into parts (one per thread):
+    the bins must not depend on how many, including parts that hold no Gaussian."""
+    from rwref.splat import tiles_numba
+    rng = np.random.default_rng(11)
+    n, W, H = 5000, 352, 192
+    means = np.stack([rng.uniform(-40, W + 40, n), rng.uniform(-40, H + 40, n)], 1)
+    radii = rng.integers(0, 30, (n, 2)).astype(np.int64)
+    depths = np.round(rng.uniform(0.5, 4.0, n), 1)              # many ties
+    ref = bin_gaussians(means, radii, depths, W, H, 16)
+    by_depth = tiles_numba.depth_order(depths)
+    offsets, ids = tiles_numba._counting_sort(means, radii, by_depth, ref.tiles_x, ref.tiles_y,
+                                              16, 1.0 / 16, parts)
+    np.testing.assert_array_equal(offsets, ref.tile_offsets)
+    np.testing.assert_array_equal(ids, ref.flatten_ids)
+    few = tiles_numba._counting_sort(means[:2], radii[:2], tiles_numba.depth_order(depths[:2]),
+                                     ref.tiles_x, ref.tiles_y, 16, 1.0 / 16, parts)
+    want = bin_gaussians(means[:2], radii[:2], depths[:2], W, H, 16)
+    np.testing.assert_array_equal(few[1], want.flatten_ids)    # fewer Gaussians than parts
+
+
+def test_large_scenes_take_the_parallel_path(monkeypatch):
+    from rwref.splat import tiles_numba
+    seen = []
+    real = tiles_numba._counting_sort
+    monkeypatch.setattr(tiles_numba, "_counting_sort",
+                        lambda *a: seen.append(a[-1]) or real(*a))
+    rng = np.random.default_rng(12)
+    n = tiles_numba.PARALLEL_MIN_GAUSSIANS
+    means = rng.uniform(0, 100, (n, 2))
+    radii = rng.integers(1, 9, (n, 2))
+    depths = rng.uniform(1, 2, n)
+    _assert_same_bins(means, radii, depths, 128, 96)
+    _assert_same_bins(means[:100], radii[:100], depths[:100], 128, 96)
+    import numba
+    assert seen == [numba.get_num_threads(), 1]
