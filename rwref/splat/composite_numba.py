@@ -460,13 +460,14 @@ def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, 
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None):
+                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None,
+                      *, check_attributes: bool = True):
     """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward
-    (``out``: write the images into these arrays); the cache also holds the composited
-    pairs (``pair_list``) for the backward."""
+    (``out``: write the images into these arrays; ``check_attributes``); the cache also
+    holds the composited pairs (``pair_list``) for the backward."""
     arrays, bins = prepare_composite(
         means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
-        binner=bin_gaussians_numba)
+        binner=bin_gaussians_numba, check_attributes=check_attributes)
     dt = arrays[0].dtype
     if out is not None:         # the kernel writes the image and depth in place
         check_out(out, width, height, arrays[3].shape[1], dt)

@@ -123,7 +123,8 @@ def _consts(dtype) -> _Consts:
 
 
 def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, height,
-                      background, tile_size=TILE_SIZE, binner=bin_gaussians):
+                      background, tile_size=TILE_SIZE, binner=bin_gaussians,
+                      check_attributes=True):
     """Shared entry checks and tile binning of both backends.
 
     ``binner`` bins the Gaussians: ``tiles.bin_gaussians`` (NumPy, the reference)
@@ -133,12 +134,17 @@ def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, 
     colors, depths, background) all in one float dtype (the result type of the
     inputs). Gaussians with opacity < 1/255 can never pass the alpha test
     (alpha <= o), so they are not binned; this changes no output or gradient.
+    ``check_attributes=False`` skips the value checks of opacities (finite, in [0, 1])
+    and colors (finite), for a caller that has checked them (render: the whole scene
+    once, not every camera's rows again); shapes are always checked, and the projected
+    means2d, conics and depths always for finite values.
     """
     dims = check_array("means2d", means2d, ("N", 2))
     check_array("conics", conics, ("N", 3), dims)
-    check_array("opacities", opacities, ("N",), dims)
-    check_in_range("opacities", opacities, 0.0, 1.0)
-    check_array("colors", colors, ("N", "C"), dims)
+    check_array("opacities", opacities, ("N",), dims, finite=check_attributes)
+    if check_attributes:
+        check_in_range("opacities", opacities, 0.0, 1.0)
+    check_array("colors", colors, ("N", "C"), dims, finite=check_attributes)
     check_array("depths", depths, ("N",), dims)
     check_shape("radii", radii, ("N", 2), dims)
     if radii.dtype.kind not in "iu":
@@ -277,15 +283,19 @@ def _alpha(px, py, mean, conic, opacity, k: _Consts):
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None):
+                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None,
+                      *, check_attributes: bool = True):
     """Eq. 4-5 front to back, per tile, vectorised over the tile's pixels.
 
     Returns ``(CompositeOutputs(image (H,W,C), depth (H,W), alpha (H,W)), CompositeCache)``.
     With ``out`` (``check_out``) the images are written into its arrays, which are
     returned (render() passes one camera's slices of its (V, H, W, ...) outputs).
+    ``check_attributes=False``: opacities and colors were checked by the caller
+    (``prepare_composite``).
     """
     (means2d, conics, opacities, colors, depths, background), bins = prepare_composite(
-        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size)
+        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
+        check_attributes=check_attributes)
     dt = means2d.dtype
     k = _consts(dt)
     C = colors.shape[1]

@@ -151,21 +151,23 @@ def _check_camera(viewmat, K, width, height, near, far, eps2d):
 
 
 def project_forward(means, quats, scales, viewmat, K, width, height, near=0.01, far=1e10,
-                    eps2d=0.3, antialiased=False, covars=None):
+                    eps2d=0.3, antialiased=False, covars=None, *, check_finite=True):
     """Eq. 3 for N Gaussians in one camera -> (ProjectedGaussians, ProjectionCache).
 
     means (N, 3) world; quats (N, 4) (w, x, y, z) and scales (N, 3), or
     ``covars`` (N, 3, 3) world covariances instead (then quats/scales may be
     None and are ignored); viewmat (4, 4) world->camera (OpenCV); K (3, 3);
     width, height in pixels. See the module docstring for every step, the
-    culling rules and the non-differentiable points.
+    culling rules and the non-differentiable points. ``check_finite=False`` skips
+    the finite check of means, quats and scales (their shapes are still checked), for
+    a caller that has checked them (render: the whole scene once, not per camera).
     """
-    dims = check_array("means", means, ("N", 3))
+    dims = check_array("means", means, ("N", 3), finite=check_finite)
     if covars is None:
         if quats is None or scales is None:
             raise ValueError("project_forward: pass quats and scales, or covars")
-        check_array("quats", quats, ("N", 4), dims)
-        check_array("scales", scales, ("N", 3), dims)
+        check_array("quats", quats, ("N", 4), dims, finite=check_finite)
+        check_array("scales", scales, ("N", 3), dims, finite=check_finite)
         covars, cov_cache = covariance_forward(quats, scales)
     else:
         check_array("covars", covars, ("N", 3, 3), dims)

@@ -230,18 +230,19 @@ def _camera_constants(viewmat, K, width, height, near, far, eps2d) -> np.ndarray
 
 
 def project_forward_numba(means, quats, scales, viewmat, K, width, height, near=0.01, far=1e10,
-                          eps2d=0.3, antialiased=False):
+                          eps2d=0.3, antialiased=False, *, check_finite=True):
     """Eq. 2-3 for N Gaussians in one camera, parallel -> (ProjectedGaussians, cache).
 
     The twin of ``project_forward(means, quats, scales, viewmat, K, width, height, near,
-    far, eps2d, antialiased)``: the same checks and error messages, the same outputs.
+    far, eps2d, antialiased, check_finite=check_finite)``: the same checks and error
+    messages, the same outputs.
     """
     if quats is None or scales is None:
         raise ValueError("project_forward_numba: pass quats and scales (the Numba twin has "
                          "no covars= path; use projection.project_forward for that)")
-    dims = check_array("means", means, ("N", 3))          # the reference's checks, in order
-    check_array("quats", quats, ("N", 4), dims)
-    check_array("scales", scales, ("N", 3), dims)
+    dims = check_array("means", means, ("N", 3), finite=check_finite)   # the reference's
+    check_array("quats", quats, ("N", 4), dims, finite=check_finite)     # checks, in order
+    check_array("scales", scales, ("N", 3), dims, finite=check_finite)
     _check_camera(viewmat, K, width, height, near, far, eps2d)
     n = means.shape[0]
     cam = _camera_constants(viewmat, K, width, height, near, far, eps2d)

@@ -48,7 +48,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..nn.checks import check_array, check_finite, check_in_range
 from . import composite_numba, composite_numpy
 from .camera_scatter import add_rows_numba, add_rows_numpy
 from .composite_numpy import CompositeOutputs
@@ -156,9 +156,14 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
         raise ValueError("viewmats: expected at least one camera, got V=0")
     opac_v = _per_camera("opacities", opacities, V, 1)
     colors_v = _per_camera("colors", colors, V, 2)
-    per_camera = opacities.ndim == 2 or colors.ndim == 3
-    for v in range(V if per_camera else min(V, 1)):      # every camera's attributes
-        validate_gaussians(means, quats, scales, opac_v[v], colors_v[v])
+    validate_gaussians(means, quats, scales, opac_v[0], colors_v[0])
+    # Per-camera attributes: every camera's values at once, so that the index of a bad
+    # value names its camera. The cameras' rows are not checked again below.
+    if opacities.ndim == 2:
+        check_finite("opacities", opacities)
+        check_in_range("opacities", opacities, 0.0, 1.0)
+    if colors.ndim == 3:
+        check_finite("colors", colors)
     C = colors.shape[-1]
     check_array("background", np.asarray(background), (C,))
     dtype = np.result_type(means, quats, scales, opacities, colors)
@@ -175,12 +180,16 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     kept, proj_caches, comp_caches = [], [], []
     for v in range(V):
         idx = candidates(means, scales, viewmats[v], Ks[v], width, height, near, far)
+        # The scene's values were checked once above: the cameras' rows are not checked
+        # again (only the projected means2d, conics and depths are).
         proj, pcache = project(_rows(means, idx), _rows(quats, idx), _rows(scales, idx),
-                               viewmats[v], Ks[v], width, height, near=near, far=far)
+                               viewmats[v], Ks[v], width, height, near=near, far=far,
+                               check_finite=False)
         _, ccache = comp.composite_forward(       # straight into camera v's slices
             proj.means2d.astype(dtype), proj.conics.astype(dtype), _rows(opac_v[v], idx),
             _rows(colors_v[v], idx), proj.depths.astype(dtype), proj.radii, width, height,
-            background, out=CompositeOutputs(semantic[v], depth[v], alpha[v]))
+            background, out=CompositeOutputs(semantic[v], depth[v], alpha[v]),
+            check_attributes=False)
         kept.append(idx)
         proj_caches.append(pcache)
         comp_caches.append(ccache)

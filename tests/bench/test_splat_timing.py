@@ -17,6 +17,9 @@ def _sleeper(durations):
         d = durations[min(len(calls), len(durations) - 1)]
         calls.append((d, numba.get_num_threads()))
         time.sleep(d)
+        ends.append(time.perf_counter())
+    ends = []
+    fn.ends = ends           # when each call returned
     return fn, calls
 
 
@@ -39,10 +42,15 @@ def test_time_threads_alternates_the_counts_and_keeps_each_best():
         assert [t for _, t in calls] == threads + threads * 2
         if top == 2:
             assert 0.019 <= best[1][0] < 0.03 and 0.004 <= best[2][0] < 0.01
-        t0 = time.perf_counter()
         fn, calls = _sleeper([0.005])
         _time_threads(fn, threads, repeats=1, min_s=0.1)
-        assert time.perf_counter() - t0 >= 0.1 and len(calls) > 2 * len(threads)
+        # Rounds go on until 0.1 s after the untimed calls (each call also pays a
+        # gc.collect, slow in a big test process): every round but the last ended before
+        # that deadline, and the last one after it.
+        deadline = fn.ends[len(threads) - 1] + 0.1
+        round_ends = fn.ends[2 * len(threads) - 1::len(threads)]
+        assert round_ends[-1] >= deadline
+        assert all(end < deadline + 0.005 for end in round_ends[:-1])
     finally:
         numba.set_num_threads(old)
 

@@ -208,6 +208,18 @@ def test_bad_input_is_named():
     for change, err, match in cases:
         with pytest.raises(err, match=match):
             render(**dict(scene, **change))
+    # render checks the scene's values once, up front, and not each camera's rows again:
+    # a bad value in any row, or in any camera's attributes, is still named.
+    V = scene["viewmats"].shape[0]
+    for name, shape, at in (("quats", None, (5, 2)), ("scales", None, (7, 0)),
+                            ("colors", None, (3, 1)),
+                            ("colors", (V,) + scene["colors"].shape, (V - 1, 6, 0)),
+                            ("opacities", (V,) + scene["opacities"].shape, (V - 1, 4))):
+        bad = np.array(np.broadcast_to(scene[name], shape or scene[name].shape))
+        bad[at] = np.nan
+        where = r"\(" + ", ".join(str(i) for i in at) + r"\)"
+        with pytest.raises(ValueError, match=name + ": non-finite value nan at index " + where):
+            render(**dict(scene, **{name: bad}))
     out, cache = render(**scene)
     with pytest.raises(ValueError, match="dsemantic"):
         render_backward(out.semantic[:1], out.depth, out.alpha, cache)
