@@ -105,18 +105,27 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
     nc = 0
     for r in range(ra, rb):
         dy = cy[r] - my
-        # Two copies of the same test: a helper function for it made the whole
+        # Two copies of the same sigma: a helper function for it made the whole
         # forward 3-4x slower in Numba (session 7), so the fast path repeats it.
         if n_act[r] == tw:                 # no pixel of the row has stopped: x = xa .. xb-1
-            for x in range(xa, xb):
-                dx = cx[x] - mx
-                sigma = half * (a * dx * dx + c * dy * dy) + b * dx * dy
-                if not (sigma >= 0.0) or sigma > cut_m:
-                    continue
+            # The row's sigmas straight into the candidate buffer, in a loop without
+            # branches (LLVM vectorises it), then compacted in place without branches:
+            # every pixel is written at slot nc, which advances only if it passes.
+            # (Slices index from 0: no wraparound tests. (b) of ``rwref bench splat``
+            # -8 % on one thread, session 9.)
+            n = xb - xa
+            cx_row = cx[xa:xb]
+            s_row = cand_s[nc:nc + n]      # nc + n <= P: each pixel is listed once
+            for j in range(n):
+                dx = cx_row[j] - mx
+                s_row[j] = half * (a * dx * dx + c * dy * dy) + b * dx * dy
+            p0 = r * tw + xa
+            for j in range(n):
+                sigma = s_row[j]           # read before the write: slot nc is at or before it
                 k = np.uint64(nc)          # unsigned index: no wraparound test (see cand_p)
-                cand_p[k] = r * tw + x
                 cand_s[k] = sigma
-                nc += 1
+                cand_p[k] = p0 + j
+                nc += (sigma >= 0.0) & (sigma <= cut_m)
             continue
         for j in range(n_act[r]):
             x = act_x[r, j]
