@@ -22,7 +22,8 @@ Layout (none of it changes a result)
   float64 in render() (its camera frame takes the float64 viewmat's dtype, Sigma' is
   always float64) but rounds Sigma and J to float32 for float32 inputs; the float32
   parity test allows for that. Outputs come back in the reference's dtypes.
-* Cache: float64 inputs, camera constants, the ``valid`` mask. The backward recomputes
+* Cache: the inputs (float32 or float64, read as float64), camera constants, the
+  ``valid`` mask. The backward recomputes
   every per-Gaussian intermediate (cheaper than storing and re-reading ~50 numbers).
 * dviewmat sums over all Gaussians: chunk c adds its Gaussians into its own row
   ``partial[c]`` (no two threads write one place), the rows are summed afterwards.
@@ -58,9 +59,9 @@ _FX, _FY, _CX, _CY, _LXN, _LXP, _LYN, _LYP, _EPS2D, _NEAR, _FAR, _W, _H = range(
 
 
 class ProjectionNumbaCache(NamedTuple):
-    means: np.ndarray       # (N, 3) the inputs in float64 (copies only if they were not);
-    quats: np.ndarray       # (N, 4)  the backward recomputes every intermediate from them
-    scales: np.ndarray      # (N, 3)
+    means: np.ndarray       # (N, 3) the inputs, float32 or float64 (not copied if they are
+    quats: np.ndarray       # (N, 4)  contiguous); the backward recomputes every
+    scales: np.ndarray      # (N, 3)  intermediate from them, in float64
     viewmat: np.ndarray     # (4, 4) float64
     cam: np.ndarray         # (13,) float64 camera constants, see _FX ... _H
     valid: np.ndarray       # (N,) bool, radii > 0
@@ -86,7 +87,10 @@ def _covariance(quats, scales, g, R, M, Sig):
     """Eq. 2 for Gaussian g: R = R(q / max(|q|, eps)) (w, x, y, z), M = R S,
     Sigma = M M^T (symmetric by construction). Returns (w, x, y, z) normalised and |q|.
     As in covariance.py, q = 0 gives q^ = 0, hence R = I."""
-    qw, qx, qy, qz = quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3]
+    # Loaded as float64: float32 inputs must not be squared in float32. (Everywhere else
+    # an input meets a float64 operand first, which promotes it exactly.)
+    qw, qx = np.float64(quats[g, 0]), np.float64(quats[g, 1])
+    qy, qz = np.float64(quats[g, 2]), np.float64(quats[g, 3])
     norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     d = max(norm, QUAT_NORM_EPS)
     w, x, y, z = qw / d, qx / d, qy / d, qz / d
@@ -101,7 +105,7 @@ def _covariance(quats, scales, g, R, M, Sig):
     R[2, 2] = 1 - 2 * (x * x + y * y)
     for i in range(3):
         for j in range(3):
-            M[i, j] = R[i, j] * scales[g, j]
+            M[i, j] = R[i, j] * np.float64(scales[g, j])
     for i in range(3):
         for j in range(3):
             Sig[i, j] = M[i, 0] * M[j, 0] + M[i, 1] * M[j, 1] + M[i, 2] * M[j, 2]
@@ -246,7 +250,11 @@ def project_forward_numba(means, quats, scales, viewmat, K, width, height, near=
     _check_camera(viewmat, K, width, height, near, far, eps2d)
     n = means.shape[0]
     cam = _camera_constants(viewmat, K, width, height, near, far, eps2d)
-    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (means, quats, scales, viewmat)]
+    # float32 inputs are read as they are (the kernels compute in float64 all the same): a
+    # float64 copy of every camera's rows cost ~0.2 ms per camera, serial (session 9).
+    f64 = [np.ascontiguousarray(a, dtype=a.dtype if a.dtype in (np.float32, np.float64)
+                                else np.float64) for a in (means, quats, scales)]
+    f64.append(np.ascontiguousarray(viewmat, dtype=np.float64))
     means2d, conics, comp = np.zeros((n, 2)), np.zeros((n, 3)), np.zeros(n)
     depths, radii, valid = np.zeros(n), np.zeros((n, 2), np.int32), np.zeros(n, np.bool_)
     driver = _forward_parallel if _use_threads(n) else _forward_serial
