@@ -1,4 +1,5 @@
-"""Adding one camera's gradients into the scene's: ``dst[idx] += src`` (render backward).
+"""A camera's rows of the scene: ``a[idx]`` (render forward) and ``dst[idx] += src``
+(render backward).
 
 render() gives each camera only its candidates, the Gaussians ``idx`` that can reach its
 image (``render.camera_candidates``), so the backward of camera v returns gradients for
@@ -11,6 +12,11 @@ bench's (b) scene (6 cameras, ~15k candidates each, 33 gradient values per Gauss
 NumPy's gather-add-scatter took 11.4 ms of a 102 ms two-thread render backward, all of
 it serial (docs/performance.md, session 7). Both add in float64 when dst is float64;
 each row is touched once, so the two agree bitwise.
+
+The forward's gather ``a[idx]`` has the same two twins: ``np.take`` (5-10x faster than
+fancy indexing for these narrow rows) and a loop split over the threads, for the same
+reason: ``np.take`` of the (b) scene's 5 attribute arrays into 6 cameras took 2.7 ms of
+a ~70 ms two-thread render forward, serial (session 9).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["add_rows_numpy", "add_rows_numba"]
+__all__ = ["add_rows_numpy", "add_rows_numba", "take_rows_numpy", "take_rows_numba"]
 
 
 def _check(dst, idx, src):
@@ -79,3 +85,41 @@ def add_rows_numba(dst, idx, src, parallel: bool | None = None) -> None:
         parallel = idx.shape[0] >= PARALLEL_MIN_ROWS
     kernel = _add_rows_parallel if parallel else _add_rows_kernel
     kernel(dst.reshape(dst.shape[0], k), idx, np.ascontiguousarray(src).reshape(src.shape[0], k))
+
+
+def _check_take(a, idx):
+    if idx.ndim != 1 or idx.dtype.kind not in "iu":
+        raise ValueError(f"idx: expected a 1-D integer array, got {idx.dtype} {idx.shape}")
+    if idx.size and (idx.min() < 0 or idx.max() >= a.shape[0]):
+        raise ValueError(f"idx: rows must lie in [0, {a.shape[0]}), got "
+                         f"[{idx.min()}, {idx.max()}]")
+
+
+def take_rows_numpy(a, idx):
+    """a[idx] along axis 0, a new array (the reference)."""
+    _check_take(a, idx)
+    return np.take(a, idx, axis=0)
+
+
+@njit(cache=True, parallel=True)
+def _take_rows_parallel(a, idx, out):
+    n = idx.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+            r = idx[i]
+            for j in range(a.shape[1]):
+                out[i, j] = a[r, j]
+
+
+def take_rows_numba(a, idx, parallel: bool | None = None):
+    """a[idx] along axis 0, a new C-contiguous array (the fast twin). ``parallel``: split
+    the rows over the threads (default: for PARALLEL_MIN_ROWS rows or more)."""
+    _check_take(a, idx)
+    if parallel is None:
+        parallel = idx.shape[0] >= PARALLEL_MIN_ROWS
+    if not parallel:
+        return np.take(a, idx, axis=0)
+    flat = np.ascontiguousarray(a).reshape(a.shape[0], -1)
+    out = np.empty((idx.shape[0], flat.shape[1]), a.dtype)
+    _take_rows_parallel(flat, idx, out)
+    return out.reshape((idx.shape[0],) + a.shape[1:])

@@ -91,8 +91,14 @@ class PairList(NamedTuple):
 
 
 @njit(parallel=True, cache=True)
-def _capacity_kernel(offsets, ids, tiles_x, tile_size, width, height, means2d, hx, hy, cap):
-    for t in prange(offsets.shape[0] - 1):
+def _capacity_kernel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d, hx,
+                     hy, cap):
+    # Over the tiles in the forward's interleaved order: prange splits it into one
+    # contiguous share per thread, and in image order one thread would get the sky and
+    # the other the ground. (b) of ``rwref bench splat``, six cameras, two threads:
+    # 1.47 -> 0.83 ms (one thread: 1.59; session 9).
+    for k in prange(tile_order.shape[0]):
+        t = tile_order[k]
         ty = t // tiles_x
         tx = t - ty * tiles_x
         x0, y0 = tx * tile_size, ty * tile_size
@@ -113,8 +119,8 @@ def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_o
     tiles tile_order[chunks[w]:chunks[w + 1]] into ``pixel[w]`` and ``G[w]``."""
     index_dtype = pixel_index_dtype(bins.tile_size)
     cap = np.empty(bins.num_tiles, np.int64)
-    _capacity_kernel(bins.tile_offsets, bins.flatten_ids, bins.tiles_x, bins.tile_size,
-                     int(width), int(height), means2d, hx, hy, cap)
+    _capacity_kernel(tile_order, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
+                     bins.tile_size, int(width), int(height), means2d, hx, hy, cap)
     n_tiles = bins.num_tiles
     # Worker w gets the w-th interleaved group of tile_order (tiles w, w + k, w + 2k, ...;
     # composite_numba._interleaved_tile_order), so each worker samples the whole image.

@@ -50,7 +50,7 @@ import numpy as np
 
 from ..nn.checks import check_array, check_finite, check_in_range
 from . import composite_numba, composite_numpy
-from .camera_scatter import add_rows_numba, add_rows_numpy
+from .camera_scatter import add_rows_numba, add_rows_numpy, take_rows_numba, take_rows_numpy
 from .composite_numpy import CompositeOutputs
 from .projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits, project_backward,
                          project_forward)
@@ -137,13 +137,6 @@ def camera_candidates(means, scales, viewmat, K, width: int, height: int, near: 
     return np.flatnonzero(ok)
 
 
-def _rows(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """a[idx] along axis 0. np.take gives the same rows 5-10x faster than fancy indexing
-    for these narrow (n, 3..18) arrays: ~0.6 ms less per camera of the (b) scene of
-    ``rwref bench splat`` (session 8)."""
-    return np.take(a, idx, axis=0)
-
-
 def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, height: int,
            background, backend: str = "numba", near: float = 0.01, far: float = 1e10):
     """Render V cameras. Returns ``(RenderOutputs, RenderCache)``; see the module docstring."""
@@ -170,6 +163,7 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     comp = BACKENDS[backend]
     project = PROJECTIONS[backend][0]
     candidates = camera_candidates_numba if backend == "numba" else camera_candidates
+    _rows = take_rows_numba if backend == "numba" else take_rows_numpy   # a[idx] (axis 0)
 
     semantic = np.empty((V, height, width, C), dtype)
     depth = np.empty((V, height, width), dtype)

@@ -1,10 +1,11 @@
-"""dst[idx] += src for one camera's candidates (``camera_scatter``): the Numba twin
-against the NumPy line, by hand, and bad input."""
+"""a[idx] and dst[idx] += src for one camera's candidates (``camera_scatter``): the Numba
+twins against the NumPy lines, by hand, and bad input."""
 
 import numpy as np
 import pytest
 
-from rwref.splat.camera_scatter import add_rows_numba, add_rows_numpy
+from rwref.splat.camera_scatter import (add_rows_numba, add_rows_numpy, take_rows_numba,
+                                       take_rows_numpy)
 
 
 def test_by_hand():
@@ -45,3 +46,38 @@ def test_bad_input_is_refused():
             add(dst, np.array([1.0]), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="C-contiguous"):
         add_rows_numba(np.zeros((2, 4))[:, ::2], np.array([0]), np.zeros((1, 2)))
+
+
+def test_take_by_hand():
+    a = np.arange(10.0).reshape(5, 2)
+    for take in (take_rows_numpy, take_rows_numba):
+        for parallel in ((None, False, True) if take is take_rows_numba else (None,)):
+            kw = {} if parallel is None else {"parallel": parallel}
+            got = take(a, np.array([3, 0, 3]), **kw)        # any order, repeats allowed
+            np.testing.assert_array_equal(got, [[6, 7], [0, 1], [6, 7]])
+            np.testing.assert_array_equal(take(np.arange(4.0), np.array([2]), **kw), [2.0])
+
+
+@pytest.mark.parametrize("parallel", [None, False, True])
+@pytest.mark.parametrize("shape", [(), (3,), (18,)])
+def test_take_twin_equals_numpy(shape, parallel):
+    rng = np.random.default_rng(1)
+    n = 20000                      # ~6000 rows: three parallel chunks, the last one partial
+    idx = np.flatnonzero(rng.random(n) < 0.3)
+    a = rng.standard_normal((n,) + shape).astype(np.float32)
+    want = take_rows_numpy(a, idx)
+    got = take_rows_numba(a, idx, parallel=parallel)
+    assert got.shape == want.shape and got.dtype == np.float32 and got.flags.c_contiguous
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(take_rows_numba(a.T.copy().T, idx, parallel=parallel), want)
+
+
+def test_take_bad_input_is_refused():
+    a = np.zeros((4, 2))
+    for take in (take_rows_numpy, take_rows_numba):
+        with pytest.raises(ValueError, match=r"rows must lie in \[0, 4\)"):
+            take(a, np.array([1, 4]))
+        with pytest.raises(ValueError, match=r"rows must lie in \[0, 4\)"):
+            take(a, np.array([-1]))
+        with pytest.raises(ValueError, match="1-D integer"):
+            take(a, np.array([[1]]))
