@@ -14,13 +14,14 @@ it serial (docs/performance.md, session 7). Both add in float64 when dst is floa
 each row is touched once, so the two agree bitwise.
 
 The forward's gather ``a[idx]`` has the same two twins: ``np.take`` (5-10x faster than
-fancy indexing for these narrow rows) and a loop split over the threads, for the same
-reason: ``np.take`` of the (b) scene's 5 attribute arrays into 6 cameras took 2.7 ms of
-a ~70 ms two-thread render forward, serial (session 9).
+fancy indexing for these narrow rows) and a loop split over the threads, which only
+pays for wide rows: ``np.take`` of the 18 colour channels into the (b) scene's 6 cameras
+is ~1 ms of serial work in a ~70 ms two-thread render forward (session 9).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -111,12 +112,20 @@ def _take_rows_parallel(a, idx, out):
                 out[i, j] = a[r, j]
 
 
+TAKE_PARALLEL_MIN_WIDTH = 8     # values per row; narrower rows: np.take is faster
+
+
 def take_rows_numba(a, idx, parallel: bool | None = None):
     """a[idx] along axis 0, a new C-contiguous array (the fast twin). ``parallel``: split
-    the rows over the threads (default: for PARALLEL_MIN_ROWS rows or more)."""
+    the rows over the threads; by default only with two threads or more, for
+    PARALLEL_MIN_ROWS rows or more of at least TAKE_PARALLEL_MIN_WIDTH values. Otherwise
+    it is ``np.take``, which is faster on one thread and for narrow rows: (15k of 62k
+    rows, float32) 0.16 -> 0.06 ms for 18 columns on two threads, but 0.012 against
+    0.026 ms for 4 (session 9)."""
     _check_take(a, idx)
     if parallel is None:
-        parallel = idx.shape[0] >= PARALLEL_MIN_ROWS
+        parallel = (numba.get_num_threads() > 1 and idx.shape[0] >= PARALLEL_MIN_ROWS
+                    and int(np.prod(a.shape[1:], dtype=np.int64)) >= TAKE_PARALLEL_MIN_WIDTH)
     if not parallel:
         return np.take(a, idx, axis=0)
     flat = np.ascontiguousarray(a).reshape(a.shape[0], -1)
