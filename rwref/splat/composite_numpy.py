@@ -214,6 +214,8 @@ _LN2_HI_32 = np.float32(0.693359375)
 _LN2_LO_32 = np.float32(-2.12194440e-4)
 EXP32_COEFS = tuple(np.float32(c) for c in EXP_COEFS[:8])
 _POW2_STEPS = ((8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 2.0 ** -2), (1.0, 2.0 ** -1))
+_EXP_CONSTANTS = {np.dtype(np.float64): (_INV_LN2, _LN2_HI, _LN2_LO, EXP_COEFS),
+                  np.dtype(np.float32): (_INV_LN2_32, _LN2_HI_32, _LN2_LO_32, EXP32_COEFS)}
 
 
 def exp_neg(s, dtype=np.float64):
@@ -234,25 +236,15 @@ def exp_neg(s, dtype=np.float64):
     is half as long (``rwref bench splat``; docs/performance.md, session 9).
     """
     dtype = np.dtype(dtype)
-    if dtype == np.float32:
-        return _exp_neg32(np.asarray(s, dtype=np.float32))
-    if dtype != np.float64:
+    if dtype not in _EXP_CONSTANTS:
         raise TypeError(f"exp_neg: dtype must be float32 or float64, got {dtype}")
-    s = np.asarray(s, dtype=np.float64)
-    k = np.floor(s * _INV_LN2 + 0.5)
-    r = (k * _LN2_HI - s) + k * _LN2_LO
-    p = np.full_like(s, EXP_COEFS[13])
-    for c in EXP_COEFS[12::-1]:
-        p = p * r + c
-    return p * _pow2_neg(k)
-
-
-def _exp_neg32(s):
-    """exp_neg in float32 arithmetic: every constant a float32, so no step is widened."""
-    k = np.floor(s * _INV_LN2_32 + np.float32(0.5))
-    r = (k * _LN2_HI_32 - s) + k * _LN2_LO_32
-    p = np.full_like(s, EXP32_COEFS[7])
-    for c in EXP32_COEFS[6::-1]:
+    # In float32 every constant is a float32, so that no step is widened to float64.
+    inv_ln2, ln2_hi, ln2_lo, coefs = _EXP_CONSTANTS[dtype]
+    s = np.asarray(s, dtype=dtype)
+    k = np.floor(s * inv_ln2 + dtype.type(0.5))
+    r = (k * ln2_hi - s) + k * ln2_lo
+    p = np.full_like(s, coefs[-1])
+    for c in coefs[-2::-1]:                # Horner, from the highest degree down
         p = p * r + c
     return p * _pow2_neg(k)
 

@@ -18,14 +18,20 @@ def test_by_hand():
         np.testing.assert_array_equal(vec, [0.5, 0, -1.0, 0])
 
 
+def _camera_rows(seed, shape):
+    """A scene of 20000 rows of the given trailing shape and a camera's ~6000 of them:
+    three parallel chunks, the last one partial."""
+    rng = np.random.default_rng(seed)
+    n = 20000
+    idx = np.flatnonzero(rng.random(n) < 0.3)
+    return rng, idx, rng.standard_normal((n,) + shape)
+
+
 @pytest.mark.parametrize("parallel", [None, False, True])
 @pytest.mark.parametrize("shape", [(), (3,), (18,)])
 def test_numba_twin_equals_numpy_bitwise(shape, parallel):
-    rng = np.random.default_rng(0)
-    n = 20000                      # ~6000 rows: three parallel chunks, the last one partial
-    idx = np.flatnonzero(rng.random(n) < 0.3)
+    rng, idx, a = _camera_rows(0, shape)
     src = rng.standard_normal((idx.size,) + shape).astype(np.float32)   # added into float64
-    a = rng.standard_normal((n,) + shape)
     b = a.copy()
     add_rows_numpy(a, idx, src)
     add_rows_numba(b, idx, src, parallel=parallel)
@@ -61,10 +67,8 @@ def test_take_by_hand():
 @pytest.mark.parametrize("parallel", [None, False, True])
 @pytest.mark.parametrize("shape", [(), (3,), (18,)])
 def test_take_twin_equals_numpy(shape, parallel):
-    rng = np.random.default_rng(1)
-    n = 20000                      # ~6000 rows: three parallel chunks, the last one partial
-    idx = np.flatnonzero(rng.random(n) < 0.3)
-    a = rng.standard_normal((n,) + shape).astype(np.float32)
+    _, idx, a = _camera_rows(1, shape)
+    a = a.astype(np.float32)
     want = take_rows_numpy(a, idx)
     got = take_rows_numba(a, idx, parallel=parallel)
     assert got.shape == want.shape and got.dtype == np.float32 and got.flags.c_contiguous
