@@ -309,7 +309,7 @@ def _forward_kernel_parallel(tile_order, chunks, offsets, ids, tiles_x, tile_siz
 def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
                    opacities, colors, depths, background, consts, T_final, last_count,
                    pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, dimage,
-                   ddepth, dalpha, row_start, rows, row_ids):
+                   ddepth, dalpha, row_start, rows, row_ids, tile_bad):
     half, one, alpha_max = consts[0], consts[1], consts[2]
     dt = means2d.dtype.type
     C = colors.shape[1]
@@ -330,6 +330,12 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
     dS = np.zeros((P, Cp), means2d.dtype)
     dD_px = np.empty(P, means2d.dtype)
     n_max = 0
+    # The finiteness check of the cotangents, free here since every value is read once:
+    # probe = sum of 0 * (dot_bg + ddepth + dalpha) over the tile's pixels is 0 if they are
+    # all finite and nan if one is not (inf * 0 = nan; any bad dimage value makes dot_bg
+    # inf or nan, whatever the background). A finite value large enough to overflow
+    # dot_bg raises the flag too; composite_backward then runs the exact check.
+    probe = dt(0.0)
     for r in range(th):
         for x in range(tw):
             p = r * tw + x
@@ -342,6 +348,8 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
                 dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
             dD_px[p] = ddepth[y0 + r, x0 + x]
             B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
+            probe += (dot_bg + dD_px[p] + dalpha[y0 + r, x0 + x]) * dt(0.0)
+    tile_bad[t] = not (probe == 0.0)
     pixel_w, G_w = pair_pixel[tile_worker[t]], pair_G[tile_worker[t]]   # this tile's pairs
     row = row_start[t] + tile_rows[t]        # one past this tile's last gradient row
     gcol = np.empty(Cp, means2d.dtype)
@@ -406,24 +414,28 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
 def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                               conics, opacities, colors, depths, background, consts, T_final,
                               last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                              tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids):
+                              tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
+                              tile_bad):
     for k in prange(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
                        last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids)
+                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
+                       tile_bad)
 
 
 @njit(cache=True)
 def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
                             conics, opacities, colors, depths, background, consts, T_final,
                             last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                            tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids):
+                            tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
+                            tile_bad):
     for k in range(tile_order.shape[0]):
         _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
                        conics, opacities, colors, depths, background, consts, T_final,
                        last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids)
+                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
+                       tile_bad)
 
 
 PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
@@ -495,9 +507,15 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
                        check_finite: bool = True) -> CompositeGrads:
     """Back to front from T_final over the recorded pairs, parallel over tiles, race-free
     (per-entry rows). A cache without pairs (from ``composite_numpy``) gets them from one
-    run of the forward kernel on its inputs: the same bins give the same pairs."""
-    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache,
-                                                        check_finite)
+    run of the forward kernel on its inputs: the same bins give the same pairs.
+
+    The cotangents' finiteness (``check_finite``) is checked inside the kernel, on both
+    threads, as each tile reads them; only if a tile saw a non-finite value (or an
+    overflow) does the exact NumPy check run, to name the first bad index. As a separate
+    serial pass it cost ~0.5 ms per camera of ``rwref bench splat`` (b) (session 9).
+    """
+    originals = (dimage, ddepth, dalpha)
+    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache, False)
     bins, dt = cache.bins, cache.means2d.dtype
     pairs = cache.pairs
     if pairs is None:
@@ -508,10 +526,13 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
     row_start = np.concatenate([[0], np.cumsum(pairs.tile_rows)]).astype(np.int64)
     rows = np.empty((row_start[-1], 7 + C), dt)        # every row is written once,
     row_ids = np.empty(row_start[-1], np.int64)        # with the Gaussian it belongs to
+    tile_bad = np.zeros(bins.num_tiles, np.bool_)     # set by a tile with a non-finite value
     kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
            cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
            cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, row_start, rows,
-           row_ids)
+           row_ids, tile_bad)
+    if check_finite and tile_bad.any():
+        check_composite_cotangents(*originals, cache, True)    # raises, naming the index
     return reduce_rows(row_ids, rows, N)

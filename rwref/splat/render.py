@@ -193,16 +193,23 @@ def render(means, quats, scales, opacities, colors, viewmats, Ks, width: int, he
     return RenderOutputs(semantic, depth, alpha), cache
 
 
+def _check_finite_cotangents(dsemantic, ddepth, dalpha) -> None:
+    """The exact check of all cameras' cotangents, run when a camera's backward found a
+    bad value: its ValueError names the index (camera first)."""
+    for name, arr in (("dsemantic", dsemantic), ("ddepth", ddepth), ("dalpha", dalpha)):
+        check_finite(name, arr)
+
+
 def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrads:
     """dsemantic (V, H, W, C), ddepth (V, H, W), dalpha (V, H, W) -> RenderGrads."""
     V = len(cache.composite)
     n = cache.opacities_shape[-1]
     C = cache.colors_shape[-1]
-    if V:
+    if V:        # shapes here; the values inside each camera's compositor backward
         h, w = cache.composite[0].height, cache.composite[0].width
-        check_array("dsemantic", dsemantic, (V, h, w, C))
-        check_array("ddepth", ddepth, (V, h, w))
-        check_array("dalpha", dalpha, (V, h, w))
+        check_array("dsemantic", dsemantic, (V, h, w, C), finite=False)
+        check_array("ddepth", ddepth, (V, h, w), finite=False)
+        check_array("dalpha", dalpha, (V, h, w), finite=False)
     comp = BACKENDS[cache.backend]
     project_bwd = PROJECTIONS[cache.backend][1]
     add_rows = add_rows_numba if cache.backend == "numba" else add_rows_numpy
@@ -214,8 +221,11 @@ def render_backward(dsemantic, ddepth, dalpha, cache: RenderCache) -> RenderGrad
     dcolors = np.zeros((n, C) if shared_c else (V, n, C))
     for v in range(V):
         idx = cache.kept[v]                # strictly increasing: each row is added once
-        g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v],
-                                    check_finite=False)      # checked above, all cameras
+        try:                               # the cotangents' values: checked per camera
+            g = comp.composite_backward(dsemantic[v], ddepth[v], dalpha[v], cache.composite[v])
+        except ValueError:
+            _check_finite_cotangents(dsemantic, ddepth, dalpha)   # the message names camera v
+            raise
         pg = project_bwd(ProjectedCotangents(dmeans2d=g.dmeans2d, dconics=g.dconics,
                                              ddepths=g.ddepths), cache.projection[v])
         add_rows(dmeans, idx, pg.dmeans)

@@ -248,6 +248,34 @@ def test_bad_input_is_named(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_one_bad_cotangent_anywhere_is_named(backend, dtype):
+    """The Numba backward checks the cotangents inside its kernel, tile by tile: a single
+    bad value in any tile (one with Gaussians or none, at the image edge) and in any of
+    the three arrays is named with its index; finite values so large that the kernel's
+    probe overflows are not an error."""
+    scene = random_scene(np.random.default_rng(4), 40, 50, 35, dtype=dtype)
+    scene["means2d"][:, 0] *= 0.3            # the right-hand tiles hold no Gaussian
+    out, cache = backend.composite_forward(**scene)
+    assert cache.bins.tile_offsets[-1] > 0 and np.diff(cache.bins.tile_offsets).min() == 0
+    cots = [np.ones_like(out.image), np.ones_like(out.depth), np.ones_like(out.alpha)]
+    for which, name in enumerate(("dimage", "ddepth", "dalpha")):
+        for at, value in (((0, 0), np.nan), ((34, 49), np.inf), ((17, 40), -np.inf)):
+            bad = [c.copy() for c in cots]
+            index = at + ((2,) if which == 0 else ())
+            bad[which][index] = value
+            with pytest.raises(ValueError, match=rf"{name}: non-finite value {value!r} at "
+                                                 rf"index \({', '.join(map(str, index))}\)"):
+                backend.composite_backward(*bad, cache)
+    huge = [c * np.finfo(dtype).max for c in cots]     # finite: the probe overflows
+    with np.errstate(over="ignore", invalid="ignore"):  # the gradients overflow, as they may
+        got = backend.composite_backward(*huge, cache)
+        want = backend.composite_backward(*huge, cache, check_finite=False)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_out_buffers_receive_the_images_and_bad_ones_are_refused(backend):
     """``out=`` (render() passes slices of its (V, H, W, ...) outputs) gets exactly the
     images the call would return, and a wrong shape, dtype or layout is named."""
