@@ -50,6 +50,7 @@ from numba import njit, prange
 from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads,
                               CompositeOutputs, check_composite_cotangents, check_out,
                               prepare_composite)
+from .composite_numba_backward import backward_kernel_parallel, backward_kernel_serial
 from .entry_rows import reduce_rows
 from .exp_neg_numba import exp_neg_batch, exp_neg_numba
 from .pair_list import allocate_pairs, compact_pairs
@@ -140,17 +141,6 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
             cand_s[k] = sigma
             nc += 1
     return nc
-
-
-@njit(cache=True, fastmath={"reassoc"})
-def _dot(x, y):
-    """x . y. ``reassoc`` lets the compiler split the sum into SIMD lanes instead of one
-    serial chain of C dependent adds (the backward's hot spot at C = 18 channels); the
-    rounding differs from the reference's sequential sum only in the last bits."""
-    acc = x.dtype.type(0.0)
-    for ch in range(x.shape[0]):
-        acc += x[ch] * y[ch]
-    return acc
 
 
 @njit(cache=True)
@@ -289,9 +279,10 @@ def _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size
 
 
 # Two drivers per kernel: a prange over workers (the forward: each a fixed, interleaved
-# share of the tiles with its own pair arrays) or tiles (the backward), and a
-# serial one for tiny workloads, where waking the thread pool costs more than the work
-# (the forward's: one ``_forward_worker`` with all the tiles).
+# share of the tiles with its own pair arrays) or over tiles (the backward, in
+# ``composite_numba_backward``), and a serial one for tiny workloads, where waking the
+# thread pool costs more than the work (the forward's: one ``_forward_worker`` with all
+# the tiles).
 @njit(parallel=True, cache=True)
 def _forward_kernel_parallel(tile_order, chunks, offsets, ids, tiles_x, tile_size,
                              width, height, means2d, conics, opacities, cut, hx, hy, colors,
@@ -303,139 +294,6 @@ def _forward_kernel_parallel(tile_order, chunks, offsets, ids, tiles_x, tile_siz
                         width, height, means2d, conics, opacities, cut, hx, hy, colors, depths,
                         background, consts, image, depth_img, T_final, last_count, n_visited,
                         pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, ends)
-
-
-@njit(cache=True)
-def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                   opacities, colors, depths, background, consts, T_final, last_count,
-                   pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, dimage,
-                   ddepth, dalpha, row_start, rows, row_ids, tile_bad):
-    half, one, alpha_max = consts[0], consts[1], consts[2]
-    dt = means2d.dtype.type
-    C = colors.shape[1]
-    ty = t // tiles_x
-    tx = t - ty * tiles_x
-    start = offsets[t]
-    x0, y0 = tx * tile_size, ty * tile_size
-    tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
-    P = tw * th
-    # Per-pixel state of the back-to-front loop: T (recovered), B (loss behind).
-    T = np.empty(P, means2d.dtype)
-    B = np.empty(P, means2d.dtype)
-    cx_of = np.empty(P, means2d.dtype)     # pixel index -> its centre (x + 0.5, y + 0.5)
-    cy_of = np.empty(P, means2d.dtype)
-    # The tile's dS and dD, channels padded with zeros to a multiple of 8 as in the
-    # forward (whole SIMD vectors in the two colour loops below).
-    Cp = (C + 7) // 8 * 8
-    dS = np.zeros((P, Cp), means2d.dtype)
-    dD_px = np.empty(P, means2d.dtype)
-    n_max = 0
-    # The finiteness check of the cotangents, free here since every value is read once:
-    # probe = sum of 0 * (dot_bg + ddepth + dalpha) over the tile's pixels is 0 if they are
-    # all finite and nan if one is not (inf * 0 = nan; any bad dimage value makes dot_bg
-    # inf or nan, whatever the background). A finite value large enough to overflow
-    # dot_bg raises the flag too; composite_backward then runs the exact check.
-    probe = dt(0.0)
-    for r in range(th):
-        for x in range(tw):
-            p = r * tw + x
-            cx_of[p], cy_of[p] = dt(x0 + x + 0.5), dt(y0 + r + 0.5)
-            T[p] = T_final[y0 + r, x0 + x]
-            n_max = max(n_max, last_count[y0 + r, x0 + x])
-            dot_bg = dt(0.0)
-            for ch in range(C):
-                dS[p, ch] = dimage[y0 + r, x0 + x, ch]
-                dot_bg = dot_bg + dimage[y0 + r, x0 + x, ch] * background[ch]
-            dD_px[p] = ddepth[y0 + r, x0 + x]
-            B[p] = (dot_bg - dalpha[y0 + r, x0 + x]) * T[p]
-            probe += (dot_bg + dD_px[p] + dalpha[y0 + r, x0 + x]) * dt(0.0)
-    tile_bad[t] = not (probe == 0.0)
-    pixel_w, G_w = pair_pixel[tile_worker[t]], pair_G[tile_worker[t]]   # this tile's pairs
-    row = row_start[t] + tile_rows[t]        # one past this tile's last gradient row
-    gcol = np.empty(Cp, means2d.dtype)
-    col = np.zeros(Cp, means2d.dtype)
-    for m in range(n_max - 1, -1, -1):
-        e = start + m                                # this tile's own row: no race
-        k0 = pair_start[t] if m == 0 else entry_end[e - 1]
-        k1 = entry_end[e]
-        if k0 == k1:                                 # composited nowhere: no row, no gradient
-            continue
-        g = ids[e]
-        mx, my = means2d[g, 0], means2d[g, 1]
-        a, b, c = conics[g, 0], conics[g, 1], conics[g, 2]
-        o_m, d_m = opacities[g], depths[g]
-        g_mx = g_my = g_a = g_b = g_c = g_o = g_d = dt(0.0)
-        for ch in range(C):
-            col[ch] = colors[g, ch]
-        for ch in range(Cp):
-            gcol[ch] = 0.0
-        for k in range(k0, k1):                      # the pixels entry m was composited into
-            p = np.int64(pixel_w[k])
-            G = G_w[k]
-            raw = o_m * G
-            alpha = raw
-            if alpha > alpha_max:
-                alpha = alpha_max
-            dx = cx_of[p] - mx
-            dy = cy_of[p] - my
-            one_minus = one - alpha
-            T_before = T[p] / one_minus          # T_i from T_{i+1}
-            vis = alpha * T_before
-            dD = dD_px[p]
-            gval = dD * d_m + _dot(dS[p], col)   # g_i = dS . s_i + dD d_i
-            dal = gval * T_before - B[p] / one_minus
-            B[p] = B[p] + gval * vis
-            T[p] = T_before
-            g_d += dD * vis
-            for ch in range(Cp):
-                gcol[ch] += dS[p, ch] * vis
-            if raw <= alpha_max:                 # the clamp kills the gradient
-                g_o += dal * G
-                dsig = -dal * raw
-                g_a += dsig * half * dx * dx
-                g_b += dsig * dx * dy
-                g_c += dsig * half * dy * dy
-                g_mx += -dsig * (a * dx + b * dy)
-                g_my += -dsig * (b * dx + c * dy)
-        row -= 1                                     # the tile's rows, filled from the end
-        row_ids[row] = g
-        rows[row, 0] = g_mx
-        rows[row, 1] = g_my
-        rows[row, 2] = g_a
-        rows[row, 3] = g_b
-        rows[row, 4] = g_c
-        rows[row, 5] = g_o
-        rows[row, 6] = g_d
-        for ch in range(C):
-            rows[row, 7 + ch] = gcol[ch]
-
-
-@njit(parallel=True, cache=True)
-def _backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                              conics, opacities, colors, depths, background, consts, T_final,
-                              last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                              tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                              tile_bad):
-    for k in prange(tile_order.shape[0]):
-        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                       tile_bad)
-
-
-@njit(cache=True)
-def _backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                            conics, opacities, colors, depths, background, consts, T_final,
-                            last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                            tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                            tile_bad):
-    for k in range(tile_order.shape[0]):
-        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                       tile_bad)
 
 
 PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
@@ -527,7 +385,7 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
     rows = np.empty((row_start[-1], 7 + C), dt)        # every row is written once,
     row_ids = np.empty(row_start[-1], np.int64)        # with the Gaussian it belongs to
     tile_bad = np.zeros(bins.num_tiles, np.bool_)     # set by a tile with a non-finite value
-    kernel = _backward_kernel_parallel if _use_threads(bins) else _backward_kernel_serial
+    kernel = backward_kernel_parallel if _use_threads(bins) else backward_kernel_serial
     kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
            bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
            cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
