@@ -67,8 +67,8 @@ import numpy as np
 from ..nn.checks import check_array, check_in_range, check_shape
 from .tiles import TILE_SIZE, TileBins, bin_gaussians
 
-__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "EXP32_COEFS", "exp_neg",
-           "CompositeOutputs", "CompositeGrads",
+__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "EXP32_COEFS",
+           "exp_neg", "CompositeOutputs", "CompositeGrads",
            "CompositeCache", "prepare_composite", "composite_forward", "composite_backward",
            "check_composite_cotangents"]
 

@@ -15,8 +15,8 @@ here the tiles are the buckets of a counting sort, which needs no sort at all:
 Passes 1 and 3 run on both threads, each over one half of the depth order, with
 its own counts and cursors; in step 2 each tile's slots go to the first half's
 Gaussians, then the second's. That is the depth order again, so the bins are the
-same for any number of threads (tested with 1, 2 and 3 parts). (a) of ``rwref
-bench splat``: 1.0 -> 0.6 ms per camera on two threads, session 9.
+same for any number of threads (tested with 1, 2, 3 and 7 parts). (a) of ``rwref
+bench splat``: the counting sort 1.17 -> 0.92 ms on two threads, session 9.
 
 The tile box is the reference's float64 expression ``floor(u / ts - r / ts)``,
 ``ceil(u / ts + r / ts)`` clipped to the grid, computed with the same IEEE
