@@ -13,6 +13,14 @@ import pytest
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") == "1"
 
 
+def pytest_report_header(config):
+    """The machine first: the CPU kind decides the last bits of NumPy's math and BLAS."""
+    from rwref.data.portable import machine_signature
+    sig = machine_signature()
+    return [f"machine: {sig['cpu']}; NumPy SIMD: {' '.join(sig['simd']) or 'none'}; "
+            f"numpy {sig['numpy']}, numba {sig['numba']}, opencv {sig['opencv']}"]
+
+
 def pytest_collection_modifyitems(config, items):
     if not JIT_DISABLED:
         return

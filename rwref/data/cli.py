@@ -3,7 +3,7 @@
     rwref data synth --preset tiny --out tiny_data/generated/tiny --seed 0 [--scenes N]
     rwref data convert --nuscenes DIR --occ3d DIR --out DIR [--preset tiny] [--mode symlink]
     rwref data labels2d DIR [--preset tiny]        (precompute the 2D-label cache)
-    rwref data checksum DIR [--write FILE | --check FILE]
+    rwref data checksum DIR [--write FILE | --check FILE [--strict]]
     rwref data info DIR
 
 Every command that writes builds its output in a temporary folder and renames it into
@@ -55,11 +55,18 @@ def register(subparsers) -> None:
                      help="add static points of this many keyframes before/after")
     lab.set_defaults(func=cmd_labels2d)
 
-    k = sp.add_parser("checksum", help="sha256 of every file (write or check a checksum file)")
+    k = sp.add_parser("checksum", help="sha256 of every file (write or check a checksum file)",
+                      description="--check compares byte by byte (strict) and, where bytes "
+                                  "differ and FILE's .digest.npz is beside it, by content "
+                                  "within stated tolerances (portable: another CPU's last "
+                                  "bits); exit 0 if either holds, 1 if neither does.")
     k.add_argument("dir")
     g = k.add_mutually_exclusive_group()
-    g.add_argument("--write", metavar="FILE", help="write the checksums to FILE")
-    g.add_argument("--check", metavar="FILE", help="compare with FILE; exit 1 on a difference")
+    g.add_argument("--write", metavar="FILE",
+                   help="write the checksums to FILE and the content digest beside it")
+    g.add_argument("--check", metavar="FILE", help="compare with FILE; exit 1 on a real difference")
+    k.add_argument("--strict", action="store_true",
+                   help="with --check: exit 1 unless every file is byte-identical")
     k.set_defaults(func=cmd_checksum)
 
     i = sp.add_parser("info", help="counts of scenes and samples, class histogram")
@@ -144,26 +151,55 @@ def cmd_labels2d(args) -> int:
 
 def cmd_checksum(args) -> int:
     from ..nn.atomic import atomic_write_text
-    from .checksums import compare_checksums, dataset_checksums, format_checksums, parse_checksums
+    from .checksums import dataset_checksums, format_checksums, parse_checksums
+    from .portable import build_digest, digest_path_for, read_digest, verify_dataset, write_digest
+    if args.strict and not args.check:
+        print("rwref data checksum: --strict needs --check FILE", file=sys.stderr)
+        return 2
+    for path in (args.write, args.check):
+        if path and os.path.abspath(path).startswith(os.path.abspath(args.dir) + os.sep):
+            print(f"rwref data checksum: {path} lies inside the data set {args.dir}; "
+                  f"write or read checksum files outside it", file=sys.stderr)
+            return 2
     try:
         sums = dataset_checksums(args.dir)
     except FileNotFoundError as e:
         print(f"rwref data checksum: {e}", file=sys.stderr)
         return 2
     if args.write:
+        from tqdm import tqdm
+        with tqdm(total=len(sums), desc="digest", unit="file") as bar:
+            meta, arrays = build_digest(args.dir, sums, progress=lambda: bar.update(1))
+        digest = digest_path_for(args.write)
+        write_digest(digest, meta, arrays)
         atomic_write_text(args.write, format_checksums(sums))
-        print(f"wrote {len(sums)} checksums to {args.write}")
-    elif args.check:
-        with open(args.check) as f:
-            diffs = compare_checksums(parse_checksums(f.read(), args.check), sums)
-        for d in diffs[:20]:
-            print(d)
-        if diffs:
-            print(f"{len(diffs)} difference(s) against {args.check}", file=sys.stderr)
-            return 1
-        print(f"all {len(sums)} files match {args.check}")
-    else:
+        print(f"wrote {len(sums)} checksums to {args.write} and their digest to {digest}")
+        return 0
+    if not args.check:
         sys.stdout.write(format_checksums(sums))
+        return 0
+    try:
+        with open(args.check) as f:
+            expected = parse_checksums(f.read(), args.check)
+        digest_file = digest_path_for(args.check)
+        digest = read_digest(digest_file) if os.path.isfile(digest_file) else None
+    except (OSError, ValueError) as e:
+        print(f"rwref data checksum: {e}", file=sys.stderr)
+        return 2
+    report = verify_dataset(args.dir, expected, None if args.strict else digest)
+    for d in report.strict_diffs[:20]:
+        print(d)
+    for line in report.lines():
+        print(line)
+    if args.strict and not report.strict_ok:
+        print(f"{len(report.strict_diffs)} difference(s) against {args.check} (--strict)",
+              file=sys.stderr)
+        return 1
+    if not report.ok:
+        print(f"{len(report.strict_diffs)} difference(s) against {args.check}"
+              + ("" if report.portable_checked else f" and no digest ({digest_file}) to check "
+                                                     f"their contents"), file=sys.stderr)
+        return 1
     return 0
 
 

@@ -19,6 +19,8 @@ on entry like everywhere else. Shapes: q (..., 4), R (..., 3, 3), T (4, 4), poin
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..nn.checks import check_array, check_shape
@@ -95,8 +97,13 @@ def rotmat_to_quat(R) -> np.ndarray:
 
 
 def quat_from_yaw(yaw: float) -> np.ndarray:
-    """Rotation about +z by ``yaw`` radians (counter-clockwise seen from above)."""
-    return np.array([np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0)])
+    """Rotation about +z by ``yaw`` radians (counter-clockwise seen from above).
+
+    ``math`` calls the C library's scalar cos/sin, the same bits on every x86-64 CPU;
+    NumPy's float64 ufuncs are CPU-dispatched (see ``rwref/data/world/libm.py``).
+    """
+    half = float(yaw) / 2.0
+    return np.array([math.cos(half), 0.0, 0.0, math.sin(half)])
 
 
 def yaw_from_quat(q) -> float:
@@ -106,7 +113,7 @@ def yaw_from_quat(q) -> float:
     pyquaternion's ``yaw_pitch_roll[0]`` that the nuScenes devkit uses. In (-pi, pi].
     """
     R = quat_to_rotmat(q)
-    return float(np.arctan2(R[1, 0], R[0, 0]))
+    return math.atan2(float(R[1, 0]), float(R[0, 0]))   # libm, as quat_from_yaw
 
 
 def make_transform(R, t) -> np.ndarray:

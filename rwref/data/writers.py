@@ -16,10 +16,24 @@ produces::
     out_dir/labels2d/<H>x<W>/<sample token>.npz        (if labels2d_hw is given)
     out_dir/rwref_manifest.json
 
-Determinism: tokens are md5 hashes of descriptive names (``token("sample", scene, k)``),
-table JSON is written with sorted keys (annotations.json keeps its samples in time order,
-as Occ3D's layout requires), npz members carry a fixed timestamp, so the same
-recordings always give byte-identical files (for fixed numpy/OpenCV/zlib builds).
+Determinism: tokens are md5 hashes of descriptive names and indices
+(``token("sample", scene, k)``), never of float values; table JSON is written with sorted
+keys (annotations.json keeps its samples in time order, as Occ3D's layout requires), npz
+members carry a fixed timestamp, so the same recordings always give byte-identical files
+(for fixed numpy/OpenCV/zlib builds).
+
+Portability across CPUs: every float in the tables and in annotations.json goes through
+:func:`table_float`, which rounds it to ``TABLE_SIGNIFICANT_DIGITS`` = 8 significant
+digits. Two CPUs that compute a value a few ulp apart (NumPy's dispatched math, BLAS
+kernels) then still write the same digits unless the value lies within those few ulp of
+a rounding midpoint. The midpoints are at least 1e-8 of the value apart and a CPU
+difference is k ulp <= k * 2.2e-16 of it, so a written value flips with a chance of at
+most 2 * k * 2.2e-16 / 1e-8 ~ 4.4e-8 k: for the ~1e5 floats of the tiny tables and
+k <= 4, one flip in ~60 generations. The portable check (``rwref.data.portable``)
+tolerates one unit in the last written digit. Eight digits keep 5 um at 500 m (the
+town's extent), 1e-8 rad in a rotation and 1e-6 px in an intrinsic: far below anything
+the data are used for. Values below 1e-12 in magnitude (rounding noise of exact zeros,
+such as the x and y of a level camera's quaternion) are written as 0.
 Atomicity: everything goes into a hidden temporary folder beside ``out_dir`` that is
 renamed onto ``out_dir`` only at the end; a crash leaves no half-written data set.
 
@@ -33,6 +47,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -47,7 +62,7 @@ from .pointcloud import write_lidar_bin, write_lidarseg_bin
 from .recording import CAMERA_NAMES, SceneRecording
 from .transforms import check_rigid, quat_from_yaw, transform_to_quat
 
-__all__ = ["token", "write_dataset", "dump_json", "finalize_dir", "link_imgs", "write_manifest", "JPEG_QUALITY", "LIDAR_CHANNEL",
+__all__ = ["token", "table_float", "TABLE_SIGNIFICANT_DIGITS", "write_dataset", "dump_json", "finalize_dir", "link_imgs", "write_manifest", "JPEG_QUALITY", "LIDAR_CHANNEL",
            "ATTRIBUTES", "VISIBILITIES", "MANIFEST_NAME"]
 
 JPEG_QUALITY = 95
@@ -83,6 +98,40 @@ def token(*parts) -> str:
     return hashlib.md5("/".join(str(p) for p in parts).encode()).hexdigest()
 
 
+TABLE_SIGNIFICANT_DIGITS = 8
+_TABLE_ZERO = 1e-12
+
+
+def table_float(v) -> float:
+    """``v`` rounded to TABLE_SIGNIFICANT_DIGITS significant digits (|v| < 1e-12 -> 0.0).
+
+    Python's formatting rounds correctly (round-half-even on the exact binary value), the
+    same on every machine. A NaN or infinity is an error: the tables hold poses and sizes.
+    """
+    v = float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"table value must be finite, got {v}")
+    if abs(v) < _TABLE_ZERO:
+        return 0.0
+    return float(f"{v:.{TABLE_SIGNIFICANT_DIGITS}g}")
+
+
+def _table_floats(values) -> list:
+    return [table_float(v) for v in values]
+
+
+def _table_quat(q) -> list:
+    """A (w, x, y, z) quaternion rounded for a table, with one sign for each rotation.
+
+    q and -q are the same rotation. After rounding, w > 0, or w == 0 and the first
+    non-zero component > 0: a heading of +pi and one of -pi (cos(pi/2) ~ +-6e-17, which
+    rounds to 0) give the same row.
+    """
+    q = _table_floats(q)
+    lead = next((v for v in q if v != 0.0), 0.0)
+    return [-v + 0.0 for v in q] if lead < 0 else q
+
+
 def dump_json(obj) -> str:
     """The one JSON style of every file we write: sorted keys, indent 1, newline."""
     return json.dumps(obj, indent=1, sort_keys=True) + "\n"
@@ -90,7 +139,7 @@ def dump_json(obj) -> str:
 
 def _pose(T) -> dict:
     q, t = transform_to_quat(T)
-    return {"rotation": [float(v) for v in q], "translation": [float(v) for v in t]}
+    return {"rotation": _table_quat(q), "translation": _table_floats(t)}
 
 
 def _attributes_for(category: str, speed: float) -> list:
@@ -142,16 +191,22 @@ class _Tables:
                                         "sensor", "ego_pose", "sample_annotation", "instance",
                                         "category", "attribute", "visibility", "log", "map",
                                         "lidarseg")}
-        self._cs_tokens = set()
+        self._cs_tokens: dict[str, str] = {}   # the record's JSON (rounded values) -> token
 
     def calibrated_sensor(self, channel: str, T, K=None) -> str:
+        """The token of this (channel, pose, K); a new row the first time it is seen.
+
+        The token names the channel and the calibration's index among that channel's
+        distinct calibrations (in order of first use), not its float values.
+        """
         rec = {"sensor_token": token("sensor", channel), **_pose(T),
-               "camera_intrinsic": [] if K is None else [[float(v) for v in row] for row in K]}
-        tok = token("calibrated_sensor", channel, json.dumps(rec, sort_keys=True))
-        if tok not in self._cs_tokens:
-            self._cs_tokens.add(tok)
-            self.t["calibrated_sensor"].append({"token": tok, **rec})
-        return tok
+               "camera_intrinsic": [] if K is None else [_table_floats(row) for row in K]}
+        key = json.dumps(rec, sort_keys=True)
+        if key not in self._cs_tokens:
+            index = sum(1 for r in self.t["calibrated_sensor"] if r["sensor_token"] == rec["sensor_token"])
+            self._cs_tokens[key] = token("calibrated_sensor", channel, index)
+            self.t["calibrated_sensor"].append({"token": self._cs_tokens[key], **rec})
+        return self._cs_tokens[key]
 
 
 def _static_tables(tables: _Tables) -> None:
@@ -209,7 +264,7 @@ def _write_scene(rec: SceneRecording, tmp: str, version: str, tables: _Tables,
             _add_sample_data(T, sd_tok[ch], k, n, s_tok[k], cs_tok, kf.timestamp_us, "jpg",
                              H, W, fname, ego)
             cam_infos[ch] = {"img_path": f"{ch}/{os.path.basename(fname)}",
-                             "intrinsics": [[float(v) for v in row] for row in cam.K],
+                             "intrinsics": [_table_floats(row) for row in cam.K],
                              "extrinsic": _pose(cam.cam_to_ego), "ego_pose": ego}
         # LiDAR + lidarseg
         fname = f"samples/{LIDAR_CHANNEL}/{logfile}__{LIDAR_CHANNEL}__{kf.timestamp_us}.pcd.bin"
@@ -246,9 +301,9 @@ def _write_scene(rec: SceneRecording, tmp: str, version: str, tables: _Tables,
                 "token": a_tok[j], "sample_token": s_tok[k], "instance_token": inst_tok,
                 "visibility_token": "4",
                 "attribute_tokens": [token("attribute", a) for a in _attributes_for(ag.category, speed)],
-                "translation": [float(v) for v in ag.center],
-                "size": [float(v) for v in ag.size],
-                "rotation": [float(v) for v in quat_from_yaw(float(ag.yaw))],
+                "translation": _table_floats(ag.center),
+                "size": _table_floats(ag.size),
+                "rotation": _table_quat(quat_from_yaw(float(ag.yaw))),
                 "prev": a_tok[j - 1] if j > 0 else "",
                 "next": a_tok[j + 1] if j < len(items) - 1 else "",
                 "num_lidar_pts": int(ag.num_lidar_pts), "num_radar_pts": 0})

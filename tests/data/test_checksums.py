@@ -1,29 +1,85 @@
-"""The committed checksums of the smoke set (seed 0) are reproduced by regeneration."""
+"""Regenerating the smoke set (seed 0) gives the published one: strictly on the machine
+kind that wrote tiny_data/checksums, portably on any other; and a one-ulp perturbation of
+every transcendental the generator computes fails the strict check and passes the
+portable one (what another CPU's NumPy does to the last bits)."""
 
 import importlib.util
 import os
 
+import numpy as np
 import pytest
 
 from rwref.cli import main
 from rwref.data.checksums import compare_checksums, dataset_checksums, parse_checksums
+from rwref.data.portable import digest_path_for, machine_signature, read_digest, verify_dataset
 
 CHECKSUMS = os.path.join(os.path.dirname(__file__), "..", "..", "tiny_data", "checksums",
                          "smoke_seed0.sha256")
 HAVE_WORLD = importlib.util.find_spec("rwref.data.world.generate") is not None
 
 
+def _published():
+    with open(CHECKSUMS) as f:
+        return parse_checksums(f.read(), CHECKSUMS), read_digest(digest_path_for(CHECKSUMS))
+
+
+@pytest.fixture(scope="module")
+def regenerated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("regen") / "smoke"
+    assert main(["data", "synth", "--preset", "smoke", "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not HAVE_WORLD, reason="the synthetic world is not available")
 @pytest.mark.skipif(not os.path.isfile(CHECKSUMS), reason="no committed smoke_seed0.sha256")
-def test_smoke_seed0_regenerates_byte_identical(tmp_path):
-    out = tmp_path / "smoke"
+def test_smoke_seed0_regenerates_the_published_set(regenerated):
+    sums, digest = _published()
+    report = verify_dataset(regenerated, sums, digest)
+    assert report.ok, "regenerated smoke set differs from tiny_data/checksums:\n" + \
+        "\n".join(report.lines() + report.strict_diffs[:20])
+    if digest.meta["machine"] == machine_signature():
+        # the machine kind and builds that wrote the checksums: every byte must agree
+        assert report.strict_ok, "\n".join(report.strict_diffs[:20])
+
+
+def _perturb_by_one_ulp(monkeypatch, seed):
+    """Wrap every function of rwref.data.world.libm (all the generator's transcendentals)
+    so that each result moves by -1, 0 or +1 ulp, drawn from a seeded generator."""
+    from rwref.data.world import libm
+    rng = np.random.default_rng(seed)
+
+    def wrap(fn):
+        def perturbed(*args):
+            y = np.asarray(fn(*args), dtype=np.float64)
+            step = rng.integers(-1, 2, size=y.shape)
+            out = np.where(step > 0, np.nextafter(y, np.inf), np.where(step < 0, np.nextafter(y, -np.inf), y))
+            return out[()] if out.ndim == 0 else out
+        return perturbed
+
+    for name in libm.__all__:
+        if name != "wrap_angle":          # built from the others, so perturbed through them
+            monkeypatch.setattr(libm, name, wrap(getattr(libm, name)))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAVE_WORLD, reason="the synthetic world is not available")
+@pytest.mark.skipif(not os.path.isfile(CHECKSUMS), reason="no committed smoke_seed0.sha256")
+def test_one_ulp_perturbation_fails_strict_and_passes_portable(regenerated, tmp_path, monkeypatch):
+    # `regenerated` first: the unperturbed run compiles the Numba kernels
+    _perturb_by_one_ulp(monkeypatch, seed=1)
+    out = tmp_path / "perturbed"
     assert main(["data", "synth", "--preset", "smoke", "--out", str(out), "--seed", "0"]) == 0
-    with open(CHECKSUMS) as f:
-        expected = parse_checksums(f.read(), CHECKSUMS)
-    diffs = compare_checksums(expected, dataset_checksums(out))
-    assert not diffs, ("regenerated smoke set differs from tiny_data/checksums/smoke_seed0.sha256 "
-                       "(library versions? see tiny_data/README.md):\n" + "\n".join(diffs[:20]))
+    monkeypatch.undo()
+    sums, digest = _published()
+    report = verify_dataset(out, sums, digest)
+    # The perturbation reaches the bytes: images, LiDAR points and grids change ...
+    assert not report.strict_ok
+    assert {"image", "lidar", "occ3d"} <= set(report.differing), report.differing
+    # ... but not the tables (rounded to 8 digits, one sign per quaternion), and the
+    # contents stay within the portable tolerances.
+    assert "table" not in report.differing, report.problems
+    assert report.ok and report.portable_checked, "\n".join(report.lines())
 
 
 def test_committed_smoke_set_matches_its_checksums():

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import libm
 from ..classes import FREE
 from .primitives import PATTERNS, PrimitiveSet
 from .raycast import RayHits, cast_rays
@@ -54,7 +55,7 @@ def value_noise(p: np.ndarray, scale: float, salt: int = 0) -> np.ndarray:
 
 def _along_face(p, n):
     """Horizontal coordinate along a vertical face (the tangent (-n_y, n_x) dotted with p)."""
-    norm = np.maximum(np.hypot(n[:, 0], n[:, 1]), 1e-9)
+    norm = np.maximum(libm.hypot(n[:, 0], n[:, 1]), 1e-9)
     return (-n[:, 1] * p[:, 0] + n[:, 0] * p[:, 1]) / norm
 
 
@@ -151,7 +152,7 @@ def shade(hits: RayHits, origins: np.ndarray, dirs: np.ndarray, prims: Primitive
     prim = hits.prim[hit]
     albedo = _albedo(prims.pattern[prim], prims.rgb[prim], p, n, paint_fn)
     light = 0.32 + 0.12 * n[:, 2] + 0.62 * np.maximum(0.0, n @ SUN_DIR)
-    haze = (1.0 - np.exp(-t / 300.0))[:, None]
+    haze = (1.0 - libm.exp(-t / 300.0))[:, None]
     colour[hit] = (albedo * light[:, None]) * (1 - haze) + SKY_HORIZON * haze
     return np.clip(colour, 0.0, 1.0)
 

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from . import libm
 from ...config import OCC3D_GRID, Preset
 from ..recording import AgentState, CameraFrame, Keyframe, LidarFrame, SceneRecording
 from .agents import agents_at, spawn_agents
@@ -124,7 +125,7 @@ def generate_scene(preset: Preset, seed: int, scene_index: int, backend: str = "
         ego_xy = ego_to_global[:2, 3]
         annotations = []
         for agent, xy, yaw, vel in states:
-            if np.hypot(*(xy - ego_xy)) > ANNOTATION_RANGE:
+            if libm.hypot(*(xy - ego_xy)) > ANNOTATION_RANGE:
                 continue
             annotations.append(AgentState(
                 instance_id=int(agent.instance_id), category=agent.category,

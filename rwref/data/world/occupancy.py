@@ -33,6 +33,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from . import libm
 from ...config import OCC3D_GRID, GridConfig
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
@@ -191,7 +192,7 @@ def voxelize_world(prims: PrimitiveSet, ego_to_global: np.ndarray, grid: GridCon
     gmin = np.array(grid.range_min, dtype=np.float64)
     size = float(grid.voxel_size)
     gmax = np.array(grid.range_max, dtype=np.float64)
-    reach = float(np.hypot(*np.maximum(np.abs(gmin[:2]), np.abs(gmax[:2])))) + 1.0  # farthest corner
+    reach = float(libm.hypot(*np.maximum(np.abs(gmin[:2]), np.abs(gmax[:2])))) + 1.0  # farthest corner
     local = prims.cull_disc(ego_to_global[:2, 3], reach)
     boxes, cyl, sph = local.objects_in_frame(np.linalg.inv(ego_to_global))
     obj_class = DEFAULT_MERGE_LUT[local.raw[:local.num_objects]].astype(np.int64)

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import libm
 from ..recording import CAMERA_NAMES
 
 __all__ = ["CameraSpec", "camera_rig", "scaled_intrinsics", "pixel_ray_dirs", "LIDAR_TO_EGO",
@@ -67,12 +68,12 @@ class CameraSpec:
     def half_fov_x(self) -> float:
         """Largest horizontal angle (rad) between the optical axis and a pixel ray."""
         fx, cx = self.K[0, 0], self.K[0, 2]
-        return float(max(np.arctan(cx / fx), np.arctan((self.width - cx) / fx)))
+        return float(max(libm.arctan(cx / fx), libm.arctan((self.width - cx) / fx)))
 
 
 def camera_rotation(yaw: float) -> np.ndarray:
     """cam_to_ego rotation (3, 3) of a level camera looking along ``yaw`` (rad)."""
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = libm.cos(yaw), libm.sin(yaw)
     return np.array([[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]])
 
 
@@ -134,6 +135,6 @@ def lidar_ray_dirs(beams: int, azimuth_steps: int):
     el = np.deg2rad(lidar_elevations_deg(beams))
     az = 2 * np.pi * np.arange(azimuth_steps) / azimuth_steps
     A, E = np.meshgrid(az, el, indexing="ij")
-    d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
+    d = np.stack([libm.cos(E) * libm.cos(A), libm.cos(E) * libm.sin(A), libm.sin(E)], axis=-1).reshape(-1, 3)
     ring = np.tile(np.arange(beams), azimuth_steps)
     return d, ring

@@ -41,6 +41,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from . import libm
 from ...config import OCC3D_GRID, GridConfig
 from ..classes import FREE
 
@@ -194,22 +195,26 @@ def camera_mask_rays(cameras, max_step_deg: float = 0.35, ground_step: float = 0
     """
     step = np.deg2rad(max_step_deg)
     ground_top = grid.range_min[2] + (np.floor(-grid.range_min[2] / grid.voxel_size) + 1) * grid.voxel_size
-    reach = float(np.hypot(max(abs(grid.range_min[0]), grid.range_max[0]),
+    reach = float(libm.hypot(max(abs(grid.range_min[0]), grid.range_max[0]),
                            max(abs(grid.range_min[1]), grid.range_max[1]))) + 2.0
     origins, dirs = [], []
     for cam in cameras:
         fx, fy, cx, cy = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
-        az = np.arange(-np.arctan(cx / fx), np.arctan((cam.width - cx) / fx) + step, step)
-        el_lo, el_hi = -np.arctan((cam.height - cy) / fy), np.arctan(cy / fy)
+        az = np.arange(-libm.arctan(cx / fx), libm.arctan((cam.width - cx) / fx) + step, step)
+        el_lo, el_hi = -libm.arctan((cam.height - cy) / fy), libm.arctan(cy / fy)
         height = cam.cam_to_ego[2, 3] - ground_top
         d = np.arange(ground_step, reach + ground_step, ground_step)
-        el = np.concatenate([np.arange(el_lo, el_hi + step, step), -np.arctan(height / d)])
+        el = np.concatenate([np.arange(el_lo, el_hi + step, step), -libm.arctan(height / d)])
         A, E = np.meshgrid(az, el)
         # In the camera frame (x right, y down, z forward): azimuth about y, elevation up.
-        d_cam = np.stack([np.cos(E) * np.sin(A), -np.sin(E), np.cos(E) * np.cos(A)], -1).reshape(-1, 3)
+        d_cam = np.stack([libm.cos(E) * libm.sin(A), -libm.sin(E), libm.cos(E) * libm.cos(A)], -1).reshape(-1, 3)
         u = fx * d_cam[:, 0] / d_cam[:, 2] + cx
         v = fy * d_cam[:, 1] / d_cam[:, 2] + cy
-        keep = (u >= 0) & (u <= cam.width) & (v >= 0) & (v <= cam.height)
+        # The first and last azimuth and elevation rays land on the image border in exact
+        # arithmetic; a margin keeps them whatever the last bit of arctan (a last-bit flip
+        # would drop or keep a whole fan of rays, hundreds of mask voxels).
+        eps = 1e-6
+        keep = (u >= -eps) & (u <= cam.width + eps) & (v >= -eps) & (v <= cam.height + eps)
         d_ego = d_cam[keep] @ cam.cam_to_ego[:3, :3].T
         dirs.append(d_ego)
         origins.append(np.broadcast_to(cam.cam_to_ego[:3, 3], d_ego.shape))
