@@ -95,8 +95,10 @@ def _run(argv: list[str]) -> None:
 
 
 def _data_stage(preset: str, data: Path, seed: int) -> None:
-    """Synthesise the data set if the folder has none (and check it against the
-    published checksums); refuse a non-empty folder that is not a data set."""
+    """Synthesise the data set if the folder has none and check it against the
+    published checksums: byte for byte, or, where bytes differ (another CPU's last
+    bits), portably through the digest beside them (``rwref.data.portable``). Only a
+    real difference stops the pipeline. Refuse a non-empty folder that is not a data set."""
     d, s = str(data), str(seed)
     if data.is_dir() and any(data.iterdir()) and not any(data.glob("v1.0-*")):
         raise SystemExit(f"pipeline: {data} exists but is not a data set (no v1.0-* "

@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.checks import check_array, check_shape
+from . import pmath
 from .classes import NUM_OCC3D_CLASSES
 from .nuscenes_tables import NuScenesDB
 from .npzio import savez_deterministic
@@ -70,8 +71,7 @@ def scale_intrinsics(K: np.ndarray, from_hw: tuple, to_hw: tuple) -> np.ndarray:
     K = np.asarray(K, dtype=np.float64)
     check_array("K", K, (3, 3))
     sy, sx = to_hw[0] / from_hw[0], to_hw[1] / from_hw[1]
-    S = np.diag([sx, sy, 1.0])
-    return S @ K
+    return K * np.array([[sx], [sy], [1.0]])    # diag(sx, sy, 1) K: one product per entry
 
 
 def project_to_camera(points_ego: np.ndarray, classes: np.ndarray, cam_to_ego: np.ndarray,
@@ -93,7 +93,7 @@ def project_to_camera(points_ego: np.ndarray, classes: np.ndarray, cam_to_ego: n
     z = p_cam[:, 2]
     front = z > min_depth
     p_cam, z, cls = p_cam[front], z[front], np.asarray(classes)[front]
-    uvw = p_cam @ np.asarray(K, dtype=np.float64).T
+    uvw = pmath.rotate_rows(p_cam, K)          # no BLAS: the same bits on every CPU
     u, v = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
     col, row = np.floor(u), np.floor(v)
     inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)

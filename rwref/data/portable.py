@@ -72,7 +72,7 @@ def machine_signature() -> dict:
         from numpy._core._multiarray_umath import __cpu_features__ as feats
     except ImportError:  # NumPy 1.x
         from numpy.core._multiarray_umath import __cpu_features__ as feats
-    simd = sorted(k for k, v in feats.items() if v and k.startswith("AVX"))
+    simd = sorted(k for k, v in feats.items() if v and k.startswith(("AVX", "X86_V")))
     return {"cpu": _cpu_model(), "simd": simd, "numpy": np.__version__, "numba": numba.__version__,
             "opencv": cv2.__version__, "zlib": zlib.ZLIB_RUNTIME_VERSION}
 

@@ -1,7 +1,7 @@
 """Per-file sketches of a data set: what the portable check compares when bytes differ.
 
 A regenerated synthetic set can differ from the published one in its last bits when it
-was made on another CPU (``rwref/data/world/libm.py``, ``rwref/data/portable.py``). The
+was made on another CPU (``rwref/data/pmath.py``, ``rwref/data/portable.py``). The
 byte checksum then fails although the data are the same to any precision that matters.
 A sketch keeps, per file, the few numbers that tell "the same data up to last-bit
 effects" from "different data", small enough to commit for all 4,000 files of the tiny
@@ -41,6 +41,8 @@ import os
 
 import numpy as np
 
+from .table_precision import round_significant
+
 __all__ = ["FRACTION", "MASK_FRACTION", "MIN_THUMB_PSNR", "ROW_BLOCK", "kind_of", "sketch_file", "compare_sketch"]
 
 FRACTION = 1e-3          # the share of voxels / points / pixels allowed to differ
@@ -75,9 +77,7 @@ def kind_of(relpath: str) -> str:
 
 def _round(obj, digits: int):
     if isinstance(obj, float):
-        if abs(obj) < 1e-12:
-            return 0.0
-        return float(f"{obj:.{digits}g}")
+        return round_significant(obj, digits)
     if isinstance(obj, list):
         return [_round(v, digits) for v in obj]
     if isinstance(obj, dict):

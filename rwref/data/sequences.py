@@ -31,7 +31,8 @@ from ..config import Preset
 from ..nn.checks import check_shape
 from .classes import OCC3D_CLASSES, RAW_TO_MERGED_NAME
 from .dataset import TinyDataset
-from .transforms import invert_transform, quat_to_rotmat
+from . import pmath
+from .transforms import compose, invert_transform, quat_to_rotmat
 
 __all__ = ["step_displacements", "relative_waypoints", "relative_yaws", "window_centres",
            "SequenceWindow", "SceneSequences", "boxes_in_frame"]
@@ -46,7 +47,7 @@ def _check_poses(name, poses):
 def step_displacements(ego_to_global) -> np.ndarray:
     """(T, 4, 4) poses -> (T-1, 2): row t-1 is the (x, y) of inv(E_{t-1}) E_t."""
     E = _check_poses("ego_to_global", ego_to_global)
-    return np.stack([(invert_transform(a) @ b)[:2, 3] for a, b in zip(E[:-1], E[1:])]) \
+    return np.stack([compose(invert_transform(a), b)[:2, 3] for a, b in zip(E[:-1], E[1:])]) \
         if len(E) > 1 else np.zeros((0, 2))
 
 
@@ -55,8 +56,8 @@ def relative_yaws(ego_to_global) -> np.ndarray:
     E = _check_poses("ego_to_global", ego_to_global)
     out = []
     for a, b in zip(E[:-1], E[1:]):
-        R = (invert_transform(a) @ b)[:3, :3]
-        out.append(np.arctan2(R[1, 0], R[0, 0]))
+        R = compose(invert_transform(a), b)[:3, :3]
+        out.append(pmath.arctan2(R[1, 0], R[0, 0]))
     return np.asarray(out, dtype=np.float64)
 
 
@@ -64,7 +65,7 @@ def relative_waypoints(ego_to_global, ref: int) -> np.ndarray:
     """(T, 4, 4) -> (T, 2): (x, y) of every frame in the ego frame of frame ``ref``."""
     E = _check_poses("ego_to_global", ego_to_global)
     inv = invert_transform(E[ref])
-    return np.stack([(inv @ e)[:2, 3] for e in E])
+    return np.stack([compose(inv, e)[:2, 3] for e in E])
 
 
 def window_centres(num_frames: int, history: int, future: int, scene: str = "?") -> range:
@@ -85,14 +86,14 @@ def boxes_in_frame(anns, categories, ref_ego_to_global) -> tuple[np.ndarray, np.
     """sample_annotation records -> ((A, 7) x, y, z, w, l, h, yaw in the ref ego frame,
     (A,) uint8 Occ3D class)."""
     inv = invert_transform(ref_ego_to_global)
-    ref_yaw = np.arctan2(ref_ego_to_global[1, 0], ref_ego_to_global[0, 0])
+    ref_yaw = pmath.arctan2(ref_ego_to_global[1, 0], ref_ego_to_global[0, 0])
     boxes = np.zeros((len(anns), 7))
     cls = np.zeros(len(anns), np.uint8)
     for j, (a, cat) in enumerate(zip(anns, categories)):
-        c = inv[:3, :3] @ np.asarray(a.translation, dtype=np.float64) + inv[:3, 3]
+        c = pmath.rotate_rows(np.asarray(a.translation, dtype=np.float64), inv[:3, :3]) + inv[:3, 3]
         R = quat_to_rotmat(a.rotation)
-        yaw = np.arctan2(R[1, 0], R[0, 0]) - ref_yaw
-        boxes[j] = [*c, *a.size, np.arctan2(np.sin(yaw), np.cos(yaw))]
+        yaw = pmath.arctan2(R[1, 0], R[0, 0]) - ref_yaw
+        boxes[j] = [*c, *a.size, pmath.wrap_angle(yaw)]
         cls[j] = _merged_class(cat)
     return boxes, cls
 

@@ -14,7 +14,8 @@ Feeding it a nuScenes quaternion unchanged silently gives a different rotation,
 which is why this module does not use scipy at all.
 
 Nothing here is differentiated, so there are no backward functions; shapes are checked
-on entry like everywhere else. Shapes: q (..., 4), R (..., 3, 3), T (4, 4), points (P, 3).
+on entry like everywhere else. Products go through ``rwref.data.pmath`` (term by term,
+no BLAS), so poses and points come out with the same bits on every CPU. Shapes: q (..., 4), R (..., 3, 3), T (4, 4), points (P, 3).
 """
 
 from __future__ import annotations
@@ -24,16 +25,21 @@ import math
 import numpy as np
 
 from ..nn.checks import check_array, check_shape
+from . import pmath
 
 __all__ = ["quat_to_rotmat", "rotmat_to_quat", "quat_from_yaw", "yaw_from_quat",
            "make_transform", "transform_from_quat", "transform_to_quat", "invert_transform",
            "compose", "apply_transform", "check_rigid"]
 
 
+_ZERO_ENTRY = 1e-15
+
+
 def quat_to_rotmat(q) -> np.ndarray:
     """(w, x, y, z) quaternion(s) (..., 4) -> rotation matrices (..., 3, 3), float64.
 
     The quaternion is normalised first; a zero quaternion is an error (it has no rotation).
+    Entries below 1e-15 in magnitude are rounding noise of exact zeros and are set to 0.
     R = [[1-2(y²+z²), 2(xy-wz),   2(xz+wy)],
          [2(xy+wz),   1-2(x²+z²), 2(yz-wx)],
          [2(xz-wy),   2(yz+wx),   1-2(x²+y²)]]
@@ -54,6 +60,11 @@ def quat_to_rotmat(q) -> np.ndarray:
     R[..., 2, 0] = 2 * (x * z - w * y)
     R[..., 2, 1] = 2 * (y * z + w * x)
     R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    # A quarter turn's quaternion is irrational (1/sqrt 2), so its matrix comes out with
+    # +-2e-16 where the exact entry is 0 (R[1,1] of a -90 deg yaw, say). Those residues
+    # would tilt an axis-aligned sensor by 1e-16 and move points that lie exactly on a
+    # voxel face to the neighbouring voxel; below 1e-15 an entry is set to 0.
+    R[np.abs(R) < _ZERO_ENTRY] = 0.0
     return R
 
 
@@ -89,7 +100,7 @@ def rotmat_to_quat(R) -> np.ndarray:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s,
                       (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
+    q = q / math.sqrt(float(pmath.dot_rows(q, q)))   # not np.linalg.norm: BLAS (see pmath)
     nz = np.flatnonzero(np.abs(q) > 1e-12)
     if q[nz[0]] < 0:
         q = -q
@@ -100,7 +111,7 @@ def quat_from_yaw(yaw: float) -> np.ndarray:
     """Rotation about +z by ``yaw`` radians (counter-clockwise seen from above).
 
     ``math`` calls the C library's scalar cos/sin, the same bits on every x86-64 CPU;
-    NumPy's float64 ufuncs are CPU-dispatched (see ``rwref/data/world/libm.py``).
+    NumPy's float64 ufuncs are CPU-dispatched (see ``rwref/data/pmath.py``).
     """
     half = float(yaw) / 2.0
     return np.array([math.cos(half), 0.0, 0.0, math.sin(half)])
@@ -113,7 +124,7 @@ def yaw_from_quat(q) -> float:
     pyquaternion's ``yaw_pitch_roll[0]`` that the nuScenes devkit uses. In (-pi, pi].
     """
     R = quat_to_rotmat(q)
-    return math.atan2(float(R[1, 0]), float(R[0, 0]))   # libm, as quat_from_yaw
+    return math.atan2(float(R[1, 0]), float(R[0, 0]))   # C library, as quat_from_yaw
 
 
 def make_transform(R, t) -> np.ndarray:
@@ -158,7 +169,7 @@ def invert_transform(T) -> np.ndarray:
     R, t = T[:3, :3], T[:3, 3]
     out = np.eye(4)
     out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
+    out[:3, 3] = -pmath.rotate_rows(t, R.T)
     return out
 
 
@@ -171,7 +182,7 @@ def compose(*transforms) -> np.ndarray:
     for i, T in enumerate(transforms):
         T = np.asarray(T, dtype=np.float64)
         check_shape(f"transforms[{i}]", T, (4, 4))
-        out = out @ T
+        out = pmath.compose(out, T)
     return out
 
 
@@ -184,4 +195,4 @@ def apply_transform(T, points) -> np.ndarray:
     if points.shape[1] < 3:
         raise ValueError(f"points: expected at least 3 columns (x, y, z), got shape {points.shape}")
     xyz = points[:, :3].astype(np.float64)
-    return xyz @ T[:3, :3].T + T[:3, 3]
+    return pmath.rotate_rows(xyz, T[:3, :3]) + T[:3, 3]

@@ -22,18 +22,9 @@ keys (annotations.json keeps its samples in time order, as Occ3D's layout requir
 members carry a fixed timestamp, so the same recordings always give byte-identical files
 (for fixed numpy/OpenCV/zlib builds).
 
-Portability across CPUs: every float in the tables and in annotations.json goes through
-:func:`table_float`, which rounds it to ``TABLE_SIGNIFICANT_DIGITS`` = 8 significant
-digits. Two CPUs that compute a value a few ulp apart (NumPy's dispatched math, BLAS
-kernels) then still write the same digits unless the value lies within those few ulp of
-a rounding midpoint. The midpoints are at least 1e-8 of the value apart and a CPU
-difference is k ulp <= k * 2.2e-16 of it, so a written value flips with a chance of at
-most 2 * k * 2.2e-16 / 1e-8 ~ 4.4e-8 k: for the ~1e5 floats of the tiny tables and
-k <= 4, one flip in ~60 generations. The portable check (``rwref.data.portable``)
-tolerates one unit in the last written digit. Eight digits keep 5 um at 500 m (the
-town's extent), 1e-8 rad in a rotation and 1e-6 px in an intrinsic: far below anything
-the data are used for. Values below 1e-12 in magnitude (rounding noise of exact zeros,
-such as the x and y of a level camera's quaternion) are written as 0.
+Portability across CPUs: every float in the tables and in annotations.json is rounded to
+8 significant digits, and every rotation written with one sign
+(``rwref/data/table_precision.py`` says why 8).
 Atomicity: everything goes into a hidden temporary folder beside ``out_dir`` that is
 renamed onto ``out_dir`` only at the end; a crash leaves no half-written data set.
 
@@ -47,7 +38,6 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -60,9 +50,10 @@ from .classes import LIDARSEG_CATEGORIES
 from .occ3d import gt_relpath, validate_labels, write_labels_npz
 from .pointcloud import write_lidar_bin, write_lidarseg_bin
 from .recording import CAMERA_NAMES, SceneRecording
+from .table_precision import table_floats as _table_floats, table_quat as _table_quat
 from .transforms import check_rigid, quat_from_yaw, transform_to_quat
 
-__all__ = ["token", "table_float", "TABLE_SIGNIFICANT_DIGITS", "write_dataset", "dump_json", "finalize_dir", "link_imgs", "write_manifest", "JPEG_QUALITY", "LIDAR_CHANNEL",
+__all__ = ["token", "write_dataset", "dump_json", "finalize_dir", "link_imgs", "write_manifest", "JPEG_QUALITY", "LIDAR_CHANNEL",
            "ATTRIBUTES", "VISIBILITIES", "MANIFEST_NAME"]
 
 JPEG_QUALITY = 95
@@ -96,40 +87,6 @@ _MOVING_SPEED = 0.5  # m/s: above it a vehicle is "moving", a pedestrian "moving
 def token(*parts) -> str:
     """Deterministic 32-hex token: md5 of the parts joined by '/'."""
     return hashlib.md5("/".join(str(p) for p in parts).encode()).hexdigest()
-
-
-TABLE_SIGNIFICANT_DIGITS = 8
-_TABLE_ZERO = 1e-12
-
-
-def table_float(v) -> float:
-    """``v`` rounded to TABLE_SIGNIFICANT_DIGITS significant digits (|v| < 1e-12 -> 0.0).
-
-    Python's formatting rounds correctly (round-half-even on the exact binary value), the
-    same on every machine. A NaN or infinity is an error: the tables hold poses and sizes.
-    """
-    v = float(v)
-    if not math.isfinite(v):
-        raise ValueError(f"table value must be finite, got {v}")
-    if abs(v) < _TABLE_ZERO:
-        return 0.0
-    return float(f"{v:.{TABLE_SIGNIFICANT_DIGITS}g}")
-
-
-def _table_floats(values) -> list:
-    return [table_float(v) for v in values]
-
-
-def _table_quat(q) -> list:
-    """A (w, x, y, z) quaternion rounded for a table, with one sign for each rotation.
-
-    q and -q are the same rotation. After rounding, w > 0, or w == 0 and the first
-    non-zero component > 0: a heading of +pi and one of -pi (cos(pi/2) ~ +-6e-17, which
-    rounds to 0) give the same row.
-    """
-    q = _table_floats(q)
-    lead = next((v for v in q if v != 0.0), 0.0)
-    return [-v + 0.0 for v in q] if lead < 0 else q
 
 
 def dump_json(obj) -> str:

@@ -26,6 +26,15 @@ RAW_CHOICES = np.array([lidarseg_index(n) for n in
                          "static.vegetation", "noise", "vehicle.ego", "human.pedestrian.adult")])
 
 
+# The tables hold 8 significant digits (rwref/data/table_precision.py). What a test reads
+# back from them can differ from the recording's own floats by the storage precision:
+# a coordinate of 100-999 m is stored to 5e-6 m, so a difference of two stored positions
+# (a step displacement) is good to 2 x 5e-6 per axis; a quaternion component in
+# [0.1, 1) is stored to 5e-9, so a heading from it to 2 (|dw| + |dz|) <= 2e-8 rad.
+TABLE_DISPLACEMENT_ATOL = 2e-5
+TABLE_HEADING_ATOL = 3e-8
+
+
 def handmade_preset(hw=HW, history=2, future=1):
     """The smoke grid (1.6 m) with a tiny image size and short windows."""
     return get_preset("smoke", images=ImageConfig(height=hw[0], width=hw[1]),

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from _handmade import ego_pose, handmade_preset
+from _handmade import TABLE_DISPLACEMENT_ATOL, TABLE_HEADING_ATOL, ego_pose, handmade_preset
 
 from rwref.data.dataset import TinyDataset
 from rwref.data.sequences import (SceneSequences, relative_waypoints, relative_yaws,
@@ -59,21 +59,25 @@ def test_scene_windows(handmade_root, handmade):
     assert len(seq) == 2                    # 4 keyframes, H + F = 3
     w0, w1 = seq[0], seq[1]
     assert w0.occ.shape == (3, 50, 50, 4) and w0.history == 2
-    np.testing.assert_allclose(w0.step_displacement[1:], [[2.5, 0.0]] * 2, atol=1e-9)
+    # the poses come from the tables, at their storage precision (see _handmade)
+    atol = TABLE_DISPLACEMENT_ATOL
+    np.testing.assert_allclose(w0.step_displacement[1:], [[2.5, 0.0]] * 2, rtol=0, atol=atol)
     assert not w0.step_valid[0] and w1.step_valid.all()
-    np.testing.assert_allclose(w1.step_displacement, [[2.5, 0.0]] * 3, atol=1e-9)
-    np.testing.assert_allclose(w1.future_steps, [[2.5, 0.0]], atol=1e-9)
-    np.testing.assert_allclose(w1.future_waypoints, [[2.5, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(w1.step_displacement, [[2.5, 0.0]] * 3, rtol=0, atol=atol)
+    np.testing.assert_allclose(w1.future_steps, [[2.5, 0.0]], rtol=0, atol=atol)
+    np.testing.assert_allclose(w1.future_waypoints, [[2.5, 0.0]], rtol=0, atol=atol)
     # agents at the future frame (keyframe 3 for window 1), in the current (keyframe 2) frame
     kf_cur, kf_fut = recs[0].keyframes[2], recs[0].keyframes[3]
     inv = invert_transform(kf_cur.ego_to_global)
     got = {round(b[3], 3): b for b in w1.agent_boxes[0][w1.agent_mask[0]]}
     for ag in kf_fut.agents:
         b = got[round(float(ag.size[0]), 3)]
-        np.testing.assert_allclose(b[:3], apply_transform(inv, ag.center[None])[0], atol=1e-9)
+        # the stored box centre relative to the stored ego position
+        np.testing.assert_allclose(b[:3], apply_transform(inv, ag.center[None])[0], rtol=0,
+                                   atol=TABLE_DISPLACEMENT_ATOL)
         np.testing.assert_allclose(b[3:6], ag.size)
         expected_yaw = np.angle(np.exp(1j * (ag.yaw - 0.3)))      # ego heading is 0.3
-        assert b[6] == pytest.approx(expected_yaw, abs=1e-9)
+        assert b[6] == pytest.approx(expected_yaw, abs=2 * TABLE_HEADING_ATOL)   # two stored headings
     assert w1.agent_mask[0].sum() == 3
     car = w1.agent_class[0][np.argmin(np.abs(w1.agent_boxes[0][:, 3] - 1.9))]
     assert car == 4

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 import pytest
-from _handmade import make_recordings
+from _handmade import TABLE_HEADING_ATOL, make_recordings
 
 import rwref.data.writers as writers
 from rwref.data.dataset import read_image
@@ -71,7 +71,7 @@ def test_roundtrip_boxes(handmade_root, handmade):
             a = anns[token("instance", rec.name, ag.instance_id)]
             np.testing.assert_allclose(a.translation, ag.center)
             np.testing.assert_allclose(a.size, ag.size)
-            assert yaw_from_quat(a.rotation) == pytest.approx(ag.yaw, abs=1e-12)
+            assert yaw_from_quat(a.rotation) == pytest.approx(ag.yaw, abs=TABLE_HEADING_ATOL)
             assert a.num_lidar_pts == ag.num_lidar_pts
             assert db.category_of(a).name == ag.category
             names = [db.get("attribute", t).name for t in a.attribute_tokens]

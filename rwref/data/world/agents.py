@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from .ego import EGO_FOOTPRINT
 from .layout import Town
 from .path import DIRS, Path, closed_loop_path, grid_route
@@ -61,7 +61,7 @@ class AgentTrack:
             return xy, np.full(len(times), float(self.yaw)), np.zeros((len(times), 2))
         s, v = self.profile.at(times)
         xy, yaw = self.path.at(s)
-        return xy, yaw, v[:, None] * np.stack([libm.cos(yaw), libm.sin(yaw)], axis=1)
+        return xy, yaw, v[:, None] * np.stack([pmath.cos(yaw), pmath.sin(yaw)], axis=1)
 
 
 def boxes_overlap_bev(c1, yaw1, half1, c2, yaw2, half2) -> np.ndarray:
@@ -71,8 +71,8 @@ def boxes_overlap_bev(c1, yaw1, half1, c2, yaw2, half2) -> np.ndarray:
     rectangles are disjoint iff some edge normal of either one separates them.
     """
     d = c2 - c1
-    u1 = np.stack([libm.cos(yaw1), libm.sin(yaw1)], -1)
-    u2 = np.stack([libm.cos(yaw2), libm.sin(yaw2)], -1)
+    u1 = np.stack([pmath.cos(yaw1), pmath.sin(yaw1)], -1)
+    u2 = np.stack([pmath.cos(yaw2), pmath.sin(yaw2)], -1)
     axes1 = (u1, np.stack([-u1[:, 1], u1[:, 0]], -1))
     axes2 = (u2, np.stack([-u2[:, 1], u2[:, 0]], -1))
     separated = np.zeros(len(d), dtype=bool)
@@ -91,13 +91,13 @@ class _Occupancy:
         self.items = []                       # (xy (M, 2), yaw (M,), half (2,), radius)
 
     def add(self, xy, yaw, half):
-        self.items.append((xy, yaw, np.asarray(half), float(libm.hypot(*half))))
+        self.items.append((xy, yaw, np.asarray(half), float(pmath.hypot(*half))))
 
     def collides(self, xy, yaw, half) -> bool:
         half = np.asarray(half)
-        radius = float(libm.hypot(*half))
+        radius = float(pmath.hypot(*half))
         for oxy, oyaw, ohalf, orad in self.items:
-            near = libm.hypot(*(oxy - xy).T) <= radius + orad
+            near = pmath.hypot(*(oxy - xy).T) <= radius + orad
             if near.any() and boxes_overlap_bev(xy[near], yaw[near], half, oxy[near], oyaw[near],
                                                 ohalf).any():
                 return True
@@ -147,7 +147,7 @@ class _Spawner:
         self.times = np.arange(0.0, duration + 1e-9, CHECK_DT)
         self.ego_xy, ego_yaw, _ = ego.state(self.times)
         length, width, ahead = EGO_FOOTPRINT
-        ego_c = self.ego_xy + ahead * np.stack([libm.cos(ego_yaw), libm.sin(ego_yaw)], 1)
+        ego_c = self.ego_xy + ahead * np.stack([pmath.cos(ego_yaw), pmath.sin(ego_yaw)], 1)
         self.occ = _Occupancy(self.times)
         self.occ.add(ego_c, ego_yaw, (0.5 * length, 0.5 * width))
         self.agents = []
@@ -155,7 +155,7 @@ class _Spawner:
     # ----------------------------------------------------------------- basics
     def min_dist_to_ego(self, xy) -> float:
         """Closest bird's-eye distance of a point (2,) or a track (M, 2) to the ego."""
-        return float(np.min(libm.hypot(*(self.ego_xy - np.asarray(xy)).T)))
+        return float(np.min(pmath.hypot(*(self.ego_xy - np.asarray(xy)).T)))
 
     def seen_near(self, category) -> bool:
         return any(self.min_dist_to_ego(a.sample(self.times)[0]) <= NEAR
@@ -222,15 +222,15 @@ class _Spawner:
         for _ in range(30):
             e_xy, e_yaw, _ = self.ego.state([rng.uniform(0.0, self.duration)])
             heading = np.round(e_yaw[0] / (np.pi / 2)) * (np.pi / 2)
-            if abs(libm.wrap_angle(e_yaw[0] - heading)) > np.deg2rad(3):
+            if abs(pmath.wrap_angle(e_yaw[0] - heading)) > np.deg2rad(3):
                 continue                                  # the ego is turning then
-            fwd = np.array([libm.cos(heading), libm.sin(heading)])
+            fwd = np.array([pmath.cos(heading), pmath.sin(heading)])
             left = np.array([-fwd[1], fwd[0]])
             size, look = draw_size(category, rng), draw_appearance(category, rng)
             side = 1.0 if rng.random() < 0.5 else -1.0    # +1: the ego's side of the road
             xy = (e_xy[0] + g.drive_offset * left - side * g.park_offset(size[0]) * left
                   + rng.uniform(5, 30) * rng.choice([-1.0, 1.0]) * fwd)
-            along = xy @ fwd                              # keep clear of the intersections
+            along = pmath.dot_rows(xy, fwd)                             # keep clear of the intersections
             if abs(along - np.round(along / p) * p) < g.half_road + 0.5 * size[1] + 2.0:
                 continue
             if self.accept(category, size, look, xy, heading if side > 0 else heading + np.pi,
@@ -270,7 +270,7 @@ class _Spawner:
             self.static("movable_object.trafficcone", start + u * a + 3.9 * right, 0.0)
         for u in np.arange(u0 + 2.0, u0 + length - 1.0, 2.8):   # long side (width) along the road
             self.static("movable_object.barrier", start + u * a + 5.4 * right,
-                        libm.arctan2(a[1], a[0]) + np.pi / 2)
+                        pmath.arctan2(a[1], a[0]) + np.pi / 2)
 
     def _parked_row(self, start, a, right):
         g, rng = self.g, self.rng
@@ -284,7 +284,7 @@ class _Spawner:
                 break
             if rng.random() < 0.8:
                 xy = start + u * a + g.park_offset(size[0]) * right
-                self.accept(category, size, draw_appearance(category, rng), xy, libm.arctan2(a[1], a[0]))
+                self.accept(category, size, draw_appearance(category, rng), xy, pmath.arctan2(a[1], a[0]))
             u += 0.5 * size[1] + rng.uniform(0.8, 3.0)
 
     def lots_and_sites(self):
@@ -300,14 +300,14 @@ class _Spawner:
                 for u in np.arange(3.0, L - 3.0, 2.7):
                     if rng.random() < 0.8:
                         self.static("movable_object.barrier", start + u * along,
-                                    libm.arctan2(along[1], along[0]) + np.pi / 2)
+                                    pmath.arctan2(along[1], along[0]) + np.pi / 2)
             for _ in range(rng.integers(2, 4)):
                 # Spots clear of the structure and the crane, the ones nearest the ego first.
                 category = "vehicle.construction" if rng.random() < 0.75 else "vehicle.trailer"
                 spots = np.stack([rng.uniform(x0 + 6, x1 - 6, 12), rng.uniform(y0 + 6, y1 - 6, 12)], 1)
                 yaws = rng.uniform(-np.pi, np.pi, 12)
                 clear = (np.max(np.abs(spots - (sx, sy)), axis=1) > 11) \
-                    & (libm.hypot(*(spots - (sx - 10, sy + 10)).T) > 6)
+                    & (pmath.hypot(*(spots - (sx - 10, sy + 10)).T) > 6)
                 dist = np.array([self.min_dist_to_ego(xy) for xy in spots])
                 for k in np.argsort(np.where(clear, dist, np.inf))[:int(clear.sum())]:
                     if self.static(category, spots[k], yaws[k]):
@@ -337,7 +337,7 @@ class _Spawner:
         rng = self.rng
         for i, j in self._near_blocks():
             for start, along, inward, L in _sides(*self.g.block_rect(i, j), 0.0):
-                yaw = libm.arctan2(along[1], along[0])
+                yaw = pmath.arctan2(along[1], along[0])
                 for _ in range(rng.poisson(0.8)):
                     self.static("movable_object.pushable_pullable",
                                 start + rng.uniform(3, L - 3) * along + 1.0 * inward, yaw)

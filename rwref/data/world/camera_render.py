@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from ..classes import FREE
 from .primitives import PATTERNS, PrimitiveSet
 from .raycast import RayHits, cast_rays
@@ -30,7 +30,7 @@ from .rig import CameraSpec, pixel_ray_dirs
 
 __all__ = ["CameraRender", "render_camera", "render_cameras", "shade", "value_noise", "SUN_DIR"]
 
-SUN_DIR = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+SUN_DIR = np.array([-0.35, 0.45, 0.82]) / np.sqrt(0.35 ** 2 + 0.45 ** 2 + 0.82 ** 2)
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 PAINT = np.array([0.88, 0.88, 0.84])
@@ -55,7 +55,7 @@ def value_noise(p: np.ndarray, scale: float, salt: int = 0) -> np.ndarray:
 
 def _along_face(p, n):
     """Horizontal coordinate along a vertical face (the tangent (-n_y, n_x) dotted with p)."""
-    norm = np.maximum(libm.hypot(n[:, 0], n[:, 1]), 1e-9)
+    norm = np.maximum(pmath.hypot(n[:, 0], n[:, 1]), 1e-9)
     return (-n[:, 1] * p[:, 0] + n[:, 0] * p[:, 1]) / norm
 
 
@@ -148,11 +148,11 @@ def shade(hits: RayHits, origins: np.ndarray, dirs: np.ndarray, prims: Primitive
     t = hits.t[hit]
     p = origins[hit] + t[:, None] * dirs[hit]
     n = hits.normal[hit]
-    n = n * np.where(np.einsum("ij,ij->i", n, dirs[hit]) > 0, -1.0, 1.0)[:, None]  # face the camera
+    n = n * np.where(pmath.dot_rows(n, dirs[hit]) > 0, -1.0, 1.0)[:, None]  # face the camera
     prim = hits.prim[hit]
     albedo = _albedo(prims.pattern[prim], prims.rgb[prim], p, n, paint_fn)
-    light = 0.32 + 0.12 * n[:, 2] + 0.62 * np.maximum(0.0, n @ SUN_DIR)
-    haze = (1.0 - libm.exp(-t / 300.0))[:, None]
+    light = 0.32 + 0.12 * n[:, 2] + 0.62 * np.maximum(0.0, pmath.dot_rows(n, SUN_DIR))
+    haze = (1.0 - pmath.exp(-t / 300.0))[:, None]
     colour[hit] = (albedo * light[:, None]) * (1 - haze) + SKY_HORIZON * haze
     return np.clip(colour, 0.0, 1.0)
 
@@ -170,9 +170,9 @@ def render_cameras(specs, ego_to_global: np.ndarray, prims: PrimitiveSet, paint_
         raise ValueError(f"ego_to_global: expected (4, 4), got {ego_to_global.shape}")
     d_cams, origins, dirs = [], [], []
     for spec in specs:
-        cam_to_global = ego_to_global @ spec.cam_to_ego
+        cam_to_global = pmath.compose(ego_to_global, spec.cam_to_ego)
         d_cam = pixel_ray_dirs(spec.K, spec.width, spec.height).reshape(-1, 3)
-        d = d_cam @ cam_to_global[:3, :3].T
+        d = pmath.rotate_rows(d_cam, cam_to_global[:3, :3])
         d_cams.append(d_cam)
         dirs.append(d / np.linalg.norm(d, axis=1, keepdims=True))
         origins.append(np.broadcast_to(cam_to_global[:3, 3], d.shape))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from .layout import TownGeometry
 from .path import DIRS, Path, grid_route
 from .speed import SpeedProfile, simulate_speed
@@ -34,7 +34,7 @@ EGO_FOOTPRINT = (5.2, 2.2, 1.3)
 
 def pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
     """4x4 rigid transform: rotation yaw about z, translation (x, y, 0)."""
-    c, s = libm.cos(yaw), libm.sin(yaw)
+    c, s = pmath.cos(yaw), pmath.sin(yaw)
     return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 

@@ -23,9 +23,10 @@ import time
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from ...config import OCC3D_GRID, Preset
 from ..recording import AgentState, CameraFrame, Keyframe, LidarFrame, SceneRecording
+from ..table_precision import as_written_pose
 from .agents import agents_at, spawn_agents
 from .camera_render import render_cameras
 from .ego import plan_ego
@@ -104,7 +105,7 @@ def generate_scene(preset: Preset, seed: int, scene_index: int, backend: str = "
     base = BASE_TIMESTAMP_US + int(scene_index) * 3_600_000_000
     for k in range(preset.data.keyframes_per_scene):
         t = k * KEYFRAME_DT_US * 1e-6
-        ego_to_global = ego.ego_to_global(t)
+        ego_to_global = as_written_pose(ego.ego_to_global(t))   # exactly what ego_pose.json holds
         dynamic, states = agents_at(agents, t)
         prims = PrimitiveSet.concat(town.scenery, dynamic)
         lap("other")
@@ -125,7 +126,7 @@ def generate_scene(preset: Preset, seed: int, scene_index: int, backend: str = "
         ego_xy = ego_to_global[:2, 3]
         annotations = []
         for agent, xy, yaw, vel in states:
-            if libm.hypot(*(xy - ego_xy)) > ANNOTATION_RANGE:
+            if pmath.hypot(*(xy - ego_xy)) > ANNOTATION_RANGE:
                 continue
             annotations.append(AgentState(
                 instance_id=int(agent.instance_id), category=agent.category,

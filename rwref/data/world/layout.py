@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from .primitives import PrimitiveBuilder, PrimitiveSet
 
 __all__ = ["TownGeometry", "Town", "build_town", "BLOCK_TYPES", "route_blocks"]
@@ -167,7 +167,7 @@ def _lamp(b, x, y, toward):
     """A street lamp: a pole and a head that leans over the road (``toward`` unit 2D)."""
     b.cylinder(x, y, 0.0, 6.5, 0.15, RAW_MANMADE, rgb=(0.35, 0.36, 0.38), pattern="plain")
     hx, hy = x + 0.6 * toward[0], y + 0.6 * toward[1]
-    b.box((hx, hy, 6.4), (0.7, 0.2, 0.12), libm.arctan2(toward[1], toward[0]), RAW_MANMADE,
+    b.box((hx, hy, 6.4), (0.7, 0.2, 0.12), pmath.arctan2(toward[1], toward[0]), RAW_MANMADE,
           rgb=(0.30, 0.30, 0.32), pattern="plain")
 
 
@@ -199,7 +199,7 @@ def _street_furniture(b, geometry, rng, i, j, with_strip):
             else:
                 seg = rng.uniform(3, 6)
                 _hedge(b, rng, x + 0.5 * seg * along[0], y + 0.5 * seg * along[1], seg,
-                       libm.arctan2(along[1], along[0]))
+                       pmath.arctan2(along[1], along[0]))
                 u += seg + rng.uniform(3, 6)
 
 

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import pmath
 from .primitives import PrimitiveSet
 from .raycast import RayHits, cast_rays
 from .rig import LIDAR_MAX_RANGE, LIDAR_TO_EGO, lidar_ray_dirs
@@ -50,10 +51,10 @@ def scan_lidar(ego_to_global: np.ndarray, prims: PrimitiveSet, beams: int, azimu
     if ego_to_global.shape != (4, 4):
         raise ValueError(f"ego_to_global: expected (4, 4), got {ego_to_global.shape}")
     d_sensor, ring = lidar_ray_dirs(beams, azimuth_steps)
-    d_ego = d_sensor @ LIDAR_TO_EGO[:3, :3].T
+    d_ego = pmath.rotate_rows(d_sensor, LIDAR_TO_EGO[:3, :3])
     origin_ego = LIDAR_TO_EGO[:3, 3].copy()
-    sensor_to_global = ego_to_global @ LIDAR_TO_EGO
-    dirs = d_sensor @ sensor_to_global[:3, :3].T
+    sensor_to_global = pmath.compose(ego_to_global, LIDAR_TO_EGO)
+    dirs = pmath.rotate_rows(d_sensor, sensor_to_global[:3, :3])
     origin = sensor_to_global[:3, 3]
     nearby = prims.cull_disc(origin[:2], LIDAR_MAX_RANGE)    # exact: nothing further is reachable
     hits = cast_rays(np.broadcast_to(origin, dirs.shape), dirs, nearby, t_max=LIDAR_MAX_RANGE,

@@ -33,7 +33,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from . import libm
+from .. import pmath
 from ...config import OCC3D_GRID, GridConfig
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
@@ -192,16 +192,16 @@ def voxelize_world(prims: PrimitiveSet, ego_to_global: np.ndarray, grid: GridCon
     gmin = np.array(grid.range_min, dtype=np.float64)
     size = float(grid.voxel_size)
     gmax = np.array(grid.range_max, dtype=np.float64)
-    reach = float(libm.hypot(*np.maximum(np.abs(gmin[:2]), np.abs(gmax[:2])))) + 1.0  # farthest corner
+    reach = float(pmath.hypot(*np.maximum(np.abs(gmin[:2]), np.abs(gmax[:2])))) + 1.0  # farthest corner
     local = prims.cull_disc(ego_to_global[:2, 3], reach)
-    boxes, cyl, sph = local.objects_in_frame(np.linalg.inv(ego_to_global))
+    boxes, cyl, sph = local.objects_in_frame(pmath.invert_rigid(ego_to_global))
     obj_class = DEFAULT_MERGE_LUT[local.raw[:local.num_objects]].astype(np.int64)
     ranges = object_voxel_ranges(boxes, cyl, sph, gmin, size, shape)
     # Ground labels at the column centres, looked up in the global frame.
     cx = gmin[0] + (np.arange(shape[0]) + 0.5) * size
     cy = gmin[1] + (np.arange(shape[1]) + 0.5) * size
     CX, CY = np.meshgrid(cx, cy, indexing="ij")
-    gxy = np.stack([CX.ravel(), CY.ravel()], 1) @ ego_to_global[:2, :2].T + ego_to_global[:2, 3]
+    gxy = pmath.rotate_rows(np.stack([CX.ravel(), CY.ravel()], 1), ego_to_global[:2, :2]) + ego_to_global[:2, 3]
     labels = _ground_labels_numpy(gxy[:, 0], gxy[:, 1], local.rects, local.num_objects)
     ground_class = DEFAULT_MERGE_LUT[local.raw[labels]].reshape(shape[0], shape[1]).astype(np.uint8)
     use_numba = backend == "numba" or (backend == "auto" and not numba.config.DISABLE_JIT)

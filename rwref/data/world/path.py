@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 
 __all__ = ["Path", "RouteNode", "grid_route", "DIRS", "closed_loop_path"]
 
@@ -45,7 +45,7 @@ class Path:
         if radii.shape != (len(P),):
             raise ValueError(f"Path radii: expected ({len(P)},), got {radii.shape}")
         legs = np.diff(P, axis=0)
-        leg_len = libm.hypot(legs[:, 0], legs[:, 1])
+        leg_len = pmath.hypot(legs[:, 0], legs[:, 1])
         if np.any(leg_len < 1e-9):
             raise ValueError("Path corners: two consecutive corners coincide")
         dirs = legs / leg_len[:, None]
@@ -55,15 +55,15 @@ class Path:
         cursor, s = P[0], 0.0
         for k in range(1, len(P) - 1):
             a, b = dirs[k - 1], dirs[k]
-            theta = libm.arctan2(a[0] * b[1] - a[1] * b[0], a @ b)
-            d = radii[k] * libm.tan(abs(theta) / 2.0) if abs(theta) > 1e-9 else 0.0
+            theta = pmath.arctan2(a[0] * b[1] - a[1] * b[0], pmath.dot_rows(a, b))
+            d = radii[k] * pmath.tan(abs(theta) / 2.0) if abs(theta) > 1e-9 else 0.0
             T1, T2 = P[k] - d * a, P[k] + d * b
             s = self._line(cursor, T1, a, s)
             self.corner_s[k] = s
             if d > 0.0:
                 sign = np.sign(theta)
                 C = T1 + radii[k] * sign * _left(a)
-                phi0 = libm.arctan2(T1[1] - C[1], T1[0] - C[0])
+                phi0 = pmath.arctan2(T1[1] - C[1], T1[0] - C[0])
                 self._kind.append(1)
                 self._len.append(radii[k] * abs(theta))
                 self._geom.append((C[0], C[1], radii[k], phi0, sign))
@@ -76,7 +76,7 @@ class Path:
         self.dirs = dirs
 
     def _line(self, p0, p1, direction, s):
-        L = float((p1 - p0) @ direction)    # signed: negative if two fillets overlap
+        L = float(pmath.dot_rows(p1 - p0, direction))    # signed: negative if two fillets overlap
         if L < -1e-9:
             raise ValueError("Path: the fillets of neighbouring corners overlap; use smaller radii")
         if L > 1e-12:
@@ -104,13 +104,13 @@ class Path:
             g = self._geom[j]
             if self._kind[j] == 0:
                 xy[m, 0], xy[m, 1] = g[0] + u * g[2], g[1] + u * g[3]
-                heading[m] = libm.arctan2(g[3], g[2])
+                heading[m] = pmath.arctan2(g[3], g[2])
             else:
                 cx, cy, R, phi0, sign = g
                 phi = phi0 + sign * u / R
-                xy[m, 0], xy[m, 1] = cx + R * libm.cos(phi), cy + R * libm.sin(phi)
+                xy[m, 0], xy[m, 1] = cx + R * pmath.cos(phi), cy + R * pmath.sin(phi)
                 heading[m] = phi + sign * np.pi / 2
-        return xy, libm.arctan2(libm.sin(heading), libm.cos(heading))
+        return xy, pmath.arctan2(pmath.sin(heading), pmath.cos(heading))
 
 
 @dataclass
@@ -178,7 +178,7 @@ def grid_route(geometry, rng, start_node, start_dir, start_frac, num_nodes, offs
         T1 = path.at(path.corner_s[k])[0][0]
         stop_point = geometry.node_xy(*nd_ij) - (0.5 * geometry.road_width + 1.5) * a
         nodes.append(RouteNode(nd_ij, din, dout, float(path.corner_s[k]),
-                               float(path.corner_s[k] - (T1 - stop_point) @ a)))
+                               float(path.corner_s[k] - pmath.dot_rows(T1 - stop_point, a))))
     return path, nodes
 
 
@@ -193,7 +193,7 @@ def closed_loop_path(xmin, ymin, xmax, ymax, radius, laps: int = 3, clockwise: b
     if clockwise:
         ring = ring[::-1]
     side = ring[1] - ring[0]
-    L = float(libm.hypot(*side))
+    L = float(pmath.hypot(*side))
     if L <= 2 * radius + 0.2:
         raise ValueError(f"closed_loop_path: sides of {L} m are too short for radius {radius}")
     # Start on a straight part of the first side (clear of both fillets).

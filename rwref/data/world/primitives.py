@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 
 __all__ = ["PrimitiveSet", "PrimitiveBuilder", "PATTERNS"]
 
@@ -101,7 +101,7 @@ class PrimitiveSet:
         """
         b, c, s = self.boxes, self.cylinders, self.spheres
         centres = np.concatenate([b[:, :2], c[:, :2], s[:, :2]]).reshape(-1, 2)
-        radii = np.concatenate([libm.hypot(b[:, 3], b[:, 4]), c[:, 4], s[:, 3]])
+        radii = np.concatenate([pmath.hypot(b[:, 3], b[:, 4]), c[:, 4], s[:, 3]])
         z_low = np.concatenate([b[:, 2] - b[:, 5], c[:, 2], s[:, 2] - s[:, 3]])
         z_high = np.concatenate([b[:, 2] + b[:, 5], c[:, 3], s[:, 2] + s[:, 3]])
         return centres, radii, z_low, z_high
@@ -110,7 +110,7 @@ class PrimitiveSet:
         """Bounding circles of the ground rectangles: centres (Ng, 2), radii (Ng,)."""
         r = self.rects
         centres = 0.5 * (r[:, :2] + r[:, 2:])
-        radii = 0.5 * libm.hypot(r[:, 2] - r[:, 0], r[:, 3] - r[:, 1])
+        radii = 0.5 * pmath.hypot(r[:, 2] - r[:, 0], r[:, 3] - r[:, 1])
         return centres.reshape(-1, 2), radii
 
     # ------------------------------------------------------------ selection
@@ -139,8 +139,8 @@ class PrimitiveSet:
         centre_xy = np.asarray(centre_xy, dtype=np.float64)
         oc, orad, _, _ = self.object_bounds()
         rc, rrad = self.rect_bounds()
-        keep_o = libm.hypot(*(oc - centre_xy).T) <= radius + orad if len(oc) else np.zeros(0, bool)
-        keep_r = libm.hypot(*(rc - centre_xy).T) <= radius + rrad if len(rc) else np.zeros(0, bool)
+        keep_o = pmath.hypot(*(oc - centre_xy).T) <= radius + orad if len(oc) else np.zeros(0, bool)
+        keep_r = pmath.hypot(*(rc - centre_xy).T) <= radius + rrad if len(rc) else np.zeros(0, bool)
         return self.select(keep_o, keep_r)
 
     def objects_in_frame(self, T_global_to_frame: np.ndarray):
@@ -159,7 +159,7 @@ class PrimitiveSet:
         c, s = R[0, 0], R[1, 0]
 
         def move_xy(xy):
-            return xy @ R[:2, :2].T + T[:2, 3]
+            return pmath.rotate_rows(xy, R[:2, :2]) + T[:2, 3]
 
         boxes = self.boxes.copy()
         boxes[:, :2] = move_xy(boxes[:, :2])
@@ -223,7 +223,7 @@ class PrimitiveBuilder:
         """A box with centre (3,), half sizes (hx along its heading, hy, hz) and yaw."""
         if min(half) <= 0:
             raise ValueError(f"box half sizes must be positive, got {half}")
-        self._add("box", [*center, *half, libm.cos(yaw), libm.sin(yaw)], raw, inst, rgb, pattern)
+        self._add("box", [*center, *half, pmath.cos(yaw), pmath.sin(yaw)], raw, inst, rgb, pattern)
 
     def cylinder(self, cx, cy, z0, z1, r, raw, inst=-1, rgb=(0.5, 0.5, 0.5), pattern="plain"):
         if not (z1 > z0 and r > 0):

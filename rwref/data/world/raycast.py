@@ -47,7 +47,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from . import libm
+from .. import pmath
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
 
@@ -72,7 +72,7 @@ class RayHits(NamedTuple):
 
 def _sector_lists(centres, radii, ref_xy, num_bins):
     """Azimuth-sector lists around one origin: (list_start (B+1,), list_prim (M,), list_key (M,))."""
-    dist = libm.hypot(centres[:, 0] - ref_xy[0], centres[:, 1] - ref_xy[1])
+    dist = pmath.hypot(centres[:, 0] - ref_xy[0], centres[:, 1] - ref_xy[1])
     keys = np.maximum(0.0, dist - radii)
     order = np.lexsort((np.arange(len(keys)), keys))          # by key, then by index
     if num_bins == 1 or len(order) == 0:     # one list (or num_bins empty ones)
@@ -80,10 +80,10 @@ def _sector_lists(centres, radii, ref_xy, num_bins):
         start[0] = 0
         return start, order.astype(np.int64), keys[order]
     width = 2 * np.pi / num_bins
-    phi = libm.arctan2(centres[order, 1] - ref_xy[1], centres[order, 0] - ref_xy[0])
+    phi = pmath.arctan2(centres[order, 1] - ref_xy[1], centres[order, 0] - ref_xy[0])
     d_o, r_o = dist[order], radii[order]
     # Half-width of the sector the bounding circle subtends (padded); all bins if it holds ref.
-    half = np.where(d_o > r_o, libm.arcsin(np.clip(r_o / np.maximum(d_o, 1e-12), 0, 1)) + 1e-6, np.pi)
+    half = np.where(d_o > r_o, pmath.arcsin(np.clip(r_o / np.maximum(d_o, 1e-12), 0, 1)) + 1e-6, np.pi)
     b0 = np.floor((phi - half + np.pi) / width).astype(np.int64)
     span = np.minimum(np.floor((phi + half + np.pi) / width).astype(np.int64) - b0 + 1, num_bins)
     entry = np.repeat(np.arange(len(order)), span)             # rank in the nearest-first order
@@ -120,7 +120,7 @@ def visit_lists(prims: PrimitiveSet, origins, dirs, num_bins: int = 1024, max_or
         start, items, keys = _sector_lists(centres, radii, ref, 1)
         return np.zeros(R, np.int64), start, items, keys, ref[None].copy(), z_max
     width = 2 * np.pi / num_bins
-    ray_phi = libm.arctan2(dirs[:, 1], dirs[:, 0])
+    ray_phi = pmath.arctan2(dirs[:, 1], dirs[:, 0])
     ray_bin = np.mod(np.floor((ray_phi + np.pi) / width).astype(np.int64), num_bins)
     starts, items, keys = [np.zeros(1, np.int64)], [], []
     for g, point in enumerate(points):

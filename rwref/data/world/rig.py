@@ -32,8 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from ..recording import CAMERA_NAMES
+from ..table_precision import as_written_matrix, as_written_pose
 
 __all__ = ["CameraSpec", "camera_rig", "scaled_intrinsics", "pixel_ray_dirs", "LIDAR_TO_EGO",
            "lidar_ray_dirs", "lidar_elevations_deg", "camera_rotation", "LIDAR_MAX_RANGE"]
@@ -50,10 +51,12 @@ _NUSCENES_CAMERAS = {
 _FULL_W, _FULL_H = 1600, 900
 
 LIDAR_MAX_RANGE = 70.0
-LIDAR_TO_EGO = np.array([[0.0, 1.0, 0.0, 0.943],      # sensor y -> ego x (forward)
-                         [-1.0, 0.0, 0.0, 0.0],       # sensor x -> ego -y (right)
-                         [0.0, 0.0, 1.0, 1.84],
-                         [0.0, 0.0, 0.0, 1.0]])
+# As the calibrated_sensor table holds it (its quaternion at 8 digits: 1e-9 off the exact
+# quarter turn), so that the points a reader maps to the ego frame are the generator's.
+LIDAR_TO_EGO = as_written_pose(np.array([[0.0, 1.0, 0.0, 0.943],      # sensor y -> ego x (forward)
+                                         [-1.0, 0.0, 0.0, 0.0],       # sensor x -> ego -y (right)
+                                         [0.0, 0.0, 1.0, 1.84],
+                                         [0.0, 0.0, 0.0, 1.0]]))
 
 
 @dataclass(frozen=True)
@@ -68,12 +71,12 @@ class CameraSpec:
     def half_fov_x(self) -> float:
         """Largest horizontal angle (rad) between the optical axis and a pixel ray."""
         fx, cx = self.K[0, 0], self.K[0, 2]
-        return float(max(libm.arctan(cx / fx), libm.arctan((self.width - cx) / fx)))
+        return float(max(pmath.arctan(cx / fx), pmath.arctan((self.width - cx) / fx)))
 
 
 def camera_rotation(yaw: float) -> np.ndarray:
     """cam_to_ego rotation (3, 3) of a level camera looking along ``yaw`` (rad)."""
-    c, s = libm.cos(yaw), libm.sin(yaw)
+    c, s = pmath.cos(yaw), pmath.sin(yaw)
     return np.array([[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]])
 
 
@@ -98,7 +101,9 @@ def camera_rig(width: int, height: int) -> list:
         T = np.eye(4)
         T[:3, :3] = camera_rotation(np.deg2rad(yaw_deg))
         T[:3, 3] = pos
-        rig.append(CameraSpec(name, scaled_intrinsics(f, cx, cy, width, height), T, width, height))
+        # K and the pose as the tables hold them (8 digits), so readers rebuild these exactly
+        rig.append(CameraSpec(name, as_written_matrix(scaled_intrinsics(f, cx, cy, width, height)),
+                              as_written_pose(T), width, height))
     return rig
 
 
@@ -135,6 +140,6 @@ def lidar_ray_dirs(beams: int, azimuth_steps: int):
     el = np.deg2rad(lidar_elevations_deg(beams))
     az = 2 * np.pi * np.arange(azimuth_steps) / azimuth_steps
     A, E = np.meshgrid(az, el, indexing="ij")
-    d = np.stack([libm.cos(E) * libm.cos(A), libm.cos(E) * libm.sin(A), libm.sin(E)], axis=-1).reshape(-1, 3)
+    d = np.stack([pmath.cos(E) * pmath.cos(A), pmath.cos(E) * pmath.sin(A), pmath.sin(E)], axis=-1).reshape(-1, 3)
     ring = np.tile(np.arange(beams), azimuth_steps)
     return d, ring

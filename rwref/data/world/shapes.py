@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import libm
+from .. import pmath
 from ..classes import lidarseg_index
 from .primitives import PrimitiveBuilder
 
@@ -73,7 +73,7 @@ def add_agent_shape(b: PrimitiveBuilder, category: str, size, center_xy, yaw: fl
     """Add the primitives of one agent with box centre (x, y, h/2), size (w, l, h) and yaw."""
     w, l, h = (float(v) for v in size)
     raw = lidarseg_index(category)
-    c, s = libm.cos(yaw), libm.sin(yaw)
+    c, s = pmath.cos(yaw), pmath.sin(yaw)
 
     def part(forward, z0, z1, length, width, rgb, pattern="plain"):
         """A box part: centre ``forward`` metres ahead of the agent centre, z in [z0, z1]."""

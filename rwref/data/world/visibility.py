@@ -41,7 +41,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from . import libm
+from .. import pmath
 from ...config import OCC3D_GRID, GridConfig
 from ..classes import FREE
 
@@ -195,19 +195,19 @@ def camera_mask_rays(cameras, max_step_deg: float = 0.35, ground_step: float = 0
     """
     step = np.deg2rad(max_step_deg)
     ground_top = grid.range_min[2] + (np.floor(-grid.range_min[2] / grid.voxel_size) + 1) * grid.voxel_size
-    reach = float(libm.hypot(max(abs(grid.range_min[0]), grid.range_max[0]),
+    reach = float(pmath.hypot(max(abs(grid.range_min[0]), grid.range_max[0]),
                            max(abs(grid.range_min[1]), grid.range_max[1]))) + 2.0
     origins, dirs = [], []
     for cam in cameras:
         fx, fy, cx, cy = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
-        az = np.arange(-libm.arctan(cx / fx), libm.arctan((cam.width - cx) / fx) + step, step)
-        el_lo, el_hi = -libm.arctan((cam.height - cy) / fy), libm.arctan(cy / fy)
+        az = np.arange(-pmath.arctan(cx / fx), pmath.arctan((cam.width - cx) / fx) + step, step)
+        el_lo, el_hi = -pmath.arctan((cam.height - cy) / fy), pmath.arctan(cy / fy)
         height = cam.cam_to_ego[2, 3] - ground_top
         d = np.arange(ground_step, reach + ground_step, ground_step)
-        el = np.concatenate([np.arange(el_lo, el_hi + step, step), -libm.arctan(height / d)])
+        el = np.concatenate([np.arange(el_lo, el_hi + step, step), -pmath.arctan(height / d)])
         A, E = np.meshgrid(az, el)
         # In the camera frame (x right, y down, z forward): azimuth about y, elevation up.
-        d_cam = np.stack([libm.cos(E) * libm.sin(A), -libm.sin(E), libm.cos(E) * libm.cos(A)], -1).reshape(-1, 3)
+        d_cam = np.stack([pmath.cos(E) * pmath.sin(A), -pmath.sin(E), pmath.cos(E) * pmath.cos(A)], -1).reshape(-1, 3)
         u = fx * d_cam[:, 0] / d_cam[:, 2] + cx
         v = fy * d_cam[:, 1] / d_cam[:, 2] + cy
         # The first and last azimuth and elevation rays land on the image border in exact
@@ -215,7 +215,7 @@ def camera_mask_rays(cameras, max_step_deg: float = 0.35, ground_step: float = 0
         # would drop or keep a whole fan of rays, hundreds of mask voxels).
         eps = 1e-6
         keep = (u >= -eps) & (u <= cam.width + eps) & (v >= -eps) & (v <= cam.height + eps)
-        d_ego = d_cam[keep] @ cam.cam_to_ego[:3, :3].T
+        d_ego = pmath.rotate_rows(d_cam[keep], cam.cam_to_ego[:3, :3])
         dirs.append(d_ego)
         origins.append(np.broadcast_to(cam.cam_to_ego[:3, 3], d_ego.shape))
     return np.concatenate(origins), np.concatenate(dirs)
