@@ -10,7 +10,14 @@ Resume is *exact*: the checkpoint stores the parameters, the AdamW state, the
 step counter, the loss history and the ``np.random.Generator`` state (as JSON in
 the checkpoint's meta), so an interrupted run that is started again produces
 the same losses as an uninterrupted one with the same seed. Ctrl-C saves a
-checkpoint at the current step before exiting. A checkpoint is only written
+checkpoint at a step boundary before exiting, whatever it interrupts:
+
+* during a step's maths (``step_fn``, which may already have drawn from the
+  generator for its batch): the step is dropped, and the generator's state from
+  *before* the step is saved, so the resumed run draws the same batch again;
+* while a step is being applied (gradient clipping, the optimiser's in-place
+  update, the step counter): the interrupt waits until the step is complete, so
+  no half-updated parameters are ever saved. A checkpoint is only written
 when every parameter is finite, so training never replaces the last good
 checkpoint with a broken one.
 """
@@ -18,6 +25,8 @@ checkpoint with a broken one.
 from __future__ import annotations
 
 import os
+import signal
+import threading
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -55,6 +64,41 @@ def _unjson(obj):
 
 def set_rng_state(rng: np.random.Generator, state: dict) -> None:
     rng.bit_generator.state = _unjson(state)
+
+
+class _InterruptGuard:
+    """Ctrl-C (SIGINT) as usual, except while ``committing``: then it is held back
+    and raised as KeyboardInterrupt by :meth:`release` once the step is complete."""
+
+    def __init__(self):
+        self.committing = False
+        self.pending = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            old = signal.getsignal(signal.SIGINT)
+            if old is not signal.SIG_IGN:     # a process started with Ctrl-C ignored keeps it so
+                self._old = old
+                signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.committing:
+            self.pending = True
+        else:
+            raise KeyboardInterrupt
+
+    def release(self) -> None:
+        self.committing = False
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
 
 
 @dataclass
@@ -113,21 +157,30 @@ class TrainLoop:
                                                                self.step + stop_after)
         bar = tqdm(total=self.total_steps, initial=self.step, disable=not self.progress,
                    desc=self.meta.get("model", "train"), dynamic_ncols=True)
+        guard = _InterruptGuard()
+        before = None                      # the generator's state before an unfinished step
         try:
-            while self.step < end:
-                loss, grads, logs = step_fn(self.step, rng)
-                if not np.isfinite(loss):
-                    raise FloatingPointError(f"loss is {loss} at step {self.step}")
-                if self.clip_norm is not None:
-                    clip_grad_norm(grads, self.clip_norm)
-                self.optimizer.step(grads, lr=self.lr_at(self.step))
-                self.step += 1
-                self.history.append(float(loss))
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{v:.3g}" for k, v in logs.items()})
-                if self.step % self.checkpoint_every == 0 or self.step == end:
-                    self.save(rng)
+            with guard:
+                while self.step < end:
+                    before = rng.bit_generator.state
+                    loss, grads, logs = step_fn(self.step, rng)
+                    if not np.isfinite(loss):
+                        raise FloatingPointError(f"loss is {loss} at step {self.step}")
+                    guard.committing = True            # from here on the step is applied whole
+                    if self.clip_norm is not None:
+                        clip_grad_norm(grads, self.clip_norm)
+                    self.optimizer.step(grads, lr=self.lr_at(self.step))
+                    self.step += 1
+                    self.history.append(float(loss))
+                    before = None
+                    guard.release()                    # a Ctrl-C held back is raised here
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{v:.3g}" for k, v in logs.items()})
+                    if self.step % self.checkpoint_every == 0 or self.step == end:
+                        self.save(rng)
         except KeyboardInterrupt:
+            if before is not None:         # interrupted inside step_fn: draw its batch again
+                rng.bit_generator.state = before
             self.save(rng)
             bar.close()
             raise

@@ -70,3 +70,65 @@ def test_another_variant_is_named_before_any_shape_mismatch(tmp_path):
                        progress=False)
     with pytest.raises(ValueError, match="variant='a', this run has variant='b'"):
         loop_b.try_resume(np.random.default_rng(0))
+
+
+def _full_run(tmp_path):
+    (tmp_path / "full").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "full")
+    history = loop.run(step_fn, rng)
+    return history, loop.params["w"].copy()
+
+
+def _resume_after(tmp_path, loop):
+    """A fresh process (other seed) resuming from the interrupted run's checkpoint."""
+    c, fc, rc = _setup(tmp_path / "cut", rng_seed=999)
+    history = c.run(fc, rc)
+    assert c.step == 20
+    return history, c.params["w"]
+
+
+def test_ctrl_c_inside_a_step_replays_that_step(tmp_path):
+    """Ctrl-C after step 12's batch was drawn: the step is dropped and the generator's
+    state from before it saved, so the resumed run draws the same batch again."""
+    full, w_full = _full_run(tmp_path)
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+
+    def interrupted(step, rng_):
+        out = step_fn(step, rng_)            # the rng has drawn this step's batch
+        if step == 12:
+            raise KeyboardInterrupt
+        return out
+
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(interrupted, rng)
+    assert loop.step == 12
+    resumed, w = _resume_after(tmp_path, loop)
+    assert resumed == full                   # bitwise
+    assert np.array_equal(w, w_full)
+
+
+def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
+    """A real SIGINT in the middle of the optimiser's update: the update finishes, the
+    checkpoint is at the step boundary after it, and the resumed run is exact."""
+    import os
+    import signal
+
+    full, w_full = _full_run(tmp_path)
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+    real_step = loop.optimizer.step
+
+    def step_with_signal(grads, lr):
+        if loop.step == 9:
+            os.kill(os.getpid(), signal.SIGINT)   # arrives between two parameter updates
+        real_step(grads, lr=lr)
+
+    loop.optimizer.step = step_with_signal
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(step_fn, rng)
+    assert loop.step == 10 and len(loop.history) == 10
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # handler restored
+    resumed, w = _resume_after(tmp_path, loop)
+    assert resumed == full
+    assert np.array_equal(w, w_full)
