@@ -117,7 +117,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=weight_decay_applies)
     sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)
     meta = {"model": MODEL_TAG, "variant": variant, "preset": preset_name,
-            "tokenizer": cfg.to_dict(), "seed": seed, "batch": batch}
+            "tokenizer": cfg.to_dict(), "seed": seed, "batch": batch, "lr": peak}
     loop = TrainLoop(model.params, opt, sched.lr_at, ckpt, steps,
                      checkpoint_every=checkpoint_every, meta=meta, progress=progress)
     usage_log = []

@@ -31,18 +31,25 @@ Threshold: ``threshold`` if given, else the run's calibrated one
 (RUN_DIR/calibration.json beside the checkpoint, chosen from 2D labels by
 ``calibrate.py``), else 0.5.
 
-Every file is written atomically (``rwref.nn.atomic``); annotations.json is
-written last, so a folder with an annotations.json is complete.
+The set is atomic: it is built in a hidden folder beside OUT and renamed onto OUT
+only when complete (an earlier label set there is replaced then, as a whole), so an
+interrupted run leaves the old set or nothing, never a mix. OUT must not be, hold or
+lie inside the data set or the checkpoint's run folder (the ground truth and the
+model would be overwritten), and an existing OUT must be an earlier label set or
+empty.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 
 import numpy as np
 
 from ..config import OCC3D_GRID, get_preset
 from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
+from ..data.writers import finalize_dir
 from ..nn.atomic import atomic_write_json
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
@@ -127,8 +134,6 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
 
     ``surface_layers=False`` copies every coarse voxel into its whole block, also
     for the flat classes (the rule before ``surface_layers.py``)."""
-    from tqdm import tqdm
-
     from ..data.dataset import TinyDataset
     from .train import read_surface_layers
     model, meta = load_img2occ(checkpoint)
@@ -139,7 +144,44 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     ds = TinyDataset(data_root, preset, split)
     factor = occ3d_factor(model.spec)
     ann = read_annotations(os.path.join(os.fspath(data_root), "annotations.json"))
-    os.makedirs(out_dir, exist_ok=True)
+    final = _checked_out_dir(out_dir, data_root, run_dir)
+    out_dir = tempfile.mkdtemp(prefix="." + os.path.basename(final) + ".tmp-",
+                               dir=os.path.dirname(final))
+    os.chmod(out_dir, 0o755)
+    try:
+        written = _write_label_set(model, meta, ds, ann, thr, factor, layers, checkpoint,
+                                   split, out_dir, progress)
+        finalize_dir(out_dir, final)
+    except BaseException:
+        shutil.rmtree(out_dir, ignore_errors=True)
+        raise
+    return written
+
+
+def _inside(path: str, folder: str) -> bool:
+    path, folder = os.path.realpath(path), os.path.realpath(folder)
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+def _checked_out_dir(out_dir, data_root, run_dir) -> str:
+    """The absolute OUT, after refusing the places a label set must not go."""
+    out = os.path.abspath(os.fspath(out_dir))
+    for what, folder in (("the data set", data_root), ("the checkpoint's run folder", run_dir)):
+        if _inside(out, folder) or _inside(folder, out):
+            raise ValueError(f"--out {out_dir} is, holds or lies inside {what} ({folder}); "
+                             f"labels would overwrite it: write them to a folder of their own")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    if os.path.isdir(out) and os.listdir(out) and not os.path.isfile(os.path.join(out, MANIFEST)):
+        raise ValueError(f"--out {out_dir} is a non-empty folder that is not a label set "
+                         f"(no {MANIFEST}); refusing to replace it")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    return out
+
+
+def _write_label_set(model, meta, ds, ann, thr, factor, layers, checkpoint, split, out_dir,
+                     progress) -> int:
+    from tqdm import tqdm
     written = 0
     for i in tqdm(range(len(ds)), desc="labels", disable=not progress):
         name, _, rec = ds.index[i]

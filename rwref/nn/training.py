@@ -35,7 +35,21 @@ import numpy as np
 from .checkpoint import load_checkpoint, save_checkpoint
 from .optim import AdamW, clip_grad_norm
 
-__all__ = ["TrainLoop", "rng_state", "set_rng_state"]
+__all__ = ["TrainLoop", "rng_state", "set_rng_state", "RUN_SETTINGS"]
+
+# The settings that make a run what it is. Resuming a checkpoint with other values would
+# be another run under the old one's name (and its provenance would no longer be true),
+# so it is refused. They are compared where both the checkpoint's meta and this run's
+# have them, at the top level or in an "options" dict.
+RUN_SETTINGS = ("seed", "batch", "batch_size", "lr")
+
+
+def _run_settings(meta: dict) -> dict:
+    out = {k: meta[k] for k in RUN_SETTINGS if k in meta}
+    options = meta.get("options")
+    if isinstance(options, dict):
+        out.update({k: options[k] for k in RUN_SETTINGS if options.get(k) is not None})
+    return out
 
 
 def rng_state(rng: np.random.Generator) -> dict:
@@ -138,6 +152,12 @@ class TrainLoop:
             if key in self.meta and meta.get(key) != self.meta[key]:
                 raise ValueError(f"checkpoint {self.checkpoint_path} was made for {key}="
                                  f"{meta.get(key)!r}, this run has {key}={self.meta[key]!r}")
+        theirs, ours = _run_settings(meta), _run_settings(self.meta)
+        changed = [k for k in ours if k in theirs and theirs[k] != ours[k]]
+        if changed:
+            said = ", ".join(f"{k}={theirs[k]!r} (this run: {ours[k]!r})" for k in changed)
+            raise ValueError(f"checkpoint {self.checkpoint_path} was trained with {said}; "
+                             f"resume with the same settings, or train into another folder")
         params, optim_state, meta = load_checkpoint(self.checkpoint_path, dict(self.params))
         for name, value in params.items():
             self.params[name][...] = value       # in place: module views stay valid
@@ -152,7 +172,10 @@ class TrainLoop:
         """Run until ``total_steps`` (or ``stop_after`` more steps, for tests)."""
         from tqdm import tqdm
 
-        self.try_resume(rng)
+        if self.try_resume(rng) and self.step > self.total_steps:
+            raise ValueError(f"checkpoint {self.checkpoint_path} is at step {self.step}, beyond "
+                             f"this run's {self.total_steps} steps: it belongs to a longer run "
+                             f"(ask for at least {self.step} steps, or train into another folder)")
         end = self.total_steps if stop_after is None else min(self.total_steps,
                                                                self.step + stop_after)
         bar = tqdm(total=self.total_steps, initial=self.step, disable=not self.progress,

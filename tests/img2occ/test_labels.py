@@ -149,3 +149,47 @@ def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, 
     assert main(["labels", "generate", "--checkpoint", str(bogus), "--data", smoke_data,
                  "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     assert "not an Img2Occ checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_label_sets_never_overwrite_inputs_and_are_replaced_whole(smoke_data, smoke_run, tmp_path,
+                                                                  capsys, monkeypatch):
+    from rwref.data.checksums import dataset_checksums
+    ckpt = os.path.join(smoke_run[0], "checkpoint.npz")
+    data_before = dataset_checksums(smoke_data)
+
+    def generate(out):
+        return main(["labels", "generate", "--checkpoint", ckpt, "--data", smoke_data,
+                     "--out", str(out), "--no-progress"])
+
+    # the data set itself, a folder inside it, a folder holding it, the run folder
+    for out in (smoke_data, os.path.join(smoke_data, "gts"), os.path.dirname(smoke_data),
+                smoke_run[0]):
+        assert generate(out) == 2
+        assert "labels would overwrite it" in capsys.readouterr().err
+    # a non-empty folder that is no label set
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "keep.txt").write_text("mine")
+    assert generate(other) == 2 and "not a label set" in capsys.readouterr().err
+    assert (other / "keep.txt").read_text() == "mine"
+    assert dataset_checksums(smoke_data) == data_before
+    # an interrupted run into an existing set leaves that set as it was, and nothing else
+    out = tmp_path / "labels"
+    assert generate(out) == 0
+    first = dataset_checksums(out)
+    from rwref.img2occ import labels as labels_mod
+    calls = {"n": 0}
+    real = labels_mod.write_labels_npz
+
+    def dies_on_the_third(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(labels_mod, "write_labels_npz", dies_on_the_third)
+    assert generate(out) == 130                                       # Ctrl-C's exit code
+    assert calls["n"] == 3
+    assert dataset_checksums(out) == first
+    assert sorted(os.listdir(tmp_path)) == ["labels", "notes"]     # no temporary folder left

@@ -132,3 +132,33 @@ def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
     resumed, w = _resume_after(tmp_path, loop)
     assert resumed == full
     assert np.array_equal(w, w_full)
+
+
+@pytest.mark.parametrize("key,value", [("seed", 1), ("batch", 4), ("lr", 0.1)])
+def test_resume_with_other_settings_is_refused(tmp_path, key, value):
+    loop, step_fn, rng = _setup(tmp_path)
+    loop.meta.update(seed=0, batch=2, lr=0.05)
+    loop.run(step_fn, rng, stop_after=5)
+    before = (tmp_path / "ck.npz").read_bytes()
+    other, f2, r2 = _setup(tmp_path)
+    other.meta.update(seed=0, batch=2, lr=0.05)
+    other.meta[key] = value
+    with pytest.raises(ValueError, match=f"trained with {key}=.* \\(this run: {value!r}\\)"):
+        other.run(f2, r2)
+    assert (tmp_path / "ck.npz").read_bytes() == before      # the checkpoint is untouched
+    # an "options" dict (img2occ's meta) is read the same way; None means "not given"
+    opts, f3, r3 = _setup(tmp_path)
+    opts.meta.update(options={"seed": 0, "batch": 2, "lr": None})
+    opts.run(f3, r3, stop_after=1)
+    assert opts.step == 6
+
+
+def test_a_checkpoint_beyond_the_requested_steps_is_refused(tmp_path):
+    loop, step_fn, rng = _setup(tmp_path)
+    loop.run(step_fn, rng)                           # 20 steps
+    short, f2, r2 = _setup(tmp_path)
+    short.total_steps = 12
+    with pytest.raises(ValueError, match="at step 20, beyond this run's 12 steps"):
+        short.run(f2, r2)
+    done, f3, r3 = _setup(tmp_path)                  # the same length: finished, nothing to do
+    assert done.run(f3, r3) == loop.history and done.step == 20
