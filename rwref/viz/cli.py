@@ -89,8 +89,25 @@ def _build_scene(args):
     return scene, gt.path
 
 
+def _check_html_target(args) -> None:
+    """--html must name a new page, never one of the inputs or a folder."""
+    import os
+    out = os.path.realpath(args.html)
+    for what, path in (("PATH", args.path), ("--pred", args.pred)):
+        if path and os.path.realpath(path) == out:
+            raise ValueError(f"--html {args.html} is the input {what}; writing the page would "
+                             f"replace it: name another file")
+    if os.path.isdir(out):
+        raise ValueError(f"--html {args.html} is a folder; name a file such as page.html")
+    if os.path.isdir(args.path) and out.startswith(os.path.realpath(args.path) + os.sep):
+        raise ValueError(f"--html {args.html} lies inside the data set {args.path}; "
+                         f"write the page elsewhere")
+
+
 def run_view_occ(args) -> int:
     try:
+        if args.html:
+            _check_html_target(args)
         scene, source = _build_scene(args)
         if args.html:
             from .html_export import export_html
@@ -100,6 +117,8 @@ def run_view_occ(args) -> int:
         cmds = scene.commands()
     except (ValueError, TypeError) as e:
         return _error(str(e))
+    except OSError as e:                  # an unwritable --html place, a full disk
+        return _error(f"could not write {args.html}: {e.strerror or e}")
 
     from .server import MeshcatServer
     try:

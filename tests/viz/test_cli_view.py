@@ -198,3 +198,21 @@ def test_sequence_file_plays_as_an_animation(tmp_path, rng, decode_page):
     assert cmds[-1]["type"] == "set_animation" and len(cmds[-1]["animations"]) == 3
     counts = [c["object"]["object"]["count"] for c in cmds if c["path"].endswith("/voxels")]
     assert counts == [int((f != FREE).sum()) for f in frames]
+
+
+def test_html_never_replaces_an_input(tmp_path, rng, capsys):
+    labels, pred = tmp_path / "labels.npz", tmp_path / "pred.npz"
+    _write_labels(labels, rng)
+    _write_labels(pred, rng)
+    before = labels.read_bytes(), pred.read_bytes()
+    assert main(["view", "occ", str(labels), "--html", str(labels)]) == 2
+    assert "is the input PATH" in capsys.readouterr().err
+    assert main(["view", "occ", str(labels), "--pred", str(pred), "--html", str(pred)]) == 2
+    assert "is the input --pred" in capsys.readouterr().err
+    assert main(["view", "occ", str(labels), "--html", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert (labels.read_bytes(), pred.read_bytes()) == before
+    # an unwritable place (under a file) is an error naming it, not a traceback
+    assert main(["view", "occ", str(labels), "--html", str(tmp_path / "pred.npz" / "p.html")]) == 2
+    assert "could not write" in capsys.readouterr().err
+    assert (labels.read_bytes(), pred.read_bytes()) == before
