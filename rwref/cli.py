@@ -62,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     quiet_blas_threads()  # before NumPy is imported: idle OpenBLAS threads sleep (runtime.py)
     tune_allocator()      # reuse freed memory instead of re-faulting it (rwref/runtime.py)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:      # a usage error (printed by argparse) or --help: its status
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2

@@ -37,6 +37,7 @@ import sys
 import time
 from pathlib import Path
 
+from rwref.cli_args import nonneg_int, positive_int
 from rwref.pipeline_schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
                                      descendants, threads_for)
 
@@ -54,11 +55,11 @@ def register(subparsers) -> None:
                    help="data folder (default: tiny_data/smoke for smoke, else "
                         "tiny_data/generated/<preset>; made if missing)")
     p.add_argument("--run", type=Path, default=None, help="run folder (default: runs/<preset>)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--from", dest="from_stage", choices=STAGES, default=None,
                    help="re-run this stage and every later one")
     p.add_argument("--until", choices=STAGES, default=None, help="stop after this stage")
-    p.add_argument("--jobs", type=int, default=None,
+    p.add_argument("--jobs", type=positive_int, default=None,
                    help="stages run side by side (default: 2 with >= 2 cores, else 1)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_main)

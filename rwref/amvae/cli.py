@@ -18,6 +18,7 @@ import sys
 
 from rwref.config import PRESETS
 
+from ..cli_args import nonneg_int, positive_float, positive_int
 from .variants import VARIANTS
 
 __all__ = ["register"]
@@ -29,23 +30,23 @@ def register(subparsers, groups) -> None:
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--variant", default="amvae", choices=sorted(VARIANTS))
     t.add_argument("--out", required=True, help="run folder: checkpoint.npz and metrics.json")
-    t.add_argument("--steps", type=int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--batch", type=int, default=None, help="samples per step")
-    t.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    t.add_argument("--downsample", type=int, default=None, help="grid -> latent factor (power of 2)")
-    t.add_argument("--latent-channels", type=int, default=None, help="G D channels per latent cell")
-    t.add_argument("--codebook-size", type=int, default=None, help="K (every codebook)")
-    t.add_argument("--groups", type=int, default=None,
+    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
+    t.add_argument("--seed", type=nonneg_int, default=0)
+    t.add_argument("--batch", type=positive_int, default=None, help="samples per step")
+    t.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
+    t.add_argument("--downsample", type=positive_int, default=None, help="grid -> latent factor (power of 2)")
+    t.add_argument("--latent-channels", type=positive_int, default=None, help="G D channels per latent cell")
+    t.add_argument("--codebook-size", type=positive_int, default=None, help="K (every codebook)")
+    t.add_argument("--groups", type=positive_int, default=None,
                    help="G code indices per latent cell (split between the passes of an "
                         "air-mask variant); D stays the preset's unless --latent-channels")
     t.add_argument("--attention", action="store_true", help="spatial attention at latent resolution")
     t.add_argument("--nair-target", default=None, choices=("all", "non_air"),
                    help="voxels that score the non-air head of an air-mask variant: all "
                         "(default, DESIGN.md §5) or non_air (an off-pin ablation)")
-    t.add_argument("--restart-dead", type=int, default=0, metavar="EVERY",
+    t.add_argument("--restart-dead", type=nonneg_int, default=0, metavar="EVERY",
                    help="restart dead codes every EVERY steps (default 0: off)")
-    t.add_argument("--checkpoint-every", type=int, default=50)
+    t.add_argument("--checkpoint-every", type=positive_int, default=50)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
 

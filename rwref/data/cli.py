@@ -17,6 +17,7 @@ import sys
 
 import numpy as np
 
+from ..cli_args import nonneg_int, positive_int
 from ..config import PRESETS, get_preset
 
 __all__ = ["register", "synth_split"]
@@ -29,8 +30,8 @@ def register(subparsers) -> None:
     s = sp.add_parser("synth", help="generate the synthetic world and write it as nuScenes + Occ3D")
     s.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     s.add_argument("--out", required=True, help="output folder (must not exist unless --overwrite)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--scenes", type=int, default=None, help="number of scenes (default: preset's)")
+    s.add_argument("--seed", type=nonneg_int, default=0)
+    s.add_argument("--scenes", type=positive_int, default=None, help="number of scenes (default: preset's)")
     s.add_argument("--version", default="v1.0-mini")
     s.add_argument("--overwrite", action="store_true")
     s.set_defaults(func=cmd_synth)
@@ -51,7 +52,7 @@ def register(subparsers) -> None:
     lab = sp.add_parser("labels2d", help="precompute the 2D LiDAR labels at a preset's image size")
     lab.add_argument("dir")
     lab.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
-    lab.add_argument("--aggregate", type=int, default=0,
+    lab.add_argument("--aggregate", type=nonneg_int, default=0,
                      help="add static points of this many keyframes before/after")
     lab.set_defaults(func=cmd_labels2d)
 
@@ -179,10 +180,18 @@ def cmd_checksum(args) -> int:
         sys.stdout.write(format_checksums(sums))
         return 0
     try:
-        with open(args.check) as f:
-            expected = parse_checksums(f.read(), args.check)
+        with open(args.check, "rb") as f:
+            raw = f.read()
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ValueError(f"{args.check}: not a text checksum file (not UTF-8)") from None
+        expected = parse_checksums(text, args.check)
         digest_file = digest_path_for(args.check)
         digest = read_digest(digest_file) if os.path.isfile(digest_file) else None
+    except FileNotFoundError:
+        print(f"rwref data checksum: checksum file not found: {args.check}", file=sys.stderr)
+        return 2
     except (OSError, ValueError) as e:
         print(f"rwref data checksum: {e}", file=sys.stderr)
         return 2

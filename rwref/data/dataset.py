@@ -75,7 +75,14 @@ def read_image(path: str, expected_hw: tuple | None = None) -> np.ndarray:
     """Decode an image file to (H, W, 3) uint8 RGB; check its size against the table."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"image not found: {path}")
-    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    data = np.fromfile(path, dtype=np.uint8)
+    # libjpeg decodes a truncated file as far as it goes and only warns on stderr: a JPEG
+    # must end with its End-Of-Image marker (FF D9), a PNG with its IEND chunk.
+    if path.lower().endswith((".jpg", ".jpeg")) and (data.size < 4 or data[-2] != 0xFF or data[-1] != 0xD9):
+        raise ValueError(f"{path}: truncated JPEG (no end-of-image marker)")
+    if path.lower().endswith(".png") and bytes(data[-8:-4]) != b"IEND":
+        raise ValueError(f"{path}: truncated PNG (no IEND chunk)")
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if bgr is None:
         raise ValueError(f"{path}: OpenCV cannot decode this image")
     if expected_hw is not None and bgr.shape[:2] != tuple(expected_hw):

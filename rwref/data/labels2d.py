@@ -204,16 +204,24 @@ def load_labels2d(root, hw: tuple, sample_token: str, num_cameras: int = 6) -> L
     if not os.path.isfile(path):
         raise FileNotFoundError(f"2D labels not found: {path} (run `rwref data labels2d` or "
                                 f"let the dataset compute them on the fly)")
-    with np.load(path, allow_pickle=False) as z:
-        for k in ("depth", "semantics"):
-            if k not in z.files:
-                raise ValueError(f"{path}: missing array '{k}'")
-        depth, sem = z["depth"], z["semantics"]
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("depth", "semantics") if k not in z.files]
+            if missing:
+                raise ValueError(f"{path}: missing array '{missing[0]}'")
+            depth, sem = z["depth"], z["semantics"]
+    except ValueError:
+        raise
+    except Exception as e:    # a truncated or broken zip, a pickled member, a bad header
+        raise ValueError(f"{path}: not a readable 2D-label file ({type(e).__name__}: {e}); "
+                         f"rebuild the cache with `rwref data labels2d`") from None
     want = (num_cameras, int(hw[0]), int(hw[1]))
     for name, arr, dt in (("depth", depth, np.float32), ("semantics", sem, np.uint8)):
         if arr.shape != want or arr.dtype != dt:
             raise ValueError(f"{path}: array '{name}' is {arr.dtype}{arr.shape}, expected "
                              f"{np.dtype(dt)}{want}")
+    if not np.isfinite(depth).all() or (depth < 0).any():
+        raise ValueError(f"{path}: depth holds NaN, inf or negative values (0 means no label)")
     bad = (sem != NO_LABEL) & (sem >= NUM_OCC3D_CLASSES - 1)
     if bad.any():
         raise ValueError(f"{path}: semantics holds classes >= 17 (free is never a LiDAR label)")

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .classes import merge_lut_from_categories
+from .occ3d import check_relative_path
 from .transforms import transform_from_quat
 
 __all__ = ["NuScenesFormatError", "Scene", "Sample", "SampleData", "CalibratedSensor", "Sensor",
@@ -406,6 +407,7 @@ class NuScenesDB:
         return K
 
     def path(self, sd: SampleData) -> str:
+        check_relative_path(f"sample_data {sd.token} filename", sd.filename)
         return os.path.join(self.root, sd.filename)
 
     def sample_annotations(self, sample_token: str) -> list:
@@ -425,7 +427,9 @@ class NuScenesDB:
                                       f"{sample_data_token!r}") from None
 
     def lidarseg_path(self, sample_data_token: str) -> str:
-        return os.path.join(self.root, self.lidarseg_for(sample_data_token).filename)
+        rec = self.lidarseg_for(sample_data_token)
+        check_relative_path(f"lidarseg {rec.token} filename", rec.filename)
+        return os.path.join(self.root, rec.filename)
 
     def merge_lut(self) -> np.ndarray:
         """uint8 LUT raw lidarseg index -> Occ3D class, built from category.json names."""

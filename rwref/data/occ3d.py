@@ -152,6 +152,7 @@ def validate_annotations(ann, where: str = "annotations.json") -> None:
                 if key not in info:
                     raise ValueError(f"{at}: missing field '{key}'")
             _check_pose(at + "['ego_pose']", info["ego_pose"])
+            check_relative_path(at + "['gt_path']", info["gt_path"])
             for cam, ci in info["camera_sensor"].items():
                 cat = f"{at}['camera_sensor']['{cam}']"
                 for key in ("img_path", "extrinsic", "ego_pose"):
@@ -166,11 +167,24 @@ def validate_annotations(ann, where: str = "annotations.json") -> None:
                 _check_pose(cat + "['ego_pose']", ci["ego_pose"])
 
 
+def check_relative_path(at: str, path) -> None:
+    """A path from a table must stay inside the data set: relative, no '..' part."""
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"{at}: must be a non-empty path, got {path!r}")
+    parts = path.replace("\\", "/").split("/")
+    if path.startswith(("/", "\\")) or os.path.isabs(path) or ".." in parts or ":" in parts[0]:
+        raise ValueError(f"{at}: {path!r} leaves the data set (absolute or with '..'); "
+                         f"paths in the tables are relative to the data set's root")
+
+
 def _check_pose(at: str, pose) -> None:
     if not isinstance(pose, dict) or "translation" not in pose or "rotation" not in pose:
         raise ValueError(f"{at}: must have 'translation' and 'rotation'")
     if len(pose["translation"]) != 3 or len(pose["rotation"]) != 4:
         raise ValueError(f"{at}: translation must have 3 numbers and rotation 4 (w, x, y, z)")
+    values = np.asarray(list(pose["translation"]) + list(pose["rotation"]), dtype=np.float64)
+    if not np.isfinite(values).all():
+        raise ValueError(f"{at}: translation and rotation must be finite, got {pose}")
 
 
 # --------------------------------------------------------------------------- down-sampling

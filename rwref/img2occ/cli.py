@@ -25,6 +25,7 @@ import sys
 
 import numpy as np
 
+from ..cli_args import nonneg_float, nonneg_int, positive_float, positive_int, unit_float
 from ..config import PRESETS
 
 __all__ = ["register"]
@@ -35,31 +36,31 @@ def register(subparsers, groups) -> None:
     t.add_argument("--data", required=True, help="data set folder (rwref data synth/convert)")
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--out", required=True, help="run folder: checkpoint.npz, metrics.json, ...")
-    t.add_argument("--steps", type=int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    t.add_argument("--val-every", type=int, default=50, help="validate every K steps")
-    t.add_argument("--val-samples", type=int, default=8, help="val samples per validation")
+    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
+    t.add_argument("--seed", type=nonneg_int, default=0)
+    t.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
+    t.add_argument("--val-every", type=positive_int, default=50, help="validate every K steps")
+    t.add_argument("--val-samples", type=positive_int, default=8, help="val samples per validation")
     t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))
-    t.add_argument("--depth-weight", type=float, default=1.0, help="weight of L_dep in Eq. 7")
+    t.add_argument("--depth-weight", type=nonneg_float, default=1.0, help="weight of L_dep in Eq. 7")
     t.add_argument("--paper-loss", action="store_true",
                    help="Eq. 7 alone: no auxiliary terms, no class weights")
-    t.add_argument("--depth-net-weight", type=float, default=None,
+    t.add_argument("--depth-net-weight", type=nonneg_float, default=None,
                    help="weight of the auxiliary depth-distribution loss L_dn")
-    t.add_argument("--sem2d-weight", type=float, default=None,
+    t.add_argument("--sem2d-weight", type=nonneg_float, default=None,
                    help="weight of the auxiliary 2D semantic loss L_s2d")
-    t.add_argument("--threshold", type=float, default=None,
+    t.add_argument("--threshold", type=unit_float, default=None,
                    help="occupancy threshold on the opacity (default: calibrated from 2D labels)")
-    t.add_argument("--metric-depth-weight", type=float, default=None,
+    t.add_argument("--metric-depth-weight", type=nonneg_float, default=None,
                    help="weight of the optional metric depth loss L_md")
-    t.add_argument("--termination-weight", type=float, default=None,
+    t.add_argument("--termination-weight", type=nonneg_float, default=None,
                    help="weight of the optional ray-termination loss L_term")
-    t.add_argument("--free-space-weight", type=float, default=None,
+    t.add_argument("--free-space-weight", type=nonneg_float, default=None,
                    help="weight of the free-space prior L_fs (mean opacity of the seen voxels)")
-    t.add_argument("--encoder-steps", type=int, default=None,
+    t.add_argument("--encoder-steps", type=nonneg_int, default=None,
                    help="2D warm-up steps of the image encoder before the end-to-end training "
                         "(default: the preset's; 0 = none)")
-    t.add_argument("--checkpoint-every", type=int, default=25)
+    t.add_argument("--checkpoint-every", type=positive_int, default=25)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
 
@@ -70,7 +71,7 @@ def register(subparsers, groups) -> None:
     g.add_argument("--data", required=True)
     g.add_argument("--out", required=True)
     g.add_argument("--split", default="all", choices=("train", "val", "all"))
-    g.add_argument("--threshold", type=float, default=None,
+    g.add_argument("--threshold", type=unit_float, default=None,
                    help="occupancy threshold (default: the run's calibration.json, else 0.5)")
     g.add_argument("--full-blocks", action="store_true",
                    help="copy every coarse voxel into its whole 0.4 m block, also the flat "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..cli_args import nonneg_float, positive_int
 from . import io
 from .registry import all_cases
 
@@ -14,13 +15,13 @@ def register(subparsers) -> None:
 
     e = sp.add_parser("export", help="recompute every case and write tiny_data/reference/v<N>")
     e.add_argument("--root", type=Path, default=None, help="default: tiny_data/reference")
-    e.add_argument("--version", type=int, default=io.CURRENT_VERSION)
+    e.add_argument("--version", type=positive_int, default=io.CURRENT_VERSION)
     e.add_argument("--case", action="append", help="only this case (repeatable)")
     e.set_defaults(func=_export)
 
     c = sp.add_parser("check", help="recompute every stored case and compare (exit 1 on mismatch)")
     c.add_argument("--root", type=Path, default=None)
-    c.add_argument("--version", type=int, default=io.CURRENT_VERSION)
+    c.add_argument("--version", type=positive_int, default=io.CURRENT_VERSION)
     c.add_argument("--case", action="append")
     c.set_defaults(func=_check)
 
@@ -28,9 +29,9 @@ def register(subparsers) -> None:
     m.add_argument("theirs", type=Path)
     m.add_argument("--case", default=None, help="default: the file's stem")
     m.add_argument("--root", type=Path, default=None)
-    m.add_argument("--version", type=int, default=io.CURRENT_VERSION)
-    m.add_argument("--rtol", type=float, default=None, help="e.g. 1e-4 for float32")
-    m.add_argument("--atol", type=float, default=None)
+    m.add_argument("--version", type=positive_int, default=io.CURRENT_VERSION)
+    m.add_argument("--rtol", type=nonneg_float, default=None, help="e.g. 1e-4 for float32")
+    m.add_argument("--atol", type=nonneg_float, default=None)
     m.set_defaults(func=_compare)
 
     ls = sp.add_parser("list", help="list the registered cases")

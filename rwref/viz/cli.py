@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 import time
 
+from rwref.cli_args import nonneg_float, port, positive_int
 from rwref.config import PRESETS
 
 __all__ = ["register", "run_view_occ"]
@@ -35,10 +36,10 @@ def register(subparsers) -> None:
     q.add_argument("--html", metavar="OUT.html", help="write a static page and exit")
     q.add_argument("--preset", choices=sorted(PRESETS),
                    help="size preset of the grid (default: the preset whose grid shape matches)")
-    q.add_argument("--history", type=int, default=None,
+    q.add_argument("--history", type=positive_int, default=None,
                    help="for a (T, X, Y, Z) sequence: number of observed frames")
-    q.add_argument("--port", type=int, default=None, help="web port (default: 7000 or the next free)")
-    q.add_argument("--seconds", type=float, default=None,
+    q.add_argument("--port", type=port, default=None, help="web port (default: 7000 or the next free)")
+    q.add_argument("--seconds", type=nonneg_float, default=None,
                    help="keep the live viewer up this long (default: until Ctrl-C)")
     q.set_defaults(func=run_view_occ)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import sys
 
+from rwref.cli_args import nonneg_int, positive_float, positive_int
 from rwref.config import PRESETS
 
 __all__ = ["register", "cmd_train", "cmd_eval"]
@@ -25,11 +26,11 @@ def register(subparsers, groups) -> None:
     t.add_argument("--data", required=True, help="the data set the tokens were exported from")
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--out", required=True, help="run folder (resumed if it has a checkpoint)")
-    t.add_argument("--steps", type=int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--batch", type=int, default=None, help="windows per step")
-    t.add_argument("--lr", type=float, default=None)
-    t.add_argument("--checkpoint-every", type=int, default=50)
+    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
+    t.add_argument("--seed", type=nonneg_int, default=0)
+    t.add_argument("--batch", type=positive_int, default=None, help="windows per step")
+    t.add_argument("--lr", type=positive_float, default=None)
+    t.add_argument("--checkpoint-every", type=positive_int, default=50)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
 
@@ -42,7 +43,7 @@ def register(subparsers, groups) -> None:
     e.add_argument("--vae", default=None,
                    help="tokenizer checkpoint (default: the one named in the token folder)")
     e.add_argument("--split", default="val", choices=("train", "val", "all"))
-    e.add_argument("--max-windows", type=int, default=None)
+    e.add_argument("--max-windows", type=positive_int, default=None)
     e.add_argument("--out-md", required=True, help="markdown results file (a .json goes beside it)")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_eval)
