@@ -146,8 +146,11 @@ def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dic
         # A stage's progress bar goes to its log (`tail -f` it); one update every
         # 15 s keeps the file small.
         env.setdefault("TQDM_MININTERVAL", "15")
-        log = open(logs / f"{name}.log", "w")
+        # appended, not truncated: a re-run after an interruption keeps the earlier attempt
+        log = open(logs / f"{name}.log", "a")
         argv = commands[name]
+        log.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} rwref {' '.join(argv)}\n")
+        log.flush()
         say(f"$ rwref {' '.join(argv)}   [{threads} thread(s), log {logs / (name + '.log')}]")
         proc = subprocess.Popen([sys.executable, "-m", "rwref.cli"] + argv, stdout=log,
                                 stderr=subprocess.STDOUT, env=env)
