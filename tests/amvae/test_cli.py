@@ -195,3 +195,49 @@ def test_resume_refuses_another_nair_target(runs, data_root, capsys):
                "--nair-target", "non_air", "--out", str(runs / "amvae"), "--steps", "3",
                "--no-progress"])
     assert rc == 2 and "nair_target=all (this run: non_air)" in capsys.readouterr().err
+
+
+def _checkpoint_arrays(path):
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.slow
+def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
+    """Real Ctrl-C (SIGINT) into `rwref train vae`, at a few moments, then the same command
+    again: the final checkpoint equals an uninterrupted run's, array by array and bit by bit
+    (same machine)."""
+    import signal
+    import subprocess
+    import time
+
+    def command(out):
+        return [sys.executable, "-m", "rwref.cli", "train", "vae", "--data", data_root,
+                "--preset", "smoke", "--variant", "amvae", "--out", str(out), "--steps", "24",
+                "--seed", "5", "--checkpoint-every", "5", "--no-progress"]
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    full = tmp_path / "full"
+    subprocess.run(command(full), env=env, check=True, capture_output=True, timeout=600)
+    want = _checkpoint_arrays(full / "checkpoint.npz")
+
+    cut = tmp_path / "cut"
+    interrupts = 0
+    for delay in (4.0, 1.5, 0.7, 2.3):             # after start-up, at several points of a run
+        proc = subprocess.Popen(command(cut), env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE)
+        time.sleep(delay)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            interrupts += 1
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode in (0, 130), err.decode()[-2000:]
+        if proc.returncode == 0:
+            break
+    else:
+        subprocess.run(command(cut), env=env, check=True, capture_output=True, timeout=600)
+    assert interrupts >= 1
+    got = _checkpoint_arrays(cut / "checkpoint.npz")
+    assert set(got) == set(want)
+    differ = [k for k in want if not np.array_equal(got[k], want[k])]
+    assert not differ, f"{len(differ)} of {len(want)} arrays differ, e.g. {differ[:5]}"
