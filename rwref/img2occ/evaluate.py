@@ -17,6 +17,7 @@ cannot reproduce a 0.4 m thin road layer, so the two numbers differ.
 
 from __future__ import annotations
 
+import json
 import os
 
 from ..config import get_preset
@@ -40,6 +41,7 @@ def evaluate_occ(pred_root, data_root, split: str = "val", grid: str = "occ3d",
     data_root, pred_root = os.fspath(data_root), os.fspath(pred_root)
     if not os.path.isdir(pred_root):
         raise FileNotFoundError(f"prediction folder not found: {pred_root}")
+    check_label_set(pred_root)
     ann = read_annotations(os.path.join(data_root, "annotations.json"))
     scenes = {"train": ann["train_split"], "val": ann["val_split"],
               "all": ann["train_split"] + ann["val_split"]}[split]
@@ -61,6 +63,27 @@ def evaluate_occ(pred_root, data_root, split: str = "val", grid: str = "occ3d",
         raise ValueError(f"{data_root}: the {split} split has no samples")
     miou, ious = occ3d_miou(conf.conf)
     return {"miou": miou, "ious": ious, "conf": conf.conf, "samples": n, "grid": grid}
+
+
+def check_label_set(root: str) -> None:
+    """A folder written by ``rwref labels generate`` must hold exactly the files its
+    manifest counts: anything else is a mixed or partial set (labels.py makes sets
+    atomically; a folder from elsewhere, or edited by hand, may not be one)."""
+    from .labels import MANIFEST
+    path = os.path.join(root, MANIFEST)
+    if not os.path.isfile(path):
+        return                       # not made by labels generate (e.g. the ground truth)
+    with open(path) as f:
+        try:
+            manifest = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: broken JSON ({e})") from None
+    files = sum(1 for _, _, names in os.walk(os.path.join(root, "gts")) for n in names
+                if n == "labels.npz")
+    if files != manifest.get("samples"):
+        raise ValueError(f"{root}: its {MANIFEST} counts {manifest.get('samples')} label files "
+                         f"but the folder holds {files}: a mixed or partial label set "
+                         f"(generate it again into an empty folder)")
 
 
 def table_markdown(result: dict, method: str = "rwref Img2Occ") -> str:

@@ -136,6 +136,11 @@ def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, 
     scene = ann["val_split"][0]
     token = next(iter(ann["scene_infos"][scene]))
     os.remove(broken / gt_relpath(scene, token))
+    # with its manifest, the set is refused as a whole (one file fewer than it counts) ...
+    assert main(["eval", "occ", "--pred", str(broken), "--data", smoke_data]) == 2
+    assert "counts 6 label files but the folder holds 5" in capsys.readouterr().err
+    # ... and predictions from elsewhere (no manifest) name the sample that is missing
+    os.remove(broken / "img2occ_labels.json")
     assert main(["eval", "occ", "--pred", str(broken), "--data", smoke_data]) == 2
     err = capsys.readouterr().err
     assert token in err and "missing" in err
@@ -193,3 +198,10 @@ def test_label_sets_never_overwrite_inputs_and_are_replaced_whole(smoke_data, sm
     assert calls["n"] == 3
     assert dataset_checksums(out) == first
     assert sorted(os.listdir(tmp_path)) == ["labels", "notes"]     # no temporary folder left
+    # a set with a file more than its manifest counts is refused by the evaluation
+    monkeypatch.undo()
+    extra = out / "gts" / "scene-x" / "t" / "labels.npz"
+    extra.parent.mkdir(parents=True)
+    shutil.copyfile(next((out / "gts").rglob("labels.npz")), extra)
+    assert main(["eval", "occ", "--pred", str(out), "--data", smoke_data]) == 2
+    assert "a mixed or partial label set" in capsys.readouterr().err
