@@ -41,9 +41,10 @@ def register(subparsers, groups) -> None:
                    help="G code indices per latent cell (split between the passes of an "
                         "air-mask variant); D stays the preset's unless --latent-channels")
     t.add_argument("--attention", action="store_true", help="spatial attention at latent resolution")
-    t.add_argument("--nair-target", default=None, choices=("all", "non_air"),
-                   help="voxels that score the non-air head of an air-mask variant: all "
-                        "(default, DESIGN.md §5) or non_air (an off-pin ablation)")
+    t.add_argument("--nair-target", default=None, choices=("non_air", "all"),
+                   help="voxels that score the non-air head of an air-mask variant: non_air "
+                        "(default, DESIGN.md §5: Eq. 14 reconstructs the non-air voxels) or all "
+                        "(the earlier reading, an ablation)")
     t.add_argument("--restart-dead", type=nonneg_int, default=0, metavar="EVERY",
                    help="restart dead codes every EVERY steps (default 0: off)")
     t.add_argument("--checkpoint-every", type=positive_int, default=50)

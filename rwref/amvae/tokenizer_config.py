@@ -31,11 +31,12 @@ class TokenizerConfig:
     lambda_lovasz: float = 1.0  # lambda1 (Eq. 19)
     attention: bool = False     # single-head spatial attention at latent resolution
     norm_groups: int = 8        # max GroupNorm groups (gcd with the width is used)
-    # Which voxels score the non-air head (air-mask variants). "all" is DESIGN.md §5's
-    # reading: every voxel, air ones with the air class. "non_air" (an off-pin ablation,
-    # docs/paper-notes.md) scores only the non-air voxels and leaves air to the air
-    # head; the merge (Eq. 13) then takes the argmax over classes 0..16 only.
-    nair_target: str = "all"
+    # Which voxels score the non-air head (air-mask variants). "non_air" is DESIGN.md §5's
+    # reading since v2: Eq. 14 reconstructs o_N-Air, the non-air voxels, so only they
+    # score the head and air is the air head's job; the merge (Eq. 13) takes the argmax
+    # over classes 0..16. "all" (every voxel, air ones with the air class) is the earlier
+    # reading, kept as an ablation: it made the non-air pass a copy of the VQ-VAE.
+    nair_target: str = "non_air"
 
     def __post_init__(self):
         d = self.downsample
@@ -88,6 +89,6 @@ class TokenizerConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TokenizerConfig":
         d = dict(d)
-        d.setdefault("nair_target", "all")       # checkpoints written before the switch
+        d.setdefault("nair_target", "all")       # checkpoints written before the option existed
         d["grid"], d["channels"] = tuple(d["grid"]), tuple(d["channels"])
         return cls(**d)

@@ -12,6 +12,10 @@ Layouts (see ``rwref/amvae/*.py`` docstrings):
   latents s (B, G D, h, w) with channel g D + d; for the AM-VAE the air pass's groups come first;
   logits (B, X, Y, Z, V), tied: logits[..., c] = <decoder slice at height z, T[c]>;
   indices (B, G, h, w), ties in the argmin go to the lower index (the case keeps a margin).
+Reference v1 holds the earlier reading of Eq. 14 (``nair_target="all"``): the non-air
+head is scored on every voxel, air ones with the air class. The default is now
+``"non_air"`` (DESIGN.md §5); its case belongs to the next reference version, and v1
+keeps its values so that files made from it still check.
 Loss = sum over heads of CE + lambda1 Lovasz-softmax ("present" classes, over all voxels)
   + sum over groups of mean((sg[s] - q)^2) + beta mean((s - sg[q])^2).
 Gradients: the straight-through estimator (the decoder's gradient copied onto s);
@@ -42,7 +46,8 @@ GRID = (16, 16, 4)
 
 
 def _config() -> TokenizerConfig:
-    return TokenizerConfig.from_preset(get_preset("smoke"), grid=GRID)
+    # v1's reading of Eq. 14, pinned (see the module docstring)
+    return TokenizerConfig.from_preset(get_preset("smoke"), grid=GRID, nair_target="all")
 
 
 def _argmin_margin(v: np.ndarray, books: list) -> float:

@@ -45,6 +45,7 @@ def test_train_writes_checkpoint_and_metrics(runs):
     assert m["variant"] == "amvae" and m["steps"] == 2 and len(m["loss_history"]) == 2
     assert set(m["codebook_usage_train"]) == {"codebook_air", "codebook_nair"}
     assert all(np.isfinite(m["loss_history"]))
+    assert m["tokenizer"]["nair_target"] == "non_air"        # DESIGN.md §5's default
 
 
 def test_resume_is_exact(data_root, tmp_path):
@@ -176,25 +177,25 @@ def test_groups_flag_gives_each_pass_more_codes(data_root, tmp_path):
 
 
 def test_nair_target_flag_reaches_the_checkpoint(data_root, tmp_path):
-    """--nair-target non_air (the off-pin ablation) is stored in the tokenizer config and
-    comes back with the checkpoint; the default stays DESIGN.md's reading."""
+    """--nair-target all (the earlier reading, an ablation) is stored in the tokenizer
+    config and comes back with the checkpoint; the default is DESIGN.md's non_air."""
     from rwref.amvae.train import load_tokenizer
     rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
-               "--nair-target", "non_air", "--out", str(tmp_path / "na"), "--steps", "1",
+               "--nair-target", "all", "--out", str(tmp_path / "all"), "--steps", "1",
                "--no-progress"])
     assert rc == 0
-    model, _ = load_tokenizer(tmp_path / "na" / "checkpoint.npz")
-    assert model.cfg.nair_target == "non_air"
-    m = json.loads((tmp_path / "na" / "metrics.json").read_text())
-    assert m["tokenizer"]["nair_target"] == "non_air"
+    model, _ = load_tokenizer(tmp_path / "all" / "checkpoint.npz")
+    assert model.cfg.nair_target == "all"
+    m = json.loads((tmp_path / "all" / "metrics.json").read_text())
+    assert m["tokenizer"]["nair_target"] == "all"
     assert m["loss_history"][0] > 0
 
 
 def test_resume_refuses_another_nair_target(runs, data_root, capsys):
     rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
-               "--nair-target", "non_air", "--out", str(runs / "amvae"), "--steps", "3",
+               "--nair-target", "all", "--seed", "1", "--out", str(runs / "amvae"), "--steps", "3",
                "--no-progress"])
-    assert rc == 2 and "nair_target=all (this run: non_air)" in capsys.readouterr().err
+    assert rc == 2 and "nair_target=non_air (this run: all)" in capsys.readouterr().err
 
 
 def _checkpoint_arrays(path):
@@ -213,7 +214,7 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
 
     def command(out):
         return [sys.executable, "-m", "rwref.cli", "train", "vae", "--data", data_root,
-                "--preset", "smoke", "--variant", "amvae", "--out", str(out), "--steps", "24",
+                "--preset", "smoke", "--variant", "amvae", "--out", str(out), "--steps", "60",
                 "--seed", "5", "--checkpoint-every", "5", "--no-progress"]
 
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
@@ -223,9 +224,14 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
 
     cut = tmp_path / "cut"
     interrupts = 0
-    for delay in (4.0, 1.5, 0.7, 2.3):             # after start-up, at several points of a run
+    # after start-up (a re-run needs ~1.5 s before its first step), at several points
+    for delay in (1.0, 2.6, 1.9, 3.2):
         proc = subprocess.Popen(command(cut), env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE)
+        # the run folder appears once the tokenizer is built, just before training starts
+        started = time.monotonic()
+        while not cut.is_dir() and proc.poll() is None and time.monotonic() - started < 120:
+            time.sleep(0.05)
         time.sleep(delay)
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)

@@ -94,17 +94,23 @@ def test_merge_and_tokens_consistent():
     assert model.group_codebooks().shape == (2, 4, 2)
 
 
-def test_loss_decreases_when_overfitting_one_grid():
+@pytest.mark.parametrize("nair_target,steps", [("non_air", 60), ("all", 30)])
+def test_loss_decreases_when_overfitting_one_grid(nair_target, steps):
+    # The default reading scores the 18-way non-air head on the few non-air voxels only,
+    # which takes longer to fit: 5.16 -> 3.11 in 60 steps (the earlier reading, every
+    # voxel: 5.36 -> 2.99 in 30).
     from rwref.nn.optim import AdamW
-    model = SceneTokenizer(np.random.default_rng(0), SMALL, "amvae")
+    cfg = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid, "channels": SMALL.channels,
+                             "nair_target": nair_target})
+    model = SceneTokenizer(np.random.default_rng(0), cfg, "amvae")
     opt = AdamW(model.params, lr=2e-2, weight_decay=0.0)
     occ = _occ()
     losses = []
-    for _ in range(30):
+    for _ in range(steps):
         loss, cache = model.forward(occ)
         opt.step(model.backward(1.0, cache)[1])
         losses.append(loss)
-    assert losses[-1] < 0.65 * losses[0]      # 5.36 -> 2.99 with this seed
+    assert losses[-1] < 0.65 * losses[0]
 
 
 def test_bad_grids_are_named():
@@ -123,9 +129,10 @@ def test_bad_grids_are_named():
         model.decode_indices(np.zeros((1, 2, 3, 3), np.int64))
 
 
-# --- the off-pin ablation: the non-air head scored on non-air voxels only ---------------
-SMALL_NON_AIR = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid,
-                                   "channels": SMALL.channels, "nair_target": "non_air"})
+# --- Eq. 14's two readings: non-air voxels only (the default), every voxel (earlier) ------
+SMALL_NON_AIR = SMALL
+SMALL_ALL = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid,
+                               "channels": SMALL.channels, "nair_target": "all"})
 
 
 @pytest.mark.parametrize("variant", ["amvae", "airmask_only"])
@@ -145,7 +152,8 @@ def test_non_air_target_scores_only_non_air_voxels():
     is the recon loss of the non-air voxels alone, and air voxels get no gradient."""
     from rwref.amvae.recon_loss import recon_loss_forward
     occ = _occ()
-    pinned = SceneTokenizer(np.random.default_rng(3), SMALL, "amvae", dtype=np.float64)
+    assert SMALL.nair_target == "non_air"                  # the default
+    pinned = SceneTokenizer(np.random.default_rng(3), SMALL_ALL, "amvae", dtype=np.float64)
     ablation = SceneTokenizer(np.random.default_rng(3), SMALL_NON_AIR, "amvae", dtype=np.float64)
     _, c_pin = pinned.forward(occ)
     _, c_abl = ablation.forward(occ)
