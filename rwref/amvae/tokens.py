@@ -15,17 +15,21 @@ File layout (numeric and unicode arrays only, loads with ``allow_pickle=False``)
 
 Group order: for the air-mask variants the first G/2 groups are the air pass
 (C_Air), the rest the non-air pass (C_N-Air) (``variants.py``). ``index.json`` lists
-the scenes and the shapes. Every file is written atomically (temporary file, then
-rename), ``index.json`` last.
+the scenes and the shapes. The set is atomic: it is written into a hidden folder beside
+``out_dir`` and renamed onto it when complete (an earlier set there is replaced then, as a
+whole), so an interrupted export leaves the old set or nothing, never a mix.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
 
 import numpy as np
 
+from rwref.data.writers import finalize_dir
 from rwref.nn.atomic import atomic_savez, atomic_write_json
 
 from .data import OccupancySet
@@ -53,7 +57,25 @@ def export_tokens(model: SceneTokenizer, meta: dict, data: OccupancySet, out_dir
         if old.get("variant") != model.variant.name or old.get("checkpoint") != checkpoint_path:
             raise ValueError(f"{out_dir} already holds tokens of variant {old.get('variant')!r} "
                              f"from {old.get('checkpoint')!r}; pass --overwrite or another --out")
-    os.makedirs(out_dir, exist_ok=True)
+    if os.path.isdir(out_dir) and os.listdir(out_dir) and not os.path.isfile(index_path):
+        raise ValueError(f"{out_dir} is a non-empty folder that holds no token set "
+                         f"(no {INDEX_NAME}); refusing to replace it: pass another --out")
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"{out_dir} exists and is not a folder")
+    final = os.path.abspath(out_dir)
+    os.makedirs(os.path.dirname(final), exist_ok=True)
+    out_dir = tempfile.mkdtemp(prefix="." + os.path.basename(final) + ".tmp-", dir=os.path.dirname(final))
+    os.chmod(out_dir, 0o755)
+    try:
+        index = _write_token_set(model, meta, data, out_dir, checkpoint_path, batch)
+        finalize_dir(out_dir, final)
+    except BaseException:
+        shutil.rmtree(out_dir, ignore_errors=True)
+        raise
+    return index
+
+
+def _write_token_set(model, meta, data, out_dir, checkpoint_path, batch) -> dict:
     K, D, G = model.cfg.codebook_size, model.cfg.code_dim, len(model.assignment)
     if K > np.iinfo(np.int16).max:
         raise ValueError(f"codebook size K={K} does not fit the int16 token files")
@@ -71,7 +93,7 @@ def export_tokens(model: SceneTokenizer, meta: dict, data: OccupancySet, out_dir
              "checkpoint": checkpoint_path, "groups": G, "codebook_size": K, "code_dim": D,
              "latent_hw": list(model.cfg.latent_hw), "group_codebooks": list(model.assignment),
              "scenes": scenes}
-    atomic_write_json(index_path, index)
+    atomic_write_json(os.path.join(out_dir, INDEX_NAME), index)
     return index
 
 

@@ -247,3 +247,35 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
     assert set(got) == set(want)
     differ = [k for k in want if not np.array_equal(got[k], want[k])]
     assert not differ, f"{len(differ)} of {len(want)} arrays differ, e.g. {differ[:5]}"
+
+
+def test_token_export_is_atomic_and_refuses_foreign_folders(runs, data_root, tmp_path, capsys,
+                                                            monkeypatch):
+    from rwref.amvae import tokens as tokens_mod
+    from rwref.data.checksums import dataset_checksums
+    ckpt = str(runs / "amvae" / "checkpoint.npz")
+
+    def export(out):
+        return main(["tokens", "export", "--checkpoint", ckpt, "--data", data_root,
+                     "--out", str(out)])
+
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "keep.txt").write_text("mine")
+    assert export(notes) == 2 and "holds no token set" in capsys.readouterr().err
+    assert (notes / "keep.txt").read_text() == "mine"
+    out = tmp_path / "tokens"
+    assert export(out) == 0
+    first = dataset_checksums(out)
+    real, calls = tokens_mod.atomic_savez, {"n": 0}
+
+    def dies_on_the_second(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tokens_mod, "atomic_savez", dies_on_the_second)
+    assert export(out) == 130 and calls["n"] == 2
+    assert dataset_checksums(out) == first                  # the earlier set, untouched
+    assert sorted(os.listdir(tmp_path)) == ["notes", "tokens"]   # no temporary folder left
