@@ -120,8 +120,8 @@ def test_jobs_1_runs_in_process_and_until_runs_only_what_a_stage_needs(tmp_path,
 def test_bad_jobs_is_refused(tmp_path, capsys):
     rc = main(["pipeline", "--preset", "smoke", "--data", str(SMOKE_DATA), "--run",
                str(tmp_path / "run"), "--jobs", "0", "--no-progress"])
-    assert rc == 1
-    assert "--jobs must be >= 1" in capsys.readouterr().err
+    assert rc == 2                        # a usage error (rwref/cli_args.py)
+    assert "argument --jobs: must be an integer >= 1" in capsys.readouterr().err
 
 
 def test_a_failing_stage_side_by_side_names_its_log(tmp_path, capsys):

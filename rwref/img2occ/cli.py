@@ -40,7 +40,7 @@ def register(subparsers, groups) -> None:
     t.add_argument("--seed", type=nonneg_int, default=0)
     t.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
     t.add_argument("--val-every", type=positive_int, default=50, help="validate every K steps")
-    t.add_argument("--val-samples", type=positive_int, default=8, help="val samples per validation")
+    t.add_argument("--val-samples", type=nonneg_int, default=8, help="val samples per validation")
     t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))
     t.add_argument("--depth-weight", type=nonneg_float, default=1.0, help="weight of L_dep in Eq. 7")
     t.add_argument("--paper-loss", action="store_true",

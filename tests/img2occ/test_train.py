@@ -63,4 +63,4 @@ def test_train_cli_and_bad_input(smoke_data, tmp_path, capsys):
     assert main(["train", "img2occ", "--data", smoke_data, "--preset", "smoke", "--out",
                  str(tmp_path / "r4"), "--steps", "1", "--encoder-steps", "-1",
                  "--no-progress"]) == 2
-    assert "encoder_steps must be >= 0" in capsys.readouterr().err
+    assert "argument --encoder-steps: must be an integer >= 0" in capsys.readouterr().err
