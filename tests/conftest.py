@@ -38,3 +38,21 @@ def rng():
 @pytest.fixture(scope="session")
 def preset_name():
     return os.environ.get("RWREF_PRESET", "smoke")
+
+
+@pytest.fixture
+def ctrl_c_on_call(monkeypatch):
+    """ctrl_c_on_call(module, name, n): the n-th call of module.name raises KeyboardInterrupt
+    (as a Ctrl-C in the middle of writing would); returns a dict whose "n" counts the calls."""
+    def install(module, name, n):
+        real, calls = getattr(module, name), {"n": 0}
+
+        def wrapper(*args, **kw):
+            calls["n"] += 1
+            if calls["n"] == n:
+                raise KeyboardInterrupt
+            return real(*args, **kw)
+
+        monkeypatch.setattr(module, name, wrapper)
+        return calls
+    return install

@@ -250,7 +250,7 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
 
 
 def test_token_export_is_atomic_and_refuses_foreign_folders(runs, data_root, tmp_path, capsys,
-                                                            monkeypatch):
+                                                            ctrl_c_on_call):
     from rwref.amvae import tokens as tokens_mod
     from rwref.data.checksums import dataset_checksums
     ckpt = str(runs / "amvae" / "checkpoint.npz")
@@ -267,15 +267,7 @@ def test_token_export_is_atomic_and_refuses_foreign_folders(runs, data_root, tmp
     out = tmp_path / "tokens"
     assert export(out) == 0
     first = dataset_checksums(out)
-    real, calls = tokens_mod.atomic_savez, {"n": 0}
-
-    def dies_on_the_second(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kw)
-
-    monkeypatch.setattr(tokens_mod, "atomic_savez", dies_on_the_second)
+    calls = ctrl_c_on_call(tokens_mod, "atomic_savez", 2)      # while writing the 2nd scene
     assert export(out) == 130 and calls["n"] == 2
     assert dataset_checksums(out) == first                  # the earlier set, untouched
     assert sorted(os.listdir(tmp_path)) == ["notes", "tokens"]   # no temporary folder left

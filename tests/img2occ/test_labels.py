@@ -158,7 +158,8 @@ def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, 
 
 @pytest.mark.slow
 def test_label_sets_never_overwrite_inputs_and_are_replaced_whole(smoke_data, smoke_run, tmp_path,
-                                                                  capsys, monkeypatch):
+                                                                  capsys, monkeypatch,
+                                                                  ctrl_c_on_call):
     from rwref.data.checksums import dataset_checksums
     ckpt = os.path.join(smoke_run[0], "checkpoint.npz")
     data_before = dataset_checksums(smoke_data)
@@ -184,16 +185,7 @@ def test_label_sets_never_overwrite_inputs_and_are_replaced_whole(smoke_data, sm
     assert generate(out) == 0
     first = dataset_checksums(out)
     from rwref.img2occ import labels as labels_mod
-    calls = {"n": 0}
-    real = labels_mod.write_labels_npz
-
-    def dies_on_the_third(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return real(*args, **kw)
-
-    monkeypatch.setattr(labels_mod, "write_labels_npz", dies_on_the_third)
+    calls = ctrl_c_on_call(labels_mod, "write_labels_npz", 3)  # while writing the 3rd file
     assert generate(out) == 130                                       # Ctrl-C's exit code
     assert calls["n"] == 3
     assert dataset_checksums(out) == first
