@@ -56,3 +56,4 @@ def ctrl_c_on_call(monkeypatch):
         monkeypatch.setattr(module, name, wrapper)
         return calls
     return install
+

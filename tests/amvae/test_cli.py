@@ -198,19 +198,15 @@ def test_resume_refuses_another_nair_target(runs, data_root, capsys):
     assert rc == 2 and "nair_target=non_air (this run: all)" in capsys.readouterr().err
 
 
-def _checkpoint_arrays(path):
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
 @pytest.mark.slow
 def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
     """Real Ctrl-C (SIGINT) into `rwref train vae`, at a few moments, then the same command
     again: the final checkpoint equals an uninterrupted run's, array by array and bit by bit
     (same machine)."""
-    import signal
     import subprocess
-    import time
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from _sigint import assert_same_checkpoint, sigint_resume_run
 
     def command(out):
         return [sys.executable, "-m", "rwref.cli", "train", "vae", "--data", data_root,
@@ -218,35 +214,9 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
                 "--seed", "5", "--checkpoint-every", "5", "--no-progress"]
 
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-    full = tmp_path / "full"
-    subprocess.run(command(full), env=env, check=True, capture_output=True, timeout=600)
-    want = _checkpoint_arrays(full / "checkpoint.npz")
-
-    cut = tmp_path / "cut"
-    interrupts = 0
-    # after start-up (a re-run needs ~1.5 s before its first step), at several points
-    for delay in (1.0, 2.6, 1.9, 3.2):
-        proc = subprocess.Popen(command(cut), env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE)
-        # the run folder appears once the tokenizer is built, just before training starts
-        started = time.monotonic()
-        while not cut.is_dir() and proc.poll() is None and time.monotonic() - started < 120:
-            time.sleep(0.05)
-        time.sleep(delay)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            interrupts += 1
-        _, err = proc.communicate(timeout=600)
-        assert proc.returncode in (0, 130), err.decode()[-2000:]
-        if proc.returncode == 0:
-            break
-    else:
-        subprocess.run(command(cut), env=env, check=True, capture_output=True, timeout=600)
-    assert interrupts >= 1
-    got = _checkpoint_arrays(cut / "checkpoint.npz")
-    assert set(got) == set(want)
-    differ = [k for k in want if not np.array_equal(got[k], want[k])]
-    assert not differ, f"{len(differ)} of {len(want)} arrays differ, e.g. {differ[:5]}"
+    subprocess.run(command(tmp_path / "full"), env=env, check=True, capture_output=True, timeout=600)
+    assert sigint_resume_run(command(tmp_path / "cut"), tmp_path / "cut") >= 1
+    assert_same_checkpoint(tmp_path / "cut" / "checkpoint.npz", tmp_path / "full" / "checkpoint.npz")
 
 
 def test_token_export_is_atomic_and_refuses_foreign_folders(runs, data_root, tmp_path, capsys,

@@ -64,3 +64,29 @@ def test_train_cli_and_bad_input(smoke_data, tmp_path, capsys):
                  str(tmp_path / "r4"), "--steps", "1", "--encoder-steps", "-1",
                  "--no-progress"]) == 2
     assert "argument --encoder-steps: must be an integer >= 0" in capsys.readouterr().err
+
+
+def test_sigint_resume_is_bitwise_exact(smoke_data, tmp_path):
+    """Real SIGINTs into `rwref train img2occ` (the encoder warm-up, the chunked training
+    with validation between chunks), then the same command again: every checkpoint of the
+    run folder equals an uninterrupted run's bit for bit (same machine)."""
+    import subprocess
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir))
+    from _sigint import assert_same_checkpoint, sigint_resume_run
+
+    def command(out):
+        return [sys.executable, "-m", "rwref.cli", "train", "img2occ", "--data", smoke_data,
+                "--preset", "smoke", "--out", str(out), "--steps", "60", "--val-every", "20",
+                "--val-samples", "1", "--checkpoint-every", "7", "--no-progress"]
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    subprocess.run(command(tmp_path / "full"), env=env, check=True, capture_output=True, timeout=600)
+    assert sigint_resume_run(command(tmp_path / "cut"), tmp_path / "cut",
+                             delays=(0.5, 1.5, 2.5, 1.0)) >= 1
+    names = sorted(n for n in os.listdir(tmp_path / "full") if n.endswith(".npz"))
+    assert CHECKPOINT_NAME in names
+    for name in names:
+        assert_same_checkpoint(tmp_path / "cut" / name, tmp_path / "full" / name)
+    with open(tmp_path / "full" / VAL_NAME) as f, open(tmp_path / "cut" / VAL_NAME) as g:
+        assert json.load(f) == json.load(g)            # the validation history too

@@ -1,0 +1,45 @@
+"""Helpers of the exact-resume tests: interrupt a command with real SIGINTs, then compare
+its final checkpoint with an uninterrupted run's. (Imported by path, like _handmade.)"""
+
+import os
+
+import numpy as np
+
+
+def sigint_resume_run(command: list, out_dir, delays=(1.0, 2.6, 1.9, 3.2), env=None) -> int:
+    """Run ``command`` (a subprocess argv), send it SIGINT ``delays[k]`` seconds into attempt
+    k (counted from when ``out_dir`` exists, i.e. after start-up), and run it again until it
+    finishes by itself. Returns how many interrupts were delivered; every attempt must end
+    with 0 or 130 (Ctrl-C), never a traceback. Used by the exact-resume tests of each stage."""
+    import signal
+    import subprocess
+    import time
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1", **(env or {}))
+    interrupts = 0
+    for delay in list(delays) + [None]:
+        proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        if delay is not None:
+            started = time.monotonic()
+            while not os.path.isdir(out_dir) and proc.poll() is None and time.monotonic() - started < 120:
+                time.sleep(0.05)
+            time.sleep(delay)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                interrupts += 1
+        _, err = proc.communicate(timeout=900)
+        assert proc.returncode in (0, 130), err.decode()[-3000:]
+        if proc.returncode == 0:
+            return interrupts
+    raise AssertionError("the last, uninterrupted attempt did not finish")
+
+
+def checkpoint_arrays(path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def assert_same_checkpoint(got_path, want_path) -> None:
+    got, want = checkpoint_arrays(got_path), checkpoint_arrays(want_path)
+    assert set(got) == set(want)
+    differ = [k for k in want if not np.array_equal(got[k], want[k])]
+    assert not differ, f"{len(differ)} of {len(want)} arrays differ, e.g. {differ[:5]}"
