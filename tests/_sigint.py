@@ -38,8 +38,20 @@ def checkpoint_arrays(path) -> dict:
         return {k: z[k] for k in z.files}
 
 
-def assert_same_checkpoint(got_path, want_path) -> None:
+def _meta(arr) -> dict:
+    import json
+    return json.loads(bytes(arr).decode() if arr.dtype == np.uint8 else str(arr.reshape(-1)[0]))
+
+
+def assert_same_checkpoint(got_path, want_path, paths_may_differ=()) -> None:
+    """Every array bitwise equal; in the JSON ``meta``, the keys ``paths_may_differ`` (where
+    a run folder's own path is recorded) are left out of the comparison."""
     got, want = checkpoint_arrays(got_path), checkpoint_arrays(want_path)
     assert set(got) == set(want)
     differ = [k for k in want if not np.array_equal(got[k], want[k])]
+    if "meta" in differ and paths_may_differ:
+        g, w = _meta(got["meta"]), _meta(want["meta"])
+        if {k: v for k, v in g.items() if k not in paths_may_differ} == \
+                {k: v for k, v in w.items() if k not in paths_may_differ}:
+            differ.remove("meta")
     assert not differ, f"{len(differ)} of {len(want)} arrays differ, e.g. {differ[:5]}"

@@ -170,3 +170,29 @@ def test_ctrl_c_side_by_side_stops_every_stage_and_the_same_command_resumes(tmp_
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
     assert {p.stem for p in (run / "stages").glob("*.done")} == set(STAGES)
+
+
+@pytest.mark.slow
+def test_sigint_and_rerun_give_the_uninterrupted_tables(smoke_run, tmp_path):
+    """Real SIGINTs into `rwref pipeline` (forwarded to its stage processes), then the same
+    command again: every stage checkpoint and every table equals the uninterrupted run's
+    (same machine; timings aside)."""
+    import subprocess
+    import sys
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _sigint import assert_same_checkpoint, sigint_resume_run
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "rwref.cli", "pipeline", "--preset", "smoke", "--data",
+               str(SMOKE_DATA), "--run", str(run), "--no-progress", "--jobs", "2"]
+    assert sigint_resume_run(command, run, delays=(3.0, 2.0, 4.0)) >= 1
+    for stage in ("img2occ", "vae", "world"):
+        names = sorted(p.name for p in (smoke_run / stage).glob("*.npz"))
+        assert names, stage
+        for name in names:
+            assert_same_checkpoint(run / stage / name, smoke_run / stage / name,
+                                   paths_may_differ=("tokens_dir",))   # the run folder's path
+    for table in sorted((smoke_run / "tables").glob("*.json")):
+        # the tables name their run's checkpoints: compare with the run folders' paths masked
+        got = (run / "tables" / table.name).read_text().replace(str(run), "RUN")
+        want = table.read_text().replace(str(smoke_run), "RUN")
+        assert json.loads(got) == json.loads(want), table.name
