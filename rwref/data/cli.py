@@ -140,12 +140,16 @@ def cmd_labels2d(args) -> int:
     from .labels2d import precompute_labels2d
     from .nuscenes_tables import NuScenesDB
     preset = get_preset(args.preset)
-    version = detect_version(args.dir)
-    db = NuScenesDB(args.dir, version)
-    total = sum(s.nbr_samples for s in db.scenes)
-    with tqdm(total=total, desc="labels2d", unit="sample") as bar:
-        n = precompute_labels2d(args.dir, version, preset.images.hw, aggregate=args.aggregate,
-                                db=db, progress=lambda: bar.update(1))
+    try:
+        version = detect_version(args.dir)
+        db = NuScenesDB(args.dir, version)
+        total = sum(s.nbr_samples for s in db.scenes)
+        with tqdm(total=total, desc="labels2d", unit="sample") as bar:
+            n = precompute_labels2d(args.dir, version, preset.images.hw, aggregate=args.aggregate,
+                                    db=db, progress=lambda: bar.update(1))
+    except (FileNotFoundError, ValueError) as e:      # NuScenesFormatError is a ValueError
+        print(f"rwref data labels2d: {e}", file=sys.stderr)
+        return 2
     print(f"wrote {n} label files at {preset.images.hw[0]}x{preset.images.hw[1]}")
     return 0
 

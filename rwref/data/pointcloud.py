@@ -44,6 +44,9 @@ def read_lidar_bin(path) -> np.ndarray:
                          f"(float32 x {POINT_DIM} per point); the file is truncated or not a "
                          f"nuScenes LiDAR point cloud")
     pts = np.fromfile(path, dtype="<f4").reshape(-1, POINT_DIM)
+    if not np.isfinite(pts).all():
+        bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
+        raise ValueError(f"{path}: point {bad} holds NaN or inf ({pts[bad].tolist()})")
     return pts.astype(np.float32, copy=False)
 
 

@@ -147,3 +147,34 @@ def test_bad_checksum_files_are_named(copy, tmp_path, capsys, damage):
     assert main(["data", "checksum", str(copy), "--check", str(sums)]) == 2
     err = capsys.readouterr().err
     assert "sums.sha256" in err and "Traceback" not in err
+
+
+def _first_lidar(root):
+    folder = root / "samples" / "LIDAR_TOP"
+    return folder / sorted(os.listdir(folder))[0]
+
+
+LIDAR_DAMAGE = [
+    ("truncated", lambda b: b[:-3], "not a multiple of"),
+    ("NaN coordinate", lambda b: np.float32(np.nan).tobytes() + b[4:], "holds NaN or inf"),
+    ("missing", None, "not found"),
+]
+
+
+@pytest.mark.parametrize("what,damage,message", LIDAR_DAMAGE, ids=[d[0] for d in LIDAR_DAMAGE])
+def test_labels2d_on_damaged_lidar_names_the_file(copy, capsys, what, damage, message):
+    pcd = _first_lidar(copy)
+    if damage is None:
+        pcd.unlink()
+    else:
+        pcd.write_bytes(damage(pcd.read_bytes()))
+    assert main(["data", "labels2d", str(copy), "--preset", "smoke"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and pcd.name in err and "Traceback" not in err
+
+
+def test_labels2d_on_a_broken_table_names_it(copy, capsys):
+    (copy / "v1.0-mini" / "ego_pose.json").write_text("[{]")
+    assert main(["data", "labels2d", str(copy), "--preset", "smoke"]) == 2
+    err = capsys.readouterr().err
+    assert "ego_pose.json" in err and "Traceback" not in err
