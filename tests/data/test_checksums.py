@@ -1,6 +1,7 @@
 """Regenerating the smoke set (seed 0) gives the published one: strictly on the machine
 kind that wrote tiny_data/checksums, portably on any other; and a one-ulp perturbation of
-every transcendental the generator computes fails the strict check and passes the
+every result of rwref.data.pmath (the generator's transcendentals and small matrix
+products) fails the strict check and passes the
 portable one (what another CPU's NumPy does to the last bits)."""
 
 import importlib.util
@@ -46,8 +47,9 @@ def test_smoke_seed0_regenerates_the_published_set(regenerated):
 
 
 def _perturb_by_one_ulp(monkeypatch, seed):
-    """Wrap every function of rwref.data.pmath (all the generator's transcendentals)
-    so that each result moves by -1, 0 or +1 ulp, drawn from a seeded generator."""
+    """Wrap every function of rwref.data.pmath (the generator's transcendentals and small
+    matrix products) so that each result moves by -1, 0 or +1 ulp, drawn from a seeded
+    generator."""
     from rwref.data import pmath
     rng = np.random.default_rng(seed)
 
