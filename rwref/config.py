@@ -103,7 +103,7 @@ class WorldConfig:
     blocks_per_scale: int = 2
     num_scales: int = 2       # K + 1
     lambda_ego: float = 1.0   # lambda2 (Eq. 20)
-    # tiny: 800 steps (session 4). At 400 the forecast was below Copy&Paste at 1 s and
+    # tiny: 800 steps. At 400 the forecast was below Copy&Paste at 1 s and
     # 2 s in the Occ3D convention; 800 (val token accuracy 0.659 -> 0.695) beats it at
     # 1, 2 and 3 s, and the faster attention kernel pays for most of the extra time.
     steps: int = 800
@@ -139,7 +139,7 @@ PRESETS: dict[str, Preset] = {
         name="tiny",
         grid=GridConfig(voxel_size=0.8),            # 100 x 100 x 8
         images=ImageConfig(height=96, width=176),
-        # 32 encoder channels (session 5): with the 2D warm-up, val mIoU 8.36 against
+        # 32 encoder channels: with the 2D warm-up, val mIoU 8.36 against
         # 7.46 for 16 after 300 end-to-end steps, for ~5 % more time per step
         img2occ=Img2OccConfig(feat_channels=32),
     ),

@@ -39,7 +39,7 @@ spent in the kernel; with the settings below, 3.4 s, and the step went from
   bound (``splat.pair_list``), 46 MB per thread for scene (a) of ``rwref bench
   splat``; as fresh mappings, every call faulted in and zeroed the pages it wrote
   (400-900 minor faults and 3-8 ms of system time per call). From the heap: 0 faults,
-  and the two-thread compositor forward 24.0 -> 21.7 ms (session 9). The tiny AM-VAE
+  and the two-thread compositor forward 24.0 -> 21.7 ms (docs/performance.md). The tiny AM-VAE
   run (12 steps) and Img2Occ run (15 steps) kept their time and peak RSS (1.22 ->
   1.16 GB, 1.50 -> 1.49 GB).
 

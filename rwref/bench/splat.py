@@ -134,7 +134,7 @@ def _settle(fn, seconds: float) -> int:
     Run before a scene's timed rows. On this 2-core VM, after a second or more with one
     thread busy, the first ~0.5 s of two-thread calls ran at about one-thread speed
     (render, the compositor alone, and now and then a pure arithmetic kernel alike;
-    docs/performance.md, session 8)."""
+    docs/performance.md)."""
     calls, t_end = 0, time.perf_counter() + seconds
     while calls == 0 or time.perf_counter() < t_end:
         fn()
@@ -148,7 +148,7 @@ def _time_threads(fn, threads, repeats: int, min_s: float = 0.0) -> dict:
 
     Alternating puts both counts of a scaling ratio under the same machine conditions.
     Timed one block after the other, ~10 s apart, the ratio moved by +-0.1 between runs
-    with the machine's phases (session 8)."""
+    with the machine's phases."""
     for t in threads:                                      # one untimed call each
         set_numba_threads(t)
         fn()
@@ -173,8 +173,8 @@ def _composite_inputs(gaussians, viewmats, Ks, width, height):
     As in render(), each camera gets only its candidates (``camera_candidates``, the
     pre-cull): the Gaussians it drops would be culled by the projection anyway (radii
     0), so the pairs are the same, but checking, binning and zeroing the gradients of
-    every Gaussian of the scene in every camera is work render() never does. (Until
-    session 7 these rows passed every Gaussian; docs/performance.md has both.)"""
+    every Gaussian of the scene in every camera is work render() never does
+    (docs/performance.md has the rows both ways.)"""
     from rwref.splat.projection import project_forward
     from rwref.splat.render import camera_candidates
     means, quats, scales, opac, colors = gaussians

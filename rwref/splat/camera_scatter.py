@@ -10,13 +10,13 @@ those rows only and adds them into the scene's gradient arrays:
 The NumPy twin is that line (fancy indexing). The Numba twin is a plain loop: at the
 bench's (b) scene (6 cameras, ~15k candidates each, 33 gradient values per Gaussian)
 NumPy's gather-add-scatter took 11.4 ms of a 102 ms two-thread render backward, all of
-it serial (docs/performance.md, session 7). Both add in float64 when dst is float64;
+it serial (docs/performance.md). Both add in float64 when dst is float64;
 each row is touched once, so the two agree bitwise.
 
 The forward's gather ``a[idx]`` has the same two twins: ``np.take`` (5-10x faster than
 fancy indexing for these narrow rows) and a loop split over the threads, which only
 pays for wide rows: ``np.take`` of the 18 colour channels into the (b) scene's 6 cameras
-is ~1 ms of serial work in a ~70 ms two-thread render forward (session 9).
+is ~1 ms of serial work in a ~70 ms two-thread render forward.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ PARALLEL_MIN_ROWS = 4096        # below this, waking the second thread costs mor
 def _add_rows_parallel(dst, idx, src):
     # Race-free: idx is strictly increasing (checked), so no two rows of src share a
     # row of dst, and each dst row gets exactly one add: the same bits as the serial loop.
-    # Two threads: 0.21 -> 0.08 ms for a (16k, 18) camera gradient (session 8).
+    # Two threads: 0.21 -> 0.08 ms for a (16k, 18) camera gradient.
     n = idx.shape[0]
     for c in prange((n + _CHUNK - 1) // _CHUNK):
         _add_row_range(dst, idx, src, c * _CHUNK, min(n, (c + 1) * _CHUNK))
@@ -121,7 +121,7 @@ def take_rows_numba(a, idx, parallel: bool | None = None):
     PARALLEL_MIN_ROWS rows or more of at least TAKE_PARALLEL_MIN_WIDTH values. Otherwise
     it is ``np.take``, which is faster on one thread and for narrow rows: (15k of 62k
     rows, float32) 0.16 -> 0.06 ms for 18 columns on two threads, but 0.012 against
-    0.026 ms for 4 (session 9)."""
+    0.026 ms for 4."""
     _check_take(a, idx)
     if parallel is None:
         parallel = (numba.get_num_threads() > 1 and idx.shape[0] >= PARALLEL_MIN_ROWS

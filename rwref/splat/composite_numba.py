@@ -107,13 +107,13 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
     for r in range(ra, rb):
         dy = cy[r] - my
         # Two copies of the same sigma: a helper function for it made the whole
-        # forward 3-4x slower in Numba (session 7), so the fast path repeats it.
+        # forward 3-4x slower in Numba, so the fast path repeats it.
         if n_act[r] == tw:                 # no pixel of the row has stopped: x = xa .. xb-1
             # The row's sigmas straight into the candidate buffer, in a loop without
             # branches (LLVM vectorises it), then compacted in place without branches:
             # every pixel is written at slot nc, which advances only if it passes.
             # (Slices index from 0: no wraparound tests. (b) of ``rwref bench splat``
-            # -8 % on one thread, session 9.)
+            # -8 % on one thread.)
             n = xb - xa
             cx_row = cx[xa:xb]
             s_row = cand_s[nc:nc + n]      # nc + n <= P: each pixel is listed once
@@ -161,12 +161,12 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
     # on one thread; the padded channels are never output, the others keep their bits).
     # Column C holds the depth, so that loop also accumulates D = sum vis * depth, with
     # the same float operations as a scalar D[p] += vis * d_m (bitwise the same; the
-    # forward 2-3 % faster, session 8).
+    # forward 2-3 % faster).
     Cp = (C + 1 + 7) // 8 * 8
     col = np.empty((L, Cp), means2d.dtype)
     # The entries' parameters are gathered GATHER_BLOCK at a time, when the loop reaches
     # them: in (a) of ``rwref bench splat`` 129k of 169k entries come after their tile
-    # has stopped, and gathering all of them up front cost ~9 % of the forward (session 9).
+    # has stopped, and gathering all of them up front cost ~9 % of the forward.
     gathered = 0
     x0, y0 = tx * tile_size, ty * tile_size
     tw, th = min(x0 + tile_size, width) - x0, min(y0 + tile_size, height) - y0
@@ -186,7 +186,7 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
         for x in range(tw):
             act_x[r, x] = x
     # Unsigned: an index loaded from an array is then known to be >= 0, and Numba adds
-    # no negative-index wraparound to T[p], S[p], ... (the forward 6 % faster, session 9).
+    # no negative-index wraparound to T[p], S[p], ... (the forward 6 % faster).
     cand_p = np.empty(P, np.uint32)
     cx = np.empty(tw, means2d.dtype)      # pixel centres, converted once per tile
     cy = np.empty(th, means2d.dtype)
@@ -370,7 +370,7 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
     The cotangents' finiteness (``check_finite``) is checked inside the kernel, on both
     threads, as each tile reads them; only if a tile saw a non-finite value (or an
     overflow) does the exact NumPy check run, to name the first bad index. As a separate
-    serial pass it cost ~0.5 ms per camera of ``rwref bench splat`` (b) (session 9).
+    serial pass it cost ~0.5 ms per camera of ``rwref bench splat`` (b).
     """
     originals = (dimage, ddepth, dalpha)
     dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache, False)

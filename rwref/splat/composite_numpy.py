@@ -233,7 +233,7 @@ def exp_neg(s, dtype=np.float64):
 
     Why float32 in float32: the Numba forward spends about a tenth of its time on
     exp, and in float32 a SIMD register holds twice the values and the polynomial
-    is half as long (``rwref bench splat``; docs/performance.md, session 9).
+    is half as long (``rwref bench splat``; docs/performance.md).
     """
     dtype = np.dtype(dtype)
     if dtype not in _EXP_CONSTANTS:

@@ -24,7 +24,7 @@ same tile order, and the parity tests compare the two.
 Why serial: the pass streams the whole rows array once and is bound by memory, not
 arithmetic. Split over two threads by Gaussian (each thread owning blocks of 64
 indices, so the order per Gaussian is kept) it was slower, not faster: 0.61 against
-0.50 ms for 52k rows of 25 floats (docs/performance.md, session 7). What it replaced
+0.50 ms for 52k rows of 25 floats (docs/performance.md). What it replaced
 cost more than the sum itself: one (N, 7 + C) array, then five strided column copies
 out of it (12 ms of the 93 ms two-thread backward of ``rwref bench splat`` (b)).
 """

@@ -4,7 +4,7 @@ The backward of alpha compositing needs, for every pixel, the Gaussians that
 were composited into it, and each one's G = exp(-sigma). The forward has just
 found exactly those (the pixel box, the sigma cut, the 1/255 skip, the early
 stop) and computed every G. Finding them again in the backward was about half
-of its time (docs/performance.md, session 6), so the forward writes them down:
+of its time (docs/performance.md), so the forward writes them down:
 
     pair k = (p_k, G_k)     p_k: pixel index inside its tile, row-major (r * tw + x)
                             G_k: exp(-sigma) of that pixel and that tile-list entry
@@ -28,9 +28,8 @@ no pair, while a slice per tile would touch a page (or a 2 MB huge page) per til
 After the forward, ``compact_pairs`` gives each array's unused tail back
 (``ndarray.resize``, a realloc that shrinks in place, no copy), so a cache holds only
 the pairs it has: 5 bytes per pair in float32 with 16 x 16 tiles
-(``pixel_index_dtype``). (Until session 7 the workers shared one array in regions,
-which ``compact_pairs`` then moved together: 3-5 ms of serial copying per 6 cameras
-of ``rwref bench splat`` (b).) Which worker stored a tile's pairs changes no result.
+(``pixel_index_dtype``). (One shared array in regions would need moving together
+afterwards: 3-5 ms of serial copying per 6 cameras of ``rwref bench splat`` (b).) Which worker stored a tile's pairs changes no result.
 ``PairList.flat()`` gives the same pairs in one array, for reading and tests.
 
 Changing nothing in the results: the backward computes the same floating-point
@@ -55,7 +54,7 @@ MAX_TILE_PIXELS = 1 << 16      # pixel indices inside a tile are stored in at mo
 def pixel_index_dtype(tile_size: int):
     """The smallest unsigned type for a pixel index inside a tile: uint8 for the 16 x 16
     tiles of DESIGN.md (256 pixels; one byte less per pair to write and read, which
-    made the forward 2-3 % faster in session 7), uint16 up to 256 x 256."""
+    made the forward 2-3 % faster), uint16 up to 256 x 256."""
     P = int(tile_size) * int(tile_size)
     if P > MAX_TILE_PIXELS:
         raise ValueError(f"tile_size {tile_size}: a tile must have at most "
@@ -96,7 +95,7 @@ def _capacity_kernel(tile_order, offsets, ids, tiles_x, tile_size, width, height
     # Over the tiles in the forward's interleaved order: prange splits it into one
     # contiguous share per thread, and in image order one thread would get the sky and
     # the other the ground. (b) of ``rwref bench splat``, six cameras, two threads:
-    # 1.47 -> 0.83 ms (one thread: 1.59; session 9).
+    # 1.47 -> 0.83 ms (one thread: 1.59).
     for k in prange(tile_order.shape[0]):
         t = tile_order[k]
         ty = t // tiles_x

@@ -251,7 +251,7 @@ def project_forward_numba(means, quats, scales, viewmat, K, width, height, near=
     n = means.shape[0]
     cam = _camera_constants(viewmat, K, width, height, near, far, eps2d)
     # float32 inputs are read as they are (the kernels compute in float64 all the same): a
-    # float64 copy of every camera's rows cost ~0.2 ms per camera, serial (session 9).
+    # float64 copy of every camera's rows cost ~0.2 ms per camera, serial.
     f64 = [np.ascontiguousarray(a, dtype=a.dtype if a.dtype in (np.float32, np.float64)
                                 else np.float64) for a in (means, quats, scales)]
     f64.append(np.ascontiguousarray(viewmat, dtype=np.float64))

@@ -16,7 +16,7 @@ Passes 1 and 3 run on both threads, each over one half of the depth order, with
 its own counts and cursors; in step 2 each tile's slots go to the first half's
 Gaussians, then the second's. That is the depth order again, so the bins are the
 same for any number of threads (tested with 1, 2, 3 and 7 parts). (a) of ``rwref
-bench splat``: the counting sort 1.17 -> 0.92 ms on two threads, session 9.
+bench splat``: the counting sort 1.17 -> 0.92 ms on two threads (docs/performance.md).
 
 The tile box is the reference's float64 expression ``floor(u / ts - r / ts)``,
 ``ceil(u / ts + r / ts)`` clipped to the grid, computed with the same IEEE
@@ -114,7 +114,7 @@ def depth_order(depths: np.ndarray) -> np.ndarray:
     (mapped so that unsigned order is float order; -0.0 is first made +0.0, which the
     float comparison holds equal to it) and the index below, and the keys are sorted
     with NumPy's default sort: unique keys need no stable sort, and it was 5x faster than
-    the stable argsort for 20k depths (0.25 against 1.25 ms, session 7). float64 depths
+    the stable argsort for 20k depths (0.25 against 1.25 ms). float64 depths
     (the gradchecks) take the stable argsort.
     """
     n = depths.shape[0]
