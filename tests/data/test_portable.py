@@ -112,28 +112,33 @@ def test_last_bit_changes_fail_strict_and_pass_portable(copy, published):
     assert not verify_dataset(copy, sums, None).ok
 
 
-def _fails(copy, published, needle):
+def _portable(copy, published):
     sums, digest = published
-    report = verify_dataset(copy, sums, digest)
-    assert not report.ok and report.problems, "a real difference passed the portable check"
-    assert any(needle in p for p in report.problems), report.problems
-    return report
+    return verify_dataset(copy, sums, digest)
 
 
 def test_a_dropped_row_fails(copy, published):
     _edit_table(copy / "v1.0-mini" / "sample_annotation.json", lambda rows: rows.pop(7))
-    _fails(copy, published, "v1.0-mini/sample_annotation.json: ")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("v1.0-mini/sample_annotation.json: " in p for p in report.problems), \
+        report.problems
 
 
 def test_a_changed_token_fails(copy, published):
     _edit_table(copy / "v1.0-mini" / "sample.json", lambda rows: rows[2].__setitem__("next", "0" * 32))
-    _fails(copy, published, "v1.0-mini/sample.json: rows 0-15 differ beyond 6 significant digits")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    needle = "v1.0-mini/sample.json: rows 0-15 differ beyond 6 significant digits"
+    assert any(needle in p for p in report.problems), report.problems
 
 
 def test_a_fifth_digit_change_fails(copy, published):
     _edit_table(copy / "v1.0-mini" / "ego_pose.json",
                 lambda rows: rows[40]["translation"].__setitem__(1, _next_digit(rows[40]["translation"][1], 5)))
-    _fails(copy, published, "v1.0-mini/ego_pose.json: rows 32-47")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("v1.0-mini/ego_pose.json: rows 32-47" in p for p in report.problems), report.problems
 
 
 def test_swapped_grid_axes_fail(copy, published):
@@ -141,7 +146,9 @@ def test_swapped_grid_axes_fail(copy, published):
     lab = read_labels_npz(gt)
     write_labels_npz(gt, lab.semantics.transpose(1, 0, 2).copy(), lab.mask_lidar, lab.mask_camera)
     # same shape, same histogram: only the index sums can tell
-    _fails(copy, published, "semantics differs in at least")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("semantics differs in at least" in p for p in report.problems), report.problems
 
 
 def test_many_relabelled_voxels_fail(copy, published):
@@ -150,14 +157,18 @@ def test_many_relabelled_voxels_fail(copy, published):
     sem = lab.semantics.copy()
     sem[sem == 4] = 10                                  # every car becomes a truck
     write_labels_npz(gt, sem, lab.mask_lidar, lab.mask_camera)
-    report = _fails(copy, published, "values whose counts changed: [4, 10]")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("values whose counts changed: [4, 10]" in p for p in report.problems), report.problems
     assert len(report.problems) == 1
 
 
 def test_the_wrong_image_fails(copy, published):
     front = _first(copy, "samples/CAM_FRONT", ".jpg")
     shutil.copyfile(_first(copy, "samples/CAM_BACK", ".jpg"), front)
-    _fails(copy, published, "thumbnail PSNR")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("thumbnail PSNR" in p for p in report.problems), report.problems
 
 
 def test_a_missing_point_and_files_fail(copy, published):
@@ -165,7 +176,9 @@ def test_a_missing_point_and_files_fail(copy, published):
     write_lidar_bin(pcd, read_lidar_bin(pcd)[:-1])
     os.remove(_first(copy, "gts", "labels.npz"))
     (copy / "v1.0-mini" / "extra.json").write_text("[]\n")
-    report = _fails(copy, published, "points, expected")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    assert any("points, expected" in p for p in report.problems), report.problems
     assert any(p.endswith(": missing") for p in report.problems)
     assert any(p == "v1.0-mini/extra.json: not in the published set" for p in report.problems)
 
@@ -173,7 +186,10 @@ def test_a_missing_point_and_files_fail(copy, published):
 def test_byte_only_files_must_be_identical(copy, published):
     png = _first(copy, "maps", ".png")
     cv2.imwrite(png, np.ones((8, 8), np.uint8))
-    _fails(copy, published, "bytes differ (this kind of file must be byte-identical)")
+    report = _portable(copy, published)
+    assert not report.ok, "a real difference passed the portable check"
+    needle = "bytes differ (this kind of file must be byte-identical)"
+    assert any(needle in p for p in report.problems), report.problems
 
 
 def test_cli_says_which_check_held(copy, capsys):
