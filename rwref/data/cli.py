@@ -155,14 +155,14 @@ def cmd_labels2d(args) -> int:
 
 
 def cmd_checksum(args) -> int:
-    from ..nn.atomic import atomic_write_text
+    from ..nn.atomic import atomic_write_text, is_inside
     from .checksums import dataset_checksums, format_checksums, parse_checksums
     from .portable import build_digest, digest_path_for, read_digest, verify_dataset, write_digest
     if args.strict and not args.check:
         print("rwref data checksum: --strict needs --check FILE", file=sys.stderr)
         return 2
     for path in (args.write, args.check):
-        if path and os.path.abspath(path).startswith(os.path.abspath(args.dir) + os.sep):
+        if path and is_inside(path, args.dir):
             print(f"rwref data checksum: {path} lies inside the data set {args.dir}; "
                   f"write or read checksum files outside it", file=sys.stderr)
             return 2

@@ -50,7 +50,7 @@ import numpy as np
 from ..config import OCC3D_GRID, get_preset
 from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
 from ..data.writers import finalize_dir
-from ..nn.atomic import atomic_write_json
+from ..nn.atomic import atomic_write_json, is_inside
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
 from .predict import DEFAULT_THRESHOLD, load_img2occ, predict_occupancy
@@ -158,16 +158,11 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     return written
 
 
-def _inside(path: str, folder: str) -> bool:
-    path, folder = os.path.realpath(path), os.path.realpath(folder)
-    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
-
-
 def _checked_out_dir(out_dir, data_root, run_dir) -> str:
     """The absolute OUT, after refusing the places a label set must not go."""
     out = os.path.abspath(os.fspath(out_dir))
     for what, folder in (("the data set", data_root), ("the checkpoint's run folder", run_dir)):
-        if _inside(out, folder) or _inside(folder, out):
+        if is_inside(out, folder) or is_inside(folder, out):
             raise ValueError(f"--out {out_dir} is, holds or lies inside {what} ({folder}); "
                              f"labels would overwrite it: write them to a folder of their own")
     if os.path.exists(out) and not os.path.isdir(out):

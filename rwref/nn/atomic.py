@@ -14,7 +14,7 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["atomic_path", "atomic_savez", "atomic_write_text", "atomic_write_json"]
+__all__ = ["atomic_path", "atomic_savez", "atomic_write_text", "atomic_write_json", "is_inside"]
 
 
 @contextlib.contextmanager
@@ -72,3 +72,10 @@ def atomic_write_json(path, obj) -> None:
     """Write ``obj`` as strict JSON (NaN and +-inf become null), atomically."""
     atomic_write_text(path, json.dumps(_strict(obj), indent=1, sort_keys=False,
                                        allow_nan=False) + "\n")
+
+
+def is_inside(path, folder) -> bool:
+    """True if ``path`` is ``folder`` or lies below it (symlinks resolved): the test every
+    command that writes uses to keep its output out of its inputs."""
+    path, folder = os.path.realpath(os.fspath(path)), os.path.realpath(os.fspath(folder))
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)

@@ -93,6 +93,8 @@ def _build_scene(args):
 def _check_html_target(args) -> None:
     """--html must name a new page, never one of the inputs or a folder."""
     import os
+
+    from rwref.nn.atomic import is_inside
     out = os.path.realpath(args.html)
     for what, path in (("PATH", args.path), ("--pred", args.pred)):
         if path and os.path.realpath(path) == out:
@@ -100,7 +102,7 @@ def _check_html_target(args) -> None:
                              f"replace it: name another file")
     if os.path.isdir(out):
         raise ValueError(f"--html {args.html} is a folder; name a file such as page.html")
-    if os.path.isdir(args.path) and out.startswith(os.path.realpath(args.path) + os.sep):
+    if os.path.isdir(args.path) and is_inside(out, args.path):
         raise ValueError(f"--html {args.html} lies inside the data set {args.path}; "
                          f"write the page elsewhere")
 
