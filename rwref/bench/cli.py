@@ -19,11 +19,20 @@ def _bench_modules() -> dict:
     return found
 
 
+def _with_header(run):
+    """Every bench opens with the machine line (CPU, vector extensions, matmul rate)."""
+    def run_with_header(args) -> int:
+        from .common import machine_header
+        print(machine_header(), flush=True)
+        return run(args)
+    return run_with_header
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="benchmarks (each prints a ratio against a same-run baseline)")
     sp = p.add_subparsers(dest="bench_name", metavar="NAME")
     for name, module in sorted(_bench_modules().items()):
         q = sp.add_parser(name, help=(module.__doc__ or "").strip().split("\n")[0])
         module.add_arguments(q)
-        q.set_defaults(func=module.run)
+        q.set_defaults(func=_with_header(module.run))
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

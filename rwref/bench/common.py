@@ -17,7 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Timing", "time_call", "peak_traced_mb", "peak_rss_mb", "matmul_gflops",
-           "set_numba_threads", "format_row"]
+           "set_numba_threads", "format_row", "cpu_description", "machine_header"]
+
+# The vector extensions that decide how fast the kernels and BLAS run, as /proc/cpuinfo
+# names them.
+VECTOR_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl",
+                "avx512_vnni", "avx512_bf16", "amx_tile")
 
 
 @dataclass
@@ -87,6 +92,38 @@ def format_row(name: str, **fields) -> str:
         else:
             parts.append(f"{k}={v}")
     return "  ".join(parts)
+
+
+def cpu_description() -> dict:
+    """{"model", "vector"} of this machine's CPU (Linux /proc/cpuinfo; "unknown" elsewhere)."""
+    model, flags = "unknown", set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and model == "unknown":
+                    model = value.strip()
+                elif key.strip() == "flags" and not flags:
+                    flags = set(value.split())
+    except OSError:
+        pass
+    return {"model": model, "vector": " ".join(v for v in VECTOR_FLAGS if v in flags) or "unknown"}
+
+
+def machine_header(yardstick: bool = True) -> str:
+    """One line naming the CPU, its vector extensions, cores, threads, BLAS and the
+    float32 matmul rate now (the yardstick that makes figures comparable across machines)."""
+    import numba
+    cpu = cpu_description()
+    try:
+        blas = np.__config__.CONFIG["Build Dependencies"]["blas"]["name"]
+    except (AttributeError, KeyError, TypeError):
+        blas = "unknown"
+    fields = dict(cpu=cpu["model"], vector=cpu["vector"], cores=cpu_count(),
+                  numba_threads=numba.get_num_threads(), blas=blas)
+    if yardstick:
+        fields["matmul_gflops_f32"] = round(matmul_gflops(1024), 1)
+    return "machine  " + "  ".join(f"{k}={v}" for k, v in fields.items())
 
 
 def cpu_count() -> int:

@@ -27,6 +27,19 @@ from .common import format_row, matmul_gflops, peak_rss_mb, peak_traced_mb
 def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="smoke + one tiny iteration (CI)")
     parser.add_argument("--repeats", type=int, default=1, help="timed iterations per row")
+    parser.add_argument("--against", metavar="REV",
+                        help="time the tiny VQ-VAE iteration of commit REV against this "
+                             "checkout, alternating subprocesses, same run")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+
+
+# The tiny VQ-VAE iteration (B=1) as a program both this checkout and an older commit run.
+STEP_SNIPPET = """
+import json
+from rwref.bench.vae import bench_iteration
+r = bench_iteration("tiny", "vqvae", 1, REPEATS)
+print(json.dumps({"step_s": r["iter_s"]}))
+"""
 
 
 def conv_flops(cache) -> int:
@@ -89,6 +102,14 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
 
 def run(args) -> int:
     repeats = max(1, args.repeats)
+    if args.against:
+        from .against import compare_against
+        r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(repeats)),
+                            rounds=max(1, args.rounds))
+        print(format_row(f"vae tiny vqvae B=1 train iter [{args.against}]", iter_s=r["old_s"]))
+        print(format_row("vae tiny vqvae B=1 train iter [this checkout]", iter_s=r["new_s"]))
+        print(format_row(f"vae tiny vqvae ratio vs {args.against}", old_over_new=r["speedup"]))
+        return 0
     yard = matmul_gflops(1024 if args.quick else 2048)
     print(format_row("matmul float32 (yardstick)", gflops=yard))
     if args.quick:

@@ -7,6 +7,11 @@ K = 512, D = 64, 1 window per step). One iteration = teacher-forced forward, Eq.
 hand-written backward and an AdamW step. The same-run baseline is the same iteration with
 the temporal attention's NumPy twin instead of the Numba kernel; the "attention share" is
 the time spent inside the attention kernels (forward + backward) over the whole step.
+
+``--profile``: a per-op table of one tiny step (cProfile's own time per function, so
+``linear_forward`` and ``linear_backward`` are separate rows), as a share of the step.
+``--against REV``: the tiny step of this checkout against the commit REV, timed in
+alternating subprocesses (``against.py``); prints old / new.
 """
 
 from __future__ import annotations
@@ -27,6 +32,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("--shapes", nargs="+", default=["tiny", "paperish"], choices=sorted(SHAPES))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="tiny shapes only, 1 repeat")
+    parser.add_argument("--profile", action="store_true",
+                        help="per-op table of one tiny step (forward and backward apart)")
+    parser.add_argument("--against", metavar="REV",
+                        help="also time the tiny step of commit REV, alternating, same run")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+
+
+# The tiny step as a program both this checkout and an older commit can run.
+STEP_SNIPPET = """
+import json, time
+from rwref.bench.world import _setup, SHAPES
+from rwref.world.training import loss_and_grads
+model, opt, batch = _setup(SHAPES["tiny"], "numba")
+def step():
+    _, grads, _ = loss_and_grads(model, batch, 1.0)
+    opt.step(grads)
+step(); step()
+best = float("inf")
+for _ in range(REPEATS):
+    t0 = time.perf_counter(); step(); best = min(best, time.perf_counter() - t0)
+print(json.dumps({"step_s": best}))
+"""
 
 
 class _AttentionTimer:
@@ -35,11 +62,17 @@ class _AttentionTimer:
     def __init__(self):
         self.seconds = 0.0
 
+    PACKED = ("packed_attention_forward", "packed_attention_backward")
+
     def __enter__(self):
         from rwref.world import temporal_mha
         self.mod, self.saved = temporal_mha, dict(temporal_mha.KERNELS)
         for name, (fwd, bwd) in self.saved.items():
             temporal_mha.KERNELS[name] = (self._timed(fwd), self._timed(bwd))
+        # the "numba" path calls the packed-layout kernels directly
+        self.saved_packed = {name: getattr(temporal_mha, name) for name in self.PACKED}
+        for name, fn in self.saved_packed.items():
+            setattr(temporal_mha, name, self._timed(fn))
         return self
 
     def _timed(self, fn):
@@ -54,6 +87,8 @@ class _AttentionTimer:
     def __exit__(self, *exc):
         self.mod.KERNELS.clear()
         self.mod.KERNELS.update(self.saved)
+        for name, fn in self.saved_packed.items():
+            setattr(self.mod, name, fn)
 
 
 def _setup(shape: dict, kernel: str):
@@ -94,7 +129,49 @@ def measure(name: str, kernel: str, repeats: int) -> dict:
             "peak_mb": peak_traced_mb(step), "params": model.num_params()}
 
 
+def profile_rows(steps: int = 3, top: int = 18) -> list:
+    """[(function, calls per step, seconds per step, share of the step)] for the tiny step."""
+    import cProfile
+    import pstats
+
+    from rwref.world.training import loss_and_grads
+    model, opt, batch = _setup(SHAPES["tiny"], "numba")
+
+    def step():
+        _, grads, _ = loss_and_grads(model, batch, 1.0)
+        opt.step(grads)
+    step()
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    for _ in range(steps):
+        step()
+    prof.disable()
+    total = (time.perf_counter() - t0) / steps
+    stats = pstats.Stats(prof).stats
+    rows = []
+    for (path, line, fn), (_, calls, own, _, _) in stats.items():
+        where = path.split("rwref/")[-1] if "rwref/" in path else ""
+        rows.append((f"{where}:{fn}" if where else fn, calls / steps, own / steps))
+    rows.sort(key=lambda r: -r[2])
+    return [(name, calls, sec, sec / total) for name, calls, sec in rows[:top]], total
+
+
 def run(args) -> int:
+    if args.profile:
+        rows, total = profile_rows()
+        print(format_row("world step tiny profiled", step_s=total))
+        for name, calls, sec, share in rows:
+            print(f"  {name:<58} calls={calls:<6.0f} ms={sec * 1e3:8.2f}  share={share:6.1%}")
+        return 0
+    if args.against:
+        from .against import compare_against
+        r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(max(1, args.repeats))),
+                            rounds=max(1, args.rounds))
+        print(format_row(f"world step tiny [{args.against}]", step_s=r["old_s"]))
+        print(format_row("world step tiny [this checkout]", step_s=r["new_s"]))
+        print(format_row(f"world step tiny ratio vs {args.against}", old_over_new=r["speedup"]))
+        return 0
     shapes = ["tiny"] if args.quick else args.shapes
     repeats = 1 if args.quick else args.repeats
     for name in shapes:

@@ -39,18 +39,20 @@ def linear_forward(x: np.ndarray, W: np.ndarray, b: np.ndarray | None = None):
     check_array("x", x, (None,) * (x.ndim - 1) + ("C_in",), dims)
     if b is not None:
         check_array("b", b, ("C_out",), dims)
-    y = x @ W.T
+    # One 2-D GEMM over all leading axes: NumPy's matmul on a stacked (..., T, C) input
+    # calls BLAS once per leading index, which is 3-5x slower for short T.
+    y = x.reshape(-1, x.shape[-1]) @ W.T
     if b is not None:
-        y = y + b
-    return y, LinearCache(x, W, b is not None)
+        y += b
+    return y.reshape(x.shape[:-1] + (W.shape[0],)), LinearCache(x, W, b is not None)
 
 
 def linear_backward(dy: np.ndarray, cache: LinearCache) -> LinearGrads:
     x, W, has_bias = cache
     check_array("dy", dy, x.shape[:-1] + (W.shape[0],), finite=False)
-    dx = dy @ W
     x2 = x.reshape(-1, x.shape[-1])
     dy2 = dy.reshape(-1, dy.shape[-1])
+    dx = (dy2 @ W).reshape(x.shape)
     dW = dy2.T @ x2
     db = dy2.sum(axis=0) if has_bias else None
     return LinearGrads(dx, dW, db)

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rwref.nn.attention import split_heads
 from rwref.nn.linear import linear_forward
 from rwref.world.block import TemporalBlock
 from rwref.world.loss import world_loss_backward, world_loss_forward
@@ -97,11 +98,15 @@ def _block_case(a: dict, dtype=np.float64) -> dict:
     n1, o, n2 = ac.qkv.x, ac.out.x, cache.ffn.fc1.x
     attn_out = linear_forward(o, p["attn.out.W"], p["attn.out.b"])[0]
     h = x + attn_out                                      # as TemporalBlock.forward
+    qkv = linear_forward(n1, p["attn.qkv.W"], p["attn.qkv.b"])[0]
+    # q, k, v per head (S, Hd, T, d), as the reference attention splits them (the
+    # Numba path reads them in place from qkv)
+    q, k, v = (split_heads(np.ascontiguousarray(qkv[..., i * C:(i + 1) * C]), HEADS)
+               for i in range(3))
     return case_arrays(
         inputs={"x": a["input.x"]}, params=_keep(a, "param"), cotangents={"y": a["cotangent.y"]},
-        intermediates=[("ln1", n1),
-                       ("qkv", linear_forward(n1, p["attn.qkv.W"], p["attn.qkv.b"])[0]),
-                       ("q", ac.attn.q), ("k", ac.attn.k), ("v", ac.attn.v), ("P", ac.attn.P),
+        intermediates=[("ln1", n1), ("qkv", qkv),
+                       ("q", q), ("k", k), ("v", v), ("P", ac.attn.P),
                        ("attn_merged", o), ("attn_out", attn_out), ("h", h), ("ln2", n2),
                        ("ffn_pre", cache.ffn.act.x), ("ffn_act", cache.ffn.fc2.x),
                        ("ffn_out", y - h)],

@@ -13,7 +13,7 @@ Backward, in reverse (the residual adds the identity to each branch's Jacobian):
 
 Everything except TA acts per token (per frame), and TA is causal, so the output
 at frame t depends on the inputs at frames <= t only. Shapes: x (S, T, C) -> y
-(S, T, C). No non-differentiable points (GELU is the smooth erf form).
+(S, T, C), or x (B, T, P, C) -> y (B, T, P, C): time is axis 1 either way. No non-differentiable points (GELU is the smooth erf form).
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import GeluCache, gelu_backward, gelu_forward
+from rwref.nn.activations import GeluCache
 from rwref.nn.checks import check_array
 from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
+from .backend import gelu_ops, layer_norm_ops
 from .temporal_mha import TemporalSelfAttention, TemporalSelfAttentionCache
 
 __all__ = ["FeedForward", "FeedForwardCache", "TemporalBlock", "TemporalBlockCache"]
@@ -42,20 +43,22 @@ class FeedForwardCache(NamedTuple):
 class FeedForward(Module):
     """u (..., C) -> W_2 gelu(W_1 u + b_1) + b_2. params: fc1.W (mC, C), fc1.b, fc2.W (C, mC), fc2.b."""
 
-    def __init__(self, rng: np.random.Generator, channels: int, mult: int = 4, dtype=np.float32):
+    def __init__(self, rng: np.random.Generator, channels: int, mult: int = 4, dtype=np.float32,
+                 kernel: str = "numba"):
         super().__init__()
+        self.gelu = gelu_ops(kernel)          # the fused kernel or its reference twin
         self.add("fc1", Linear(rng, channels, mult * channels, dtype=dtype))
         self.add("fc2", Linear(rng, mult * channels, channels, dtype=dtype))
 
     def forward(self, u):
         a, c1 = self.fc1.forward(u)
-        g, ca = gelu_forward(a)
+        g, ca = self.gelu.forward(a)
         y, c2 = self.fc2.forward(g)
         return y, FeedForwardCache(c1, ca, c2)
 
     def backward(self, dy, cache: FeedForwardCache):
         dg, g2 = self.fc2.backward(dy, cache.fc2)
-        da = gelu_backward(dg["dx"], cache.act).dx
+        da = self.gelu.backward(dg["dx"], cache.act).dx
         du, g1 = self.fc1.backward(da, cache.fc1)
         return {"du": du["dx"]}, {**prefix_grads("fc1", g1), **prefix_grads("fc2", g2)}
 
@@ -77,18 +80,20 @@ class TemporalBlock(Module):
                  kernel: str = "numba", dtype=np.float32):
         super().__init__()
         self.channels = channels
-        self.add("ln1", LayerNorm(channels, dtype=dtype))
+        self.add("ln1", LayerNorm(channels, dtype=dtype, ops=layer_norm_ops(kernel)))
         self.add("attn", TemporalSelfAttention(rng, channels, heads, kernel=kernel, dtype=dtype))
-        self.add("ln2", LayerNorm(channels, dtype=dtype))
-        self.add("ffn", FeedForward(rng, channels, ffn_mult, dtype=dtype))
+        self.add("ln2", LayerNorm(channels, dtype=dtype, ops=layer_norm_ops(kernel)))
+        self.add("ffn", FeedForward(rng, channels, ffn_mult, dtype=dtype, kernel=kernel))
         # The residual branches end in a linear map; starting them small keeps the
         # stack close to the identity at initialisation (GPT-2's scaled init).
         for name in ("attn.out.W", "ffn.fc2.W"):
             self.params[name] = (self.params[name] * 0.5).astype(dtype)
 
     def forward(self, x):
-        """x (S, T, C) -> (y (S, T, C), cache)."""
-        check_array("x", x, ("S", "T", self.channels))
+        """x (S, T, C) or (B, T, P, C) -> (y like x, cache)."""
+        if x.ndim not in (3, 4):
+            raise ValueError(f"TemporalBlock: x must be (S, T, C) or (B, T, P, C), got {x.shape}")
+        check_array("x", x, (None,) * (x.ndim - 1) + (self.channels,))
         n1, c_ln1 = self.ln1.forward(x)
         a, c_attn = self.attn.forward(n1)
         h = x + a

@@ -45,6 +45,7 @@ from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
+from .backend import layer_norm_ops
 from .ego import EgoBranch, EgoBranchCache
 from .embedding import (EgoInput, EgoInputCache, TokenEmbedding, TokenEmbeddingCache,
                         check_codebooks)
@@ -103,15 +104,15 @@ class WorldModel(Module):
         self.groups, self.codebook_size = G, K
         self.add("embed", TokenEmbedding(rng, codebooks, C, spec.max_frames, dtype))
         self.add("ego_in", EgoInput(rng, C, spec.num_commands, dtype))
-        self.add("mix", SpatialMix(rng, C, dtype))
+        self.add("mix", SpatialMix(rng, C, dtype, spec.kernel))
         for i in range(1, spec.num_scales):
             self.add(f"down{i}", Downsample(rng, C, dtype))
         for i in range(spec.num_scales):
             self.add(f"scale{i}", SubWorldModel(rng, C, spec.heads, spec.blocks_per_scale,
                                                 spec.ffn_mult, spec.kernel, dtype))
         for i in range(spec.num_scales - 1):
-            self.add(f"up{i}", UpMerge(rng, C, dtype))
-        self.add("head_ln", LayerNorm(C, dtype=dtype))
+            self.add(f"up{i}", UpMerge(rng, C, dtype, spec.kernel))
+        self.add("head_ln", LayerNorm(C, dtype=dtype, ops=layer_norm_ops(spec.kernel)))
         self.add("head", Linear(rng, C, G * K, dtype=dtype))
         self.add("ego", EgoBranch(rng, C, spec.heads, spec.blocks_per_scale, spec.max_frames,
                                   spec.ffn_mult, spec.kernel, dtype))

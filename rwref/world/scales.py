@@ -37,13 +37,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import GeluCache, gelu_backward, gelu_forward
+from rwref.nn.activations import GeluCache
 from rwref.nn.checks import check_array
 from rwref.nn.conv2d import Conv2d, Conv2dCache
 from rwref.nn.module import Module, prefix_grads
 from rwref.nn.upsample import (UpsampleCache, upsample_nearest2d_backward,
                                upsample_nearest2d_forward)
 
+from .backend import gelu_ops
 from .layout import crop_to, from_maps, pad_from, to_maps
 
 __all__ = ["SpatialMix", "SpatialMixCache", "Downsample", "DownsampleCache", "UpMerge", "UpMergeCache", "scale_sizes"]
@@ -68,9 +69,11 @@ class SpatialMixCache(NamedTuple):
 class SpatialMix(Module):
     """x (B, T, H, W, C) -> x + conv3x3(gelu(x)), per frame. params: conv.W (C, C, 3, 3), conv.b."""
 
-    def __init__(self, rng: np.random.Generator, channels: int, dtype=np.float32):
+    def __init__(self, rng: np.random.Generator, channels: int, dtype=np.float32,
+                 kernel: str = "numba"):
         super().__init__()
         self.channels = channels
+        self.gelu = gelu_ops(kernel)
         self.add("conv", Conv2d(rng, channels, channels, 3, stride=1, padding=1, dtype=dtype))
         self.params["conv.W"] = (self.params["conv.W"] * 0.5).astype(dtype)
 
@@ -78,13 +81,13 @@ class SpatialMix(Module):
         check_array("x", x, ("B", "T", "H", "W", self.channels))
         B, T = x.shape[:2]
         m = to_maps(x)
-        a, c_act = gelu_forward(m)
+        a, c_act = self.gelu.forward(m)
         y, c_conv = self.conv.forward(a)
         return x + from_maps(y, B, T), SpatialMixCache(c_act, c_conv, B, T)
 
     def backward(self, dy, cache: SpatialMixCache):
         da, g = self.conv.backward(to_maps(dy), cache.conv)
-        dm = gelu_backward(da["dx"], cache.act).dx
+        dm = self.gelu.backward(da["dx"], cache.act).dx
         return {"dx": dy + from_maps(dm, cache.B, cache.T)}, prefix_grads("conv", g)
 
 
@@ -131,9 +134,11 @@ class UpMerge(Module):
     params: conv.W (C, 2C, 3, 3), conv.b (C,)
     """
 
-    def __init__(self, rng: np.random.Generator, channels: int, dtype=np.float32):
+    def __init__(self, rng: np.random.Generator, channels: int, dtype=np.float32,
+                 kernel: str = "numba"):
         super().__init__()
         self.channels = channels
+        self.gelu = gelu_ops(kernel)
         self.add("conv", Conv2d(rng, 2 * channels, channels, 3, stride=1, padding=1, dtype=dtype))
         # A small merge branch at first: u_i starts close to the skip z_i.
         self.params["conv.W"] = (self.params["conv.W"] * 0.5).astype(dtype)
@@ -148,7 +153,7 @@ class UpMerge(Module):
         up_full, c_up = upsample_nearest2d_forward(to_maps(coarse), 2)
         z = to_maps(skip)
         cat = np.concatenate([z, crop_to(up_full, H, W)], axis=1)      # (B T, 2C, H, W)
-        a, c_act = gelu_forward(cat)
+        a, c_act = self.gelu.forward(cat)
         y, c_conv = self.conv.forward(a)
         return from_maps(z + y, B, T), UpMergeCache(c_up, up_full.shape, c_act, c_conv, B, T)
 
@@ -156,7 +161,7 @@ class UpMerge(Module):
         C = self.channels
         du_m = to_maps(du)
         da, g = self.conv.backward(du_m, cache.conv)
-        dcat = gelu_backward(da["dx"], cache.act).dx
+        dcat = self.gelu.backward(da["dx"], cache.act).dx
         dz = du_m + dcat[:, :C]
         dup_full = pad_from(dcat[:, C:], cache.up_shape[2], cache.up_shape[3])
         dcoarse = upsample_nearest2d_backward(dup_full, cache.up).dx

@@ -2,12 +2,13 @@
 
     z_{j,i} = Block_L( ... Block_1(x_{j,i}) ... )     for every position j of scale i
 
-The frames layout (B, T, H, W, C) is turned into B H W independent time series
-(``layout.to_sequences``), the blocks run on all of them at once (the Numba kernel's
-B axis is the position), and the result is turned back. Positions do not talk to
-each other here; spatial mixing happens in the down/up convolutions (``scales.py``).
+The frames layout (B, T, H, W, C) is viewed as (B, T, P, C) with P = H W positions
+(a reshape, no copy) and the blocks run on all B P time series at once: everything in
+a block but the attention acts per token, and the attention runs along axis 1 for
+each (sample, position). Positions do not talk to each other here; spatial mixing
+happens in the down/up convolutions (``scales.py``).
 
-Backward: the blocks' backwards in reverse order, between the same two layout moves.
+Backward: the blocks' backwards in reverse order.
 Shapes: x (B, T, H, W, C) -> z (B, T, H, W, C).
 """
 
@@ -49,12 +50,12 @@ class SubWorldModel(Module):
     def forward(self, x):
         check_array("x", x, ("B", "T", "H", "W", self.channels))
         B, T, H, W, C = x.shape
-        s = to_sequences(x)
+        s = x.reshape(B, T, H * W, C)
         caches = []
         for blk in self.blocks():
             s, c = blk.forward(s)
             caches.append(c)
-        return from_sequences(s, B, H, W), SubWorldCache(tuple(caches), x.shape)
+        return s.reshape(x.shape), SubWorldCache(tuple(caches), x.shape)
 
     def infer(self, x, past=None):
         """:meth:`forward` for the newest frames x (B, Tn, H, W, C) with one key/value
@@ -72,10 +73,10 @@ class SubWorldModel(Module):
 
     def backward(self, dz, cache: SubWorldCache):
         B, T, H, W, C = cache.shape
-        ds = to_sequences(dz)
+        ds = dz.reshape(B, T, H * W, C)
         grads = {}
         for i in reversed(range(self.num_blocks)):
             d, g = getattr(self, f"block{i}").backward(ds, cache.blocks[i])
             ds = d["dx"]
             grads.update(prefix_grads(f"block{i}", g))
-        return {"dx": from_sequences(ds, B, H, W)}, grads
+        return {"dx": ds.reshape(cache.shape)}, grads

@@ -19,7 +19,15 @@ Backward, in reverse: the output linear, the kernel's (dq, dk, dv), the heads me
 back into one (S, T, 3C) cotangent, the qkv linear; x feeds q, k and v through the one
 fused GEMM, so dx is a single ``dqkv W_qkv``.
 
-Shapes: x (S, T, C) -> y (S, T, C). No non-differentiable points (the mask is fixed).
+Shapes: x (S, T, C) -> y (S, T, C), S sequences; or x (B, T, P, C) -> y (B, T, P, C),
+P positions per sample with time on axis 1 (the world model's frames layout,
+reshaped without a copy). No non-differentiable points (the mask is fixed).
+
+The two kernels take different routes to the same numbers. "numpy" (the reference)
+does what the equations say: sequences, split heads, attention, merge heads.
+"numba" hands the qkv GEMM's output to ``packed_attention_forward``, which reads
+each head and frame in place and writes the output where the out linear reads it:
+no split, merge or layout copy in either direction.
 """
 
 from __future__ import annotations
@@ -33,9 +41,10 @@ from rwref.nn.checks import check_array
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from .temporal_attention import (TemporalAttentionCache, temporal_attention_backward,
-                                 temporal_attention_backward_numpy, temporal_attention_forward,
-                                 temporal_attention_forward_numpy)
+from .temporal_attention import (PackedAttentionCache, TemporalAttentionCache,
+                                 packed_attention_backward, packed_attention_forward,
+                                 temporal_attention_backward, temporal_attention_backward_numpy,
+                                 temporal_attention_forward, temporal_attention_forward_numpy)
 
 __all__ = ["TemporalSelfAttention", "TemporalSelfAttentionCache", "KERNELS"]
 
@@ -49,8 +58,9 @@ KERNELS = {
 
 class TemporalSelfAttentionCache(NamedTuple):
     qkv: LinearCache
-    attn: TemporalAttentionCache     # attn.P (S, Hd, T, T) are the attention weights
+    attn: TemporalAttentionCache | PackedAttentionCache   # .P (S, Hd, T, T): the weights
     out: LinearCache
+    shape: tuple                     # x.shape
 
 
 class TemporalSelfAttention(Module):
@@ -70,16 +80,32 @@ class TemporalSelfAttention(Module):
         self.add("out", Linear(rng, channels, channels, dtype=dtype))
 
     def forward(self, x):
-        """x (S, T, C) -> (y (S, T, C), cache)."""
-        check_array("x", x, ("S", "T", self.channels))
+        """x (S, T, C) or (B, T, P, C) -> (y like x, cache)."""
+        if x.ndim == 3:
+            check_array("x", x, ("S", "T", self.channels))
+        else:
+            check_array("x", x, ("B", "T", "P", self.channels))
+        qkv, qkv_cache = self.qkv.forward(x)                        # (..., 3C)
+        if self.kernel == "numba":
+            o, attn = packed_attention_forward(qkv if x.ndim == 4 else qkv[:, :, None],
+                                               self.heads)          # (B, T, P, C)
+            y, out_cache = self.out.forward(o.reshape(x.shape))
+        else:
+            y, attn, out_cache = self._forward_reference(qkv, x.shape)
+        return y, TemporalSelfAttentionCache(qkv_cache, attn, out_cache, x.shape)
+
+    def _forward_reference(self, qkv, shape):
+        """Sequences, split heads, the causal attention, merge heads, the out linear."""
         fwd, _ = KERNELS[self.kernel]
         C, h = self.channels, self.heads
-        qkv, qkv_cache = self.qkv.forward(x)                        # (S, T, 3C)
-        q, k, v = (split_heads(np.ascontiguousarray(qkv[..., i * C:(i + 1) * C]), h)
+        seq = qkv if len(shape) == 3 else _to_sequences(qkv)        # (S, T, 3C)
+        q, k, v = (split_heads(np.ascontiguousarray(seq[..., i * C:(i + 1) * C]), h)
                    for i in range(3))                               # (S, Hd, T, d)
         o, attn = fwd(q, k, v)
-        y, out_cache = self.out.forward(merge_heads(o))
-        return y, TemporalSelfAttentionCache(qkv_cache, attn, out_cache)
+        o = merge_heads(o)
+        o = o if len(shape) == 3 else _from_sequences(o, shape)
+        y, out_cache = self.out.forward(o)
+        return y, attn, out_cache
 
     def infer(self, x, past=None):
         """Inference with a key/value cache (rollouts; no backward).
@@ -105,11 +131,30 @@ class TemporalSelfAttention(Module):
         return y, (k, v)
 
     def backward(self, dy, cache: TemporalSelfAttentionCache):
-        _, bwd = KERNELS[self.kernel]
+        shape = cache.shape
         dmerged, g_out = self.out.backward(dy, cache.out)
-        ga = bwd(split_heads(dmerged["dx"], self.heads), cache.attn)
-        dqkv = np.concatenate([merge_heads(ga.dq), merge_heads(ga.dk), merge_heads(ga.dv)],
-                              axis=-1)                              # (S, T, 3C)
+        if self.kernel == "numba":
+            do = dmerged["dx"] if len(shape) == 4 else dmerged["dx"][:, :, None]
+            dqkv = packed_attention_backward(do, cache.attn).reshape(shape[:-1] + (3 * self.channels,))
+        else:
+            _, bwd = KERNELS[self.kernel]
+            do = dmerged["dx"] if len(shape) == 3 else _to_sequences(dmerged["dx"])
+            ga = bwd(split_heads(do, self.heads), cache.attn)
+            dqkv = np.concatenate([merge_heads(ga.dq), merge_heads(ga.dk), merge_heads(ga.dv)],
+                                  axis=-1)                          # (S, T, 3C)
+            dqkv = dqkv if len(shape) == 3 else _from_sequences(dqkv, shape)
         dx, g_qkv = self.qkv.backward(dqkv, cache.qkv)
         grads = {**prefix_grads("qkv", g_qkv), **prefix_grads("out", g_out)}
         return {"dx": dx["dx"]}, grads
+
+
+def _to_sequences(a):
+    """(B, T, P, F) -> (B P, T, F): one time series per position (row b P + p)."""
+    B, T, P, F = a.shape
+    return np.ascontiguousarray(a.transpose(0, 2, 1, 3)).reshape(B * P, T, F)
+
+
+def _from_sequences(s, shape):
+    """(B P, T, F) -> (B, T, P, F), the inverse of :func:`_to_sequences`."""
+    B, T, P = shape[:3]
+    return np.ascontiguousarray(s.reshape(B, P, T, -1).transpose(0, 2, 1, 3))
