@@ -63,7 +63,8 @@ def loss_and_grads(model, batch: dict, lambda_ego: float):
     inp, tgt = teacher_forcing(batch["indices"], batch["prev_disp"].astype(dtype), batch["valid"])
     out, cache = model.forward(inp["indices"], inp["prev_disp"])
     parts, lcache = world_loss_forward(out["logits"], out["disp"], tgt["indices"], tgt["disp"],
-                                       lambda_ego, target_valid=tgt["valid"])
+                                       lambda_ego, target_valid=tgt["valid"],
+                                       kernel=model.spec.kernel)
     d = world_loss_backward(1.0, lcache)
     _, grads = model.backward({"logits": d["dlogits"], "disp": d["ddisp"]}, cache)
     return parts, grads, out
