@@ -6,8 +6,10 @@ Each file here has the same functions, signatures and caches as its reference in
     gelu.py          rwref.nn.activations.gelu_forward / gelu_backward
     layer_norm.py    rwref.nn.layer_norm.layer_norm_forward / layer_norm_backward (last axis)
     silu.py          rwref.nn.activations.silu_forward / silu_backward (= swish)
+    group_norm.py    rwref.nn.group_norm.group_norm_forward / group_norm_backward
     cross_entropy.py rwref.nn.cross_entropy.cross_entropy_forward / cross_entropy_backward
 
 The world model picks between a reference and its twin with its ``kernel``
-setting (``rwref.world.backend``).
+setting (``rwref.world.backend``); the scene tokenizer with its ``kernel`` setting too
+(``rwref.amvae``).
 """
