@@ -2,7 +2,7 @@
 
     rwref train vae --data DIR --preset tiny --variant amvae --out RUN_DIR [--steps N] [--seed S]
         [--batch B] [--lr LR] [--downsample F] [--latent-channels C] [--codebook-size K]
-        [--attention] [--restart-dead EVERY]
+        [--attention] [--restart-dead EVERY] [--encoder 2d|3d] [--trunks shared|separate]
     rwref eval vae --checkpoint RUN/checkpoint.npz [more ...] --data DIR [--split val] [--out JSON]
     rwref tokens export --checkpoint CKPT --data DIR --out DIR [--split all] [--overwrite]
 
@@ -19,6 +19,7 @@ import sys
 from rwref.config import PRESETS
 
 from ..cli_args import nonneg_int, positive_float, positive_int
+from .tokenizer_config import ENCODERS, TRUNKS
 from .variants import VARIANTS
 
 __all__ = ["register"]
@@ -45,6 +46,14 @@ def register(subparsers, groups) -> None:
                    help="voxels that score the non-air head of an air-mask variant: non_air "
                         "(default, DESIGN.md §5: Eq. 14 reconstructs the non-air voxels) or all "
                         "(the earlier reading, an ablation)")
+    t.add_argument("--encoder", default=None, choices=ENCODERS,
+                   help="2d (default): class embedding folded into channels, 2D trunk "
+                        "(OccWorld); 3d: a 3D-convolution stem over (X, Y, Z) before the fold "
+                        "and its mirror before the head (paper §III-B)")
+    t.add_argument("--trunks", default=None, choices=TRUNKS,
+                   help="shared (default): one encoder/decoder trunk for the air and non-air "
+                        "passes; separate: one trunk per pass (the paper's \"two distinct "
+                        "VQ-VAEs\"; air-mask variants only)")
     t.add_argument("--restart-dead", type=nonneg_int, default=0, metavar="EVERY",
                    help="restart dead codes every EVERY steps (default 0: off)")
     t.add_argument("--checkpoint-every", type=positive_int, default=50)
@@ -84,7 +93,9 @@ def cmd_train(args) -> int:
     overrides = {k: v for k, v in (("downsample", args.downsample),
                                    ("codebook_size", args.codebook_size),
                                    ("groups", args.groups),
-                                   ("nair_target", args.nair_target)) if v is not None}
+                                   ("nair_target", args.nair_target),
+                                   ("encoder", args.encoder),
+                                   ("trunks", args.trunks)) if v is not None}
     if args.attention:
         overrides["attention"] = True
     try:
@@ -98,8 +109,10 @@ def cmd_train(args) -> int:
         return _fail("train vae", exc)
     usage = ", ".join(f"{k}: perplexity {v['perplexity']:.1f}/{v['K']}, {v['dead']} dead"
                       for k, v in m["codebook_usage_train"].items())
-    print(f"trained {args.variant} to step {m['steps']}: loss {m['final_loss']:.4f}, "
-          f"{m['seconds_per_step']:.3f} s/step; {usage}")
+    t = m["tokenizer"]
+    print(f"trained {args.variant} ({t['encoder']} encoder, {t['trunks']} trunks, "
+          f"{m['parameter_counts']['total']} parameters) to step {m['steps']}: loss "
+          f"{m['final_loss']:.4f}, {m['seconds_per_step']:.3f} s/step; {usage}")
     print(f"wrote {os.path.join(args.out, 'checkpoint.npz')} and metrics.json")
     return 0
 
@@ -118,6 +131,7 @@ def cmd_eval(args) -> int:
 
     from .data import load_occupancy
     from .evaluate import evaluate_reconstruction
+    from .model import parameter_counts
     from .studies import hyper_table
     from .train import load_tokenizer
     from .variants import get_variant
@@ -132,7 +146,8 @@ def cmd_eval(args) -> int:
             r = evaluate_reconstruction(model, cache[meta["preset"]])
             r.update(checkpoint=os.path.abspath(path), preset=meta["preset"],
                      setting=_setting(meta), split=args.split, steps=meta.get("step"),
-                     seed=meta.get("seed"))
+                     seed=meta.get("seed"), encoder=model.cfg.encoder, trunks=model.cfg.trunks,
+                     parameters=parameter_counts(model)["total"])
             results.append(r)
             print(f"{path}: {r['variant']} {r['setting']} Occ3D mIoU (mask_camera) "
                   f"{100 * r['miou_occ3d']:.2f}  OccWorld mIoU {100 * r['miou_occworld']:.2f} "

@@ -8,21 +8,30 @@ Forward (P passes, see ``variants.py``; P = 2 with the air mask, else 1):
 
     inputs     o'_Air = 1 - I_M(o), o'_N-Air (Eq. 11-12)    or o itself
     x_p        = embed_fold(input_p, T_p)                   (B, Z E, X, Y), T_p = the pass's table
-    s          = q_phi([x_1; ...; x_P])                      shared encoder trunk (Eq. 8); the passes
-                                                             are stacked on the batch axis
+    x_p        = fold(stem_enc(unfold(x_p)))                 ``encoder="3d"`` only (``stem3d.py``)
+    s          = q_phi([x_1; ...; x_P])                      encoder trunk(s) (Eq. 8); a shared
+                                                             trunk sees the passes stacked on
+                                                             the batch axis
     q, k*      = grouped VQ of s, G groups of D              codebook(s) of Eq. 9
-    f          = p_theta(q)                                  shared decoder trunk (Eq. 10)
+    f          = p_theta(q)                                  decoder trunk(s) (Eq. 10)
+    f_p        = fold(stem_dec(unfold(f_p)))                 ``encoder="3d"`` only
     logits_p   = tied head of f_p with T_p                   2 (air) or 18 classes
     L          = sum_p [CE + lambda1 Lovasz](logits_p, target_p)      (Eq. 14, 19)
                  + sum_g [L_cb_g + beta L_com_g]                      (Eq. 15, 16)
     o^         = merge_air(logits_air, logits_nair) (Eq. 13)  or argmax(logits)
 
+Trunks (``variants.trunk_layout``): "shared" has one stem/encoder/decoder/stem chain
+(``enc_stem.*``, ``enc.*``, ``dec.*``, ``dec_stem.*``) that every pass goes through;
+"separate" has one chain per pass with the pass's name as suffix (``enc_air.*``,
+``enc_nair.*``, ``dec_stem_air.*``, ...).
+
 Backward: the reverse of the above, written out in :meth:`SceneTokenizer.backward`.
 Each table T_p receives two gradients that add up: from its head (output side) and
 from the embedding scatter-add (input side). The quantiser passes the decoder's
-gradient straight through to the encoder (``grouped_vq.py``). The stacked passes
-share every trunk parameter, so those gradients are sums over both passes; GroupNorm
-normalises per sample, so stacking on the batch axis is exactly two separate passes.
+gradient straight through to the encoder (``grouped_vq.py``). Passes stacked through a
+shared trunk share every trunk parameter, so those gradients are sums over the passes;
+GroupNorm normalises per sample, so stacking on the batch axis is exactly separate
+passes with the same weights.
 """
 
 from __future__ import annotations
@@ -42,10 +51,12 @@ from .decoder import Decoder2D
 from .encoder import Encoder2D
 from .grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, merge_groups
 from .recon_loss import recon_loss_backward, recon_loss_forward
+from .stem3d import Stem3D, folded_from_volume, volume_from_folded
 from .tokenizer_config import TokenizerConfig
-from .variants import get_variant, layout
+from .variants import get_variant, layout, trunk_layout
 
-__all__ = ["SceneTokenizer", "TokenizerCache", "passes_to_groups", "groups_to_passes"]
+__all__ = ["SceneTokenizer", "TokenizerCache", "TrunkCache", "passes_to_groups",
+           "groups_to_passes", "parameter_counts"]
 
 
 def passes_to_groups(s: np.ndarray, passes: int) -> np.ndarray:
@@ -64,11 +75,47 @@ def groups_to_passes(s: np.ndarray, passes: int) -> np.ndarray:
                                 .reshape(passes * B, C, h, w))
 
 
+def _stack(parts: list) -> np.ndarray:
+    return np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0]
+
+
+def parameter_counts(model: "SceneTokenizer") -> dict:
+    """Parameter counts of a tokenizer by part, for comparing trunks at matched latent size.
+
+    Returns {"embeddings", "encoder_stems", "encoders", "codebooks", "decoders",
+    "decoder_stems", "total"} (ints) and "modules": {top-level name: count}, e.g.
+    {"embed": .., "enc_air": .., "codebook_air": ..}. The latent (G D channels per cell,
+    K codes per codebook) is the same for both trunk settings, so their difference is
+    the trunks' own size.
+    """
+    modules: dict = {}
+    for name, value in model.params.items():
+        top = name.split(".", 1)[0]
+        modules[top] = modules.get(top, 0) + int(value.size)
+    parts = {"embeddings": 0, "encoder_stems": 0, "encoders": 0, "codebooks": 0,
+             "decoders": 0, "decoder_stems": 0}
+    for top, n in modules.items():
+        for part, prefix in (("embeddings", "embed"), ("codebooks", "codebook"),
+                             ("encoder_stems", "enc_stem"), ("decoder_stems", "dec_stem"),
+                             ("encoders", "enc"), ("decoders", "dec")):
+            if top.startswith(prefix):            # stems are tested before their trunks
+                parts[part] += n
+                break
+        else:
+            raise ValueError(f"parameter_counts: unknown module {top!r}")
+    return {**parts, "total": sum(modules.values()), "modules": modules}
+
+
+class TrunkCache(NamedTuple):
+    stem: tuple | None     # Stem3DCache, None with encoder="2d"
+    trunk: tuple           # EncoderCache or DecoderCache
+
+
 class TokenizerCache(NamedTuple):
     embeds: list           # per pass: EmbedFoldCache
-    enc: tuple
+    enc: list              # per trunk: TrunkCache (stem before the 2D encoder)
     vq: tuple              # GroupedVQCache (its .v are the latents, .indices the tokens)
-    dec: tuple
+    dec: list              # per trunk: TrunkCache (stem after the 2D decoder)
     heads: list            # per pass: TiedLogitsCache
     recons: list           # per pass: ReconLossCache
     loss_rows: list        # per pass: the voxels (flat indices) its loss scores, None = all
@@ -81,7 +128,8 @@ class TokenizerCache(NamedTuple):
 
 
 class SceneTokenizer(Module):
-    """params: embed.table (18, E), [embed_air.table (2, E)], enc.*, dec.*, codebook tables (K, D)."""
+    """params: embed.table (18, E), [embed_air.table (2, E)], codebook tables (K, D), and per
+    trunk [enc_stem*.*], enc*.*, dec*.*, [dec_stem*.*] (module docstring)."""
 
     def __init__(self, rng: np.random.Generator, cfg: TokenizerConfig, variant: str = "amvae",
                  dtype=np.float32):
@@ -96,10 +144,18 @@ class SceneTokenizer(Module):
         for p in self.passes:
             # N(0, 1) as PyTorch's nn.Embedding (OccWorld's class_embeds).
             self.params[f"{p.embedding}.table"] = init_normal(rng, (p.num_classes, E), 1.0, dtype)
-        self.add("enc", Encoder2D(rng, Z * E, cfg.channels, cfg.n_down, group_per_pass * D,
-                                  cfg.attention, cfg.norm_groups, dtype))
-        self.add("dec", Decoder2D(rng, group_per_pass * D, cfg.channels, cfg.n_down, Z * E,
-                                  cfg.attention, cfg.norm_groups, dtype))
+        self.trunks = trunk_layout(self.variant, self.passes, cfg.trunks)
+        stems = cfg.encoder == "3d"
+        for t in self.trunks:
+            if stems:
+                self.add(t.name("enc_stem"), Stem3D(rng, E, cfg.norm_groups, dtype))
+            self.add(t.name("enc"), Encoder2D(rng, Z * E, cfg.channels, cfg.n_down,
+                                              group_per_pass * D, cfg.attention,
+                                              cfg.norm_groups, dtype))
+            self.add(t.name("dec"), Decoder2D(rng, group_per_pass * D, cfg.channels, cfg.n_down,
+                                              Z * E, cfg.attention, cfg.norm_groups, dtype))
+            if stems:
+                self.add(t.name("dec_stem"), Stem3D(rng, E, cfg.norm_groups, dtype))
         for name in self.codebook_names:
             # N(0, 1) codes of the latents' order of magnitude; training replaces them by
             # encoder latents before the first step (codebooks.init_codebooks_from_latents).
@@ -131,8 +187,13 @@ class SceneTokenizer(Module):
         return np.stack([self.params[name] for name in self.assignment])
 
     # ---------------------------------------------------------------- forward
+    def _rows(self, t, B: int) -> slice:
+        """The batch rows of trunk ``t``'s passes in a (P B, ...) pass stack."""
+        return slice(t.passes[0] * B, (t.passes[-1] + 1) * B)
+
     def encode(self, occ: np.ndarray):
-        """occ (B, X, Y, Z) -> (s (B, G D, h, w), per-pass grids, embed caches, encoder cache)."""
+        """occ (B, X, Y, Z) -> (s (B, G D, h, w), per-pass grids, embed caches, encoder
+        caches (per trunk, TrunkCache))."""
         self.check_grid(occ)
         grids = self.pass_grids(occ)
         xs, embeds = [], []
@@ -140,17 +201,38 @@ class SceneTokenizer(Module):
             x, c = embed_fold_forward(grid, self.params[f"{p.embedding}.table"])
             xs.append(x)
             embeds.append(c)
-        s, c_enc = self.enc.forward(np.concatenate(xs, axis=0) if len(xs) > 1 else xs[0])
-        return passes_to_groups(s, len(self.passes)), grids, embeds, c_enc
+        Z = self.cfg.grid[2]
+        parts, caches = [], []
+        for t in self.trunks:        # trunks run their passes in pass order: parts stack them
+            x, c_stem = _stack([xs[i] for i in t.passes]), None
+            if self.cfg.encoder == "3d":
+                v, c_stem = getattr(self, t.name("enc_stem")).forward(volume_from_folded(x, Z))
+                x = folded_from_volume(v)
+            s, c_trunk = getattr(self, t.name("enc")).forward(x)
+            parts.append(s)
+            caches.append(TrunkCache(c_stem, c_trunk))
+        return passes_to_groups(_stack(parts), len(self.passes)), grids, embeds, caches
 
     def quantize(self, s: np.ndarray, frozen: FrozenVQ | None = None):
         """s (B, G D, h, w) -> ((q, indices, L_vq), GroupedVQCache)."""
         return grouped_vq_forward(s, self.codebooks(), self.assignment, self.cfg.beta, frozen)
 
     def decode(self, q: np.ndarray):
-        """q (B, G D, h, w) -> (per-pass logits (B, X, Y, Z, V), decoder cache, head caches)."""
-        f, c_dec = self.dec.forward(groups_to_passes(q, len(self.passes)), self.cfg.grid[:2])
-        B = q.shape[0]
+        """q (B, G D, h, w) -> (per-pass logits (B, X, Y, Z, V), decoder caches (per trunk,
+        TrunkCache), head caches)."""
+        qp = groups_to_passes(q, len(self.passes))
+        B, Z = q.shape[0], self.cfg.grid[2]
+        parts, c_dec = [], []
+        for t in self.trunks:
+            f, c_trunk = getattr(self, t.name("dec")).forward(qp[self._rows(t, B)],
+                                                              self.cfg.grid[:2])
+            c_stem = None
+            if self.cfg.encoder == "3d":
+                v, c_stem = getattr(self, t.name("dec_stem")).forward(volume_from_folded(f, Z))
+                f = folded_from_volume(v)
+            parts.append(f)
+            c_dec.append(TrunkCache(c_stem, c_trunk))
+        f = _stack(parts)
         logits, heads = [], []
         for i, p in enumerate(self.passes):
             lg, c = tied_logits_forward(f[i * B:(i + 1) * B], self.params[f"{p.embedding}.table"],
@@ -206,18 +288,36 @@ class SceneTokenizer(Module):
             g = tied_logits_backward(dlogits, c_head)
             dfs.append(g.df)
             tables[p.embedding] = g.dtable                    # output side of the tied table
-        df = np.concatenate(dfs, axis=0) if len(dfs) > 1 else dfs[0]
-        d, g = self.dec.backward(df, cache.dec)
-        grads.update(prefix_grads("dec", g))
-        g_vq = grouped_vq_backward(passes_to_groups(d["ds"], len(self.passes)), dloss, cache.vq)
+        df = _stack(dfs)
+        B, Z, P = cache.s.shape[0], self.cfg.grid[2], len(self.passes)
+
+        def back(name, d, c):
+            dd, g = getattr(self, name).backward(d, c)
+            grads.update(prefix_grads(name, g))
+            return dd
+
+        ds_parts = []
+        for t, c in zip(self.trunks, cache.dec):
+            d = df[self._rows(t, B)]
+            if c.stem is not None:
+                d = folded_from_volume(back(t.name("dec_stem"), volume_from_folded(d, Z),
+                                            c.stem)["dv"])
+            ds_parts.append(back(t.name("dec"), d, c.trunk)["ds"])
+        g_vq = grouped_vq_backward(passes_to_groups(_stack(ds_parts), P), dloss, cache.vq)
         grads.update(g_vq.dcodebooks)
-        d, g = self.enc.backward(groups_to_passes(g_vq.ds, len(self.passes)), cache.enc)
-        grads.update(prefix_grads("enc", g))
-        B = cache.s.shape[0]
+        ds = groups_to_passes(g_vq.ds, P)
+        dx_parts = []
+        for t, c in zip(self.trunks, cache.enc):
+            d = back(t.name("enc"), ds[self._rows(t, B)], c.trunk)["dx"]
+            if c.stem is not None:
+                d = folded_from_volume(back(t.name("enc_stem"), volume_from_folded(d, Z),
+                                            c.stem)["dv"])
+            dx_parts.append(d)
+        dx = _stack(dx_parts)
         for i, (p, c_emb) in enumerate(zip(self.passes, cache.embeds)):
             # Input side of the tied table: the scatter-add of the embedding lookup.
             tables[p.embedding] = tables[p.embedding] + embed_fold_backward(
-                d["dx"][i * B:(i + 1) * B], c_emb).dtable
+                dx[i * B:(i + 1) * B], c_emb).dtable
         for name, dt in tables.items():
             grads[f"{name}.table"] = dt
         return {}, grads

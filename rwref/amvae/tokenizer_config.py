@@ -6,6 +6,10 @@
 ``latent_channels`` = G D is what the paper's Table 4 calls the "latent channel
 dimension" (128 in the paper preset: G = 2 groups of D = 64). Overriding it keeps G
 and changes D. ``downsample`` must be a power of two (one stride-2 level each).
+``encoder`` and ``trunks`` choose the trunk's architecture (DESIGN.md §5, Eq. 8 and 10):
+"2d" folds the height into channels at once (OccWorld), "3d" first runs a 3D-convolution
+stem over (X, Y, Z) (``stem3d.py``); "shared" runs both passes of an air-mask variant
+through one trunk, "separate" gives each pass its own (``variants.trunk_layout``).
 The whole config goes into the checkpoint's meta, so a checkpoint rebuilds its model.
 """
 
@@ -15,7 +19,10 @@ from dataclasses import asdict, dataclass, replace
 
 from rwref.config import Preset
 
-__all__ = ["TokenizerConfig"]
+__all__ = ["TokenizerConfig", "ENCODERS", "TRUNKS"]
+
+ENCODERS = ("2d", "3d")
+TRUNKS = ("shared", "separate")
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,12 @@ class TokenizerConfig:
     # over classes 0..16. "all" (every voxel, air ones with the air class) is the earlier
     # reading, kept as an ablation: it made the non-air pass a copy of the VQ-VAE.
     nair_target: str = "non_air"
+    # "2d": class embedding folded into channels, 2D trunk (OccWorld). "3d": a 3D-convolution
+    # stem over (X, Y, Z) before the fold and its mirror before the head (paper §III-B).
+    encoder: str = "2d"
+    # "shared": one trunk, the passes stacked on the batch axis. "separate": one trunk per
+    # pass (the paper's "two distinct VQ-VAEs"); needs a variant with the air mask.
+    trunks: str = "shared"
 
     def __post_init__(self):
         d = self.downsample
@@ -47,6 +60,12 @@ class TokenizerConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.nair_target not in ("all", "non_air"):
             raise ValueError(f"nair_target must be 'all' or 'non_air', got {self.nair_target!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {', '.join(map(repr, ENCODERS))}, got "
+                             f"{self.encoder!r}")
+        if self.trunks not in TRUNKS:
+            raise ValueError(f"trunks must be one of {', '.join(map(repr, TRUNKS))}, got "
+                             f"{self.trunks!r}")
         if len(self.grid) != 3 or min(self.grid) < 1:
             raise ValueError(f"grid must be (X, Y, Z) with positive sizes, got {self.grid}")
         object.__setattr__(self, "grid", tuple(int(g) for g in self.grid))
@@ -89,6 +108,9 @@ class TokenizerConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TokenizerConfig":
         d = dict(d)
-        d.setdefault("nair_target", "all")       # checkpoints written before the option existed
+        # checkpoints written before an option existed: the behaviour they were trained with
+        d.setdefault("nair_target", "all")
+        d.setdefault("encoder", "2d")
+        d.setdefault("trunks", "shared")
         d["grid"], d["channels"] = tuple(d["grid"]), tuple(d["channels"])
         return cls(**d)

@@ -6,8 +6,11 @@ One step: draw a batch of training samples with the run's ``np.random.Generator`
 forward, backward, clip the global gradient norm to 1, AdamW (weight decay on
 conv/linear weights only) with a cosine schedule. ``rwref.nn.training.TrainLoop``
 does progress, periodic checkpoints (RUN_DIR/checkpoint.npz) and exact resume;
-the checkpoint's meta carries the variant, preset and the full TokenizerConfig, so
-``load_tokenizer`` rebuilds the model from the file alone. Codebook usage
+the checkpoint's meta carries the variant, preset and the full TokenizerConfig (the
+encoder and trunk options included), so ``load_tokenizer`` rebuilds the model from the
+file alone; a checkpoint written before an option existed loads with the behaviour it
+was trained with (``TokenizerConfig.from_dict``). metrics.json also records the
+parameter counts (``model.parameter_counts``). Codebook usage
 (perplexity, dead codes) is shown on the progress bar and, over the whole training
 set, written to RUN_DIR/metrics.json at the end. Dead-code restart (move unused
 codes onto random latents of the batch) is optional and off by default.
@@ -28,7 +31,7 @@ from rwref.nn.training import TrainLoop
 
 from .codebooks import codebook_stats, init_codebooks_from_latents
 from .data import load_occupancy
-from .model import SceneTokenizer
+from .model import SceneTokenizer, parameter_counts
 from .quantizer import codebook_usage, restart_dead_codes
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant
@@ -148,6 +151,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
 
     full = model.tokens_batched(train.occ)
     metrics = {"variant": variant, "preset": preset_name, "tokenizer": cfg.to_dict(),
+               "parameter_counts": parameter_counts(model),
                "seed": seed, "batch": batch, "steps": loop.step, "total_steps": steps,
                "loss_history": history, "final_loss": history[-1] if history else None,
                "train_seconds_this_run": seconds, "seconds_per_step": seconds / done,

@@ -50,10 +50,11 @@ def test_tied_table_gets_input_and_output_gradients():
     assert np.abs(head).max() > 0 and np.abs(grads["embed.table"] - head).max() > 1e-3
     # the difference is the input-side scatter-add, i.e. what reaches the embedding
     # from the encoder: recompute it from the encoder's input gradient
-    d, _ = model.dec.backward(tied_logits_backward(dlogits, cache.heads[0]).df, cache.dec)
+    d, _ = model.dec.backward(tied_logits_backward(dlogits, cache.heads[0]).df,
+                              cache.dec[0].trunk)
     from rwref.amvae.grouped_vq import grouped_vq_backward
     ds = grouped_vq_backward(d["ds"], 1.0, cache.vq).ds
-    dx = model.enc.backward(ds, cache.enc)[0]["dx"]
+    dx = model.enc.backward(ds, cache.enc[0].trunk)[0]["dx"]
     np.testing.assert_allclose(grads["embed.table"], head + embed_fold_backward(dx, cache.embeds[0]).dtable,
                                rtol=1e-12)
 
