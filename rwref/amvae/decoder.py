@@ -49,20 +49,20 @@ class Decoder2D(Module):
 
     def __init__(self, rng: np.random.Generator, latent_channels: int, channels: tuple,
                  n_down: int, out_channels: int, attention: bool = False, max_groups: int = 8,
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
         super().__init__()
         self.latent_channels, self.n_down, self.attention = latent_channels, n_down, attention
         c_mid = level_channels(channels, n_down)
         self.add("conv_in", Conv2d(rng, latent_channels, c_mid, 3, padding=1, dtype=dtype))
-        self.add("mid", ResBlock(rng, c_mid, c_mid, max_groups, dtype))
+        self.add("mid", ResBlock(rng, c_mid, c_mid, max_groups, dtype, kernel))
         if attention:
-            self.add("attn", SpatialAttention(rng, c_mid, max_groups, dtype))
+            self.add("attn", SpatialAttention(rng, c_mid, max_groups, dtype, kernel))
         for lev in reversed(range(n_down)):
             c_above, c = level_channels(channels, lev + 1), level_channels(channels, lev)
             self.add(f"up{lev}", Upsample(rng, c_above, dtype))
-            self.add(f"res{lev}", ResBlock(rng, c_above, c, max_groups, dtype))
+            self.add(f"res{lev}", ResBlock(rng, c_above, c, max_groups, dtype, kernel))
         c0 = level_channels(channels, 0)
-        self.add("pre_out", NormSwish(c0, max_groups, dtype))
+        self.add("pre_out", NormSwish(c0, max_groups, dtype, kernel))
         self.add("conv_out", Conv2d(rng, c0, out_channels, 3, padding=1, dtype=dtype))
 
     def forward(self, s, out_hw: tuple):

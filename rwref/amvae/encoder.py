@@ -55,7 +55,7 @@ class Encoder2D(Module):
 
     def __init__(self, rng: np.random.Generator, in_channels: int, channels: tuple, n_down: int,
                  latent_channels: int, attention: bool = False, max_groups: int = 8,
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
         super().__init__()
         if n_down < 0:
             raise ValueError(f"Encoder2D: n_down must be >= 0, got {n_down}")
@@ -65,14 +65,14 @@ class Encoder2D(Module):
         self.add("conv_in", Conv2d(rng, in_channels, c_prev, 3, padding=1, dtype=dtype))
         for lev in range(n_down):
             c = level_channels(channels, lev)
-            self.add(f"res{lev}", ResBlock(rng, c_prev, c, max_groups, dtype))
+            self.add(f"res{lev}", ResBlock(rng, c_prev, c, max_groups, dtype, kernel))
             self.add(f"down{lev}", Downsample(rng, c, dtype))
             c_prev = c
         c_mid = level_channels(channels, n_down)
-        self.add("mid", ResBlock(rng, c_prev, c_mid, max_groups, dtype))
+        self.add("mid", ResBlock(rng, c_prev, c_mid, max_groups, dtype, kernel))
         if attention:
-            self.add("attn", SpatialAttention(rng, c_mid, max_groups, dtype))
-        self.add("pre_out", NormSwish(c_mid, max_groups, dtype))
+            self.add("attn", SpatialAttention(rng, c_mid, max_groups, dtype, kernel))
+        self.add("pre_out", NormSwish(c_mid, max_groups, dtype, kernel))
         self.add("conv_out", Conv2d(rng, c_mid, latent_channels, 1, dtype=dtype))
 
     def forward(self, x):

@@ -132,7 +132,9 @@ class SceneTokenizer(Module):
     trunk [enc_stem*.*], enc*.*, dec*.*, [dec_stem*.*] (module docstring)."""
 
     def __init__(self, rng: np.random.Generator, cfg: TokenizerConfig, variant: str = "amvae",
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
+        """``kernel``: "numba" runs GroupNorm and swish as the fused twins of
+        ``rwref.nn.fast``, "numpy" as the reference ops (a run-time choice: not stored)."""
         super().__init__()
         self.cfg, self.variant = cfg, get_variant(variant)
         self.passes = layout(self.variant, cfg.groups)
@@ -148,14 +150,15 @@ class SceneTokenizer(Module):
         stems = cfg.encoder == "3d"
         for t in self.trunks:
             if stems:
-                self.add(t.name("enc_stem"), Stem3D(rng, E, cfg.norm_groups, dtype))
+                self.add(t.name("enc_stem"), Stem3D(rng, E, cfg.norm_groups, dtype, kernel))
             self.add(t.name("enc"), Encoder2D(rng, Z * E, cfg.channels, cfg.n_down,
                                               group_per_pass * D, cfg.attention,
-                                              cfg.norm_groups, dtype))
+                                              cfg.norm_groups, dtype, kernel))
             self.add(t.name("dec"), Decoder2D(rng, group_per_pass * D, cfg.channels, cfg.n_down,
-                                              Z * E, cfg.attention, cfg.norm_groups, dtype))
+                                              Z * E, cfg.attention, cfg.norm_groups, dtype,
+                                              kernel))
             if stems:
-                self.add(t.name("dec_stem"), Stem3D(rng, E, cfg.norm_groups, dtype))
+                self.add(t.name("dec_stem"), Stem3D(rng, E, cfg.norm_groups, dtype, kernel))
         for name in self.codebook_names:
             # N(0, 1) codes of the latents' order of magnitude; training replaces them by
             # encoder latents before the first step (codebooks.init_codebooks_from_latents).

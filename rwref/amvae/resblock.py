@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import silu_backward, silu_forward
+from rwref.nn.backend import resolve_ops
 from rwref.nn.checks import check_array
 from rwref.nn.conv2d import Conv2d
 from rwref.nn.group_norm import GroupNorm
@@ -51,19 +51,24 @@ class NormSwishCache(NamedTuple):
 
 
 class NormSwish(Module):
-    """a = swish(GN(x)), the pre-activation used before every conv. params: gamma, beta."""
+    """a = swish(GN(x)), the pre-activation used before every conv. params: gamma, beta.
 
-    def __init__(self, channels: int, max_groups: int, dtype=np.float32):
+    ``kernel``: "numba" (the fused twins of ``rwref.nn.fast``) or "numpy" (the reference
+    ``rwref.nn.group_norm`` and ``rwref.nn.activations``); same caches either way."""
+
+    def __init__(self, channels: int, max_groups: int, dtype=np.float32, kernel: str = "numba"):
         super().__init__()
-        self.add("norm", GroupNorm(norm_groups_for(channels, max_groups), channels, dtype=dtype))
+        self.ops = resolve_ops(kernel)
+        self.add("norm", GroupNorm(norm_groups_for(channels, max_groups), channels, dtype=dtype,
+                                   ops=self.ops))
 
     def forward(self, x):
         n, c_norm = self.norm.forward(x)
-        a, c_act = silu_forward(n)
+        a, c_act = self.ops.silu_forward(n)
         return a, NormSwishCache(c_norm, c_act)
 
     def backward(self, da, cache: NormSwishCache):
-        dn = silu_backward(da, cache.act).dx
+        dn = self.ops.silu_backward(da, cache.act).dx
         d, g = self.norm.backward(dn, cache.norm)
         return d, prefix_grads("norm", g)
 
@@ -80,12 +85,12 @@ class ResBlock(Module):
     """params: pre1.norm.{gamma,beta}, conv1.{W,b}, pre2.norm.*, conv2.*, [skip.{W,b}]."""
 
     def __init__(self, rng: np.random.Generator, c_in: int, c_out: int, max_groups: int = 8,
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
         super().__init__()
         self.c_in, self.c_out = c_in, c_out
-        self.add("pre1", NormSwish(c_in, max_groups, dtype))
+        self.add("pre1", NormSwish(c_in, max_groups, dtype, kernel))
         self.add("conv1", Conv2d(rng, c_in, c_out, 3, padding=1, dtype=dtype))
-        self.add("pre2", NormSwish(c_out, max_groups, dtype))
+        self.add("pre2", NormSwish(c_out, max_groups, dtype, kernel))
         self.add("conv2", Conv2d(rng, c_out, c_out, 3, padding=1, dtype=dtype))
         if c_in != c_out:
             self.add("skip", Conv2d(rng, c_in, c_out, 1, dtype=dtype))

@@ -23,6 +23,7 @@ import numpy as np
 
 from rwref.nn.attention import MultiHeadAttention
 from rwref.nn.checks import check_array
+from rwref.nn.backend import resolve_ops
 from rwref.nn.group_norm import GroupNorm
 from rwref.nn.module import Module, prefix_grads
 
@@ -51,10 +52,11 @@ class SpatialAttention(Module):
     """params: norm.{gamma, beta}, attn.{Wq, bq, Wk, bk, Wv, bv, Wo, bo}."""
 
     def __init__(self, rng: np.random.Generator, channels: int, max_groups: int = 8,
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
         super().__init__()
         self.channels = channels
-        self.add("norm", GroupNorm(norm_groups_for(channels, max_groups), channels, dtype=dtype))
+        self.add("norm", GroupNorm(norm_groups_for(channels, max_groups), channels, dtype=dtype,
+                                         ops=resolve_ops(kernel)))
         self.add("attn", MultiHeadAttention(rng, channels, heads=1, dtype=dtype))
 
     def forward(self, x):

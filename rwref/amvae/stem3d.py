@@ -92,13 +92,13 @@ class Stem3D(Module):
     conv2.W (C, C, 1, 1, 1), conv2.b (C,)."""
 
     def __init__(self, rng: np.random.Generator, channels: int, max_groups: int = 8,
-                 dtype=np.float32):
+                 dtype=np.float32, kernel: str = "numba"):
         super().__init__()
         if channels < 1:
             raise ValueError(f"Stem3D: channels must be >= 1, got {channels}")
         self.channels = channels
         self.add("conv1", Conv3d(rng, channels, channels, 3, padding=1, bias=False, dtype=dtype))
-        self.add("pre2", NormSwish(channels, max_groups, dtype))
+        self.add("pre2", NormSwish(channels, max_groups, dtype, kernel))
         self.add("conv2", Conv3d(rng, channels, channels, 1, dtype=dtype))
 
     def forward(self, v):

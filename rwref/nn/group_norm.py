@@ -116,17 +116,21 @@ class GroupNorm(Module):
     No random initialisation, so no ``rng`` argument.
     """
 
-    def __init__(self, groups: int, channels: int, eps: float = 1e-5, dtype=np.float32):
+    def __init__(self, groups: int, channels: int, eps: float = 1e-5, dtype=np.float32,
+                 ops=None):
+        """``ops``: an ``rwref.nn.backend.Ops`` whose group-norm pair to call (None: the
+        functions of this file, the same as ``backend.NUMPY``)."""
         super().__init__()
+        self.ops = ops
         check_groups(channels, groups)
         self.groups, self.eps = groups, eps
         self.params["gamma"] = np.ones(channels, dtype)
         self.params["beta"] = np.zeros(channels, dtype)
 
     def forward(self, x):
-        return group_norm_forward(x, self.params["gamma"], self.params["beta"], self.groups,
-                                  self.eps)
+        forward = group_norm_forward if self.ops is None else self.ops.group_norm_forward
+        return forward(x, self.params["gamma"], self.params["beta"], self.groups, self.eps)
 
     def backward(self, dy, cache):
-        g = group_norm_backward(dy, cache)
+        g = (group_norm_backward if self.ops is None else self.ops.group_norm_backward)(dy, cache)
         return {"dx": g.dx}, {"gamma": g.dgamma, "beta": g.dbeta}

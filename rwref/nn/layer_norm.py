@@ -112,8 +112,8 @@ class LayerNorm(Module):
     ``len(normalized_shape)`` axes. No random initialisation, so no ``rng``."""
 
     def __init__(self, normalized_shape, eps: float = 1e-5, dtype=np.float32, ops=None):
-        """``ops``: an object with ``.forward`` and ``.backward`` of this file's signatures,
-        e.g. the Numba twin ``rwref.nn.fast.layer_norm`` (None: the functions below)."""
+        """``ops``: an ``rwref.nn.backend.Ops`` whose layer-norm pair to call (None: the
+        functions of this file, the same as ``backend.NUMPY``)."""
         super().__init__()
         self.ops = ops
         if isinstance(normalized_shape, (int, np.integer)):
@@ -128,9 +128,9 @@ class LayerNorm(Module):
         self.params["beta"] = np.zeros(self.normalized_shape, dtype)
 
     def forward(self, x):
-        forward = layer_norm_forward if self.ops is None else self.ops.forward
+        forward = layer_norm_forward if self.ops is None else self.ops.layer_norm_forward
         return forward(x, self.params["gamma"], self.params["beta"], self.axes, self.eps)
 
     def backward(self, dy, cache):
-        g = (layer_norm_backward if self.ops is None else self.ops.backward)(dy, cache)
+        g = (layer_norm_backward if self.ops is None else self.ops.layer_norm_backward)(dy, cache)
         return {"dx": g.dx}, {"gamma": g.dgamma, "beta": g.dbeta}

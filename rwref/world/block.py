@@ -28,7 +28,7 @@ from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from .backend import gelu_ops, layer_norm_ops
+from rwref.nn.backend import resolve_ops
 from .temporal_mha import TemporalSelfAttention, TemporalSelfAttentionCache
 
 __all__ = ["FeedForward", "FeedForwardCache", "TemporalBlock", "TemporalBlockCache"]
@@ -46,19 +46,19 @@ class FeedForward(Module):
     def __init__(self, rng: np.random.Generator, channels: int, mult: int = 4, dtype=np.float32,
                  kernel: str = "numba"):
         super().__init__()
-        self.gelu = gelu_ops(kernel)          # the fused kernel or its reference twin
+        self.ops = resolve_ops(kernel)        # the fused kernels or their reference twins
         self.add("fc1", Linear(rng, channels, mult * channels, dtype=dtype))
         self.add("fc2", Linear(rng, mult * channels, channels, dtype=dtype))
 
     def forward(self, u):
         a, c1 = self.fc1.forward(u)
-        g, ca = self.gelu.forward(a)
+        g, ca = self.ops.gelu_forward(a)
         y, c2 = self.fc2.forward(g)
         return y, FeedForwardCache(c1, ca, c2)
 
     def backward(self, dy, cache: FeedForwardCache):
         dg, g2 = self.fc2.backward(dy, cache.fc2)
-        da = self.gelu.backward(dg["dx"], cache.act).dx
+        da = self.ops.gelu_backward(dg["dx"], cache.act).dx
         du, g1 = self.fc1.backward(da, cache.fc1)
         return {"du": du["dx"]}, {**prefix_grads("fc1", g1), **prefix_grads("fc2", g2)}
 
@@ -80,9 +80,9 @@ class TemporalBlock(Module):
                  kernel: str = "numba", dtype=np.float32):
         super().__init__()
         self.channels = channels
-        self.add("ln1", LayerNorm(channels, dtype=dtype, ops=layer_norm_ops(kernel)))
+        self.add("ln1", LayerNorm(channels, dtype=dtype, ops=resolve_ops(kernel)))
         self.add("attn", TemporalSelfAttention(rng, channels, heads, kernel=kernel, dtype=dtype))
-        self.add("ln2", LayerNorm(channels, dtype=dtype, ops=layer_norm_ops(kernel)))
+        self.add("ln2", LayerNorm(channels, dtype=dtype, ops=resolve_ops(kernel)))
         self.add("ffn", FeedForward(rng, channels, ffn_mult, dtype=dtype, kernel=kernel))
         # The residual branches end in a linear map; starting them small keeps the
         # stack close to the identity at initialisation (GPT-2's scaled init).

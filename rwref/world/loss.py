@@ -39,7 +39,7 @@ from rwref.nn.checks import check_array, check_shape
 from rwref.nn.cross_entropy import check_scalar_cotangent
 from rwref.nn.regression import RegressionCache, l2_distance_backward, l2_distance_forward
 
-from .backend import cross_entropy_ops
+from rwref.nn.backend import resolve_ops
 
 __all__ = ["teacher_forcing", "world_loss_forward", "world_loss_backward", "WorldLossCache",
            "WorldLossParts"]
@@ -85,8 +85,8 @@ def world_loss_forward(logits, disp, target_indices, target_disp, lambda_ego: fl
                        target_valid=None, kernel: str = "numba"):
     """Eq. 20 (our reduction, see module docstring). Returns (WorldLossParts, cache).
 
-    ``kernel``: the cross-entropy's implementation (``rwref.world.backend``)."""
-    ce = cross_entropy_ops(kernel)
+    ``kernel``: the cross-entropy's implementation (``rwref.nn.backend``)."""
+    ops = resolve_ops(kernel)
     dims = check_array("logits", logits, ("B", "T", "H", "W", "G", "K"))
     check_array("disp", disp, ("B", "T", 2), dims)
     check_shape("target_indices", target_indices, ("B", "T", "G", "H", "W"), dims)
@@ -102,7 +102,7 @@ def world_loss_forward(logits, disp, target_indices, target_disp, lambda_ego: fl
     for g in range(G):
         lg = logits.reshape(-1, G, K)[:, g]                 # (N, K), a view (rows strided)
         tg = np.ascontiguousarray(target_indices[:, :, g]).reshape(-1)
-        loss_g, c = ce.forward(lg, tg)
+        loss_g, c = ops.cross_entropy_forward(lg, tg)
         ce_caches.append(c)
         per_group.append(float(loss_g))
     l_tok = float(sum(per_group))
@@ -123,10 +123,10 @@ def world_loss_backward(dloss, cache: WorldLossCache) -> dict:
     g = check_scalar_cotangent("dloss", dloss)
     B, T, H, W, G, K = cache.logits_shape
     dtype = cache.ce[0].p.dtype
-    ce = cross_entropy_ops(cache.kernel)
+    ops = resolve_ops(cache.kernel)
     dlogits = np.empty(cache.logits_shape, dtype)              # every entry written below
     for gi, c in enumerate(cache.ce):
-        dlogits[..., gi, :] = ce.backward(g, c).dlogits.reshape(B, T, H, W, K)
+        dlogits[..., gi, :] = ops.cross_entropy_backward(g, c).dlogits.reshape(B, T, H, W, K)
     ddisp = np.zeros(cache.disp_shape, dtype)
     if cache.l2 is not None:
         ddisp[cache.keep] = l2_distance_backward(g * cache.lambda_ego, cache.l2).dpred

@@ -45,7 +45,7 @@ from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from .backend import layer_norm_ops
+from rwref.nn.backend import resolve_ops
 from .ego import EgoBranch, EgoBranchCache
 from .embedding import (EgoInput, EgoInputCache, TokenEmbedding, TokenEmbeddingCache,
                         check_codebooks)
@@ -112,7 +112,7 @@ class WorldModel(Module):
                                                 spec.ffn_mult, spec.kernel, dtype))
         for i in range(spec.num_scales - 1):
             self.add(f"up{i}", UpMerge(rng, C, dtype, spec.kernel))
-        self.add("head_ln", LayerNorm(C, dtype=dtype, ops=layer_norm_ops(spec.kernel)))
+        self.add("head_ln", LayerNorm(C, dtype=dtype, ops=resolve_ops(spec.kernel)))
         self.add("head", Linear(rng, C, G * K, dtype=dtype))
         self.add("ego", EgoBranch(rng, C, spec.heads, spec.blocks_per_scale, spec.max_frames,
                                   spec.ffn_mult, spec.kernel, dtype))

@@ -44,7 +44,7 @@ from rwref.nn.module import Module, prefix_grads
 from rwref.nn.upsample import (UpsampleCache, upsample_nearest2d_backward,
                                upsample_nearest2d_forward)
 
-from .backend import gelu_ops
+from rwref.nn.backend import resolve_ops
 from .layout import crop_to, from_maps, pad_from, to_maps
 
 __all__ = ["SpatialMix", "SpatialMixCache", "Downsample", "DownsampleCache", "UpMerge", "UpMergeCache", "scale_sizes"]
@@ -73,7 +73,7 @@ class SpatialMix(Module):
                  kernel: str = "numba"):
         super().__init__()
         self.channels = channels
-        self.gelu = gelu_ops(kernel)
+        self.ops = resolve_ops(kernel)
         self.add("conv", Conv2d(rng, channels, channels, 3, stride=1, padding=1, dtype=dtype))
         self.params["conv.W"] = (self.params["conv.W"] * 0.5).astype(dtype)
 
@@ -81,13 +81,13 @@ class SpatialMix(Module):
         check_array("x", x, ("B", "T", "H", "W", self.channels))
         B, T = x.shape[:2]
         m = to_maps(x)
-        a, c_act = self.gelu.forward(m)
+        a, c_act = self.ops.gelu_forward(m)
         y, c_conv = self.conv.forward(a)
         return x + from_maps(y, B, T), SpatialMixCache(c_act, c_conv, B, T)
 
     def backward(self, dy, cache: SpatialMixCache):
         da, g = self.conv.backward(to_maps(dy), cache.conv)
-        dm = self.gelu.backward(da["dx"], cache.act).dx
+        dm = self.ops.gelu_backward(da["dx"], cache.act).dx
         return {"dx": dy + from_maps(dm, cache.B, cache.T)}, prefix_grads("conv", g)
 
 
@@ -138,7 +138,7 @@ class UpMerge(Module):
                  kernel: str = "numba"):
         super().__init__()
         self.channels = channels
-        self.gelu = gelu_ops(kernel)
+        self.ops = resolve_ops(kernel)
         self.add("conv", Conv2d(rng, 2 * channels, channels, 3, stride=1, padding=1, dtype=dtype))
         # A small merge branch at first: u_i starts close to the skip z_i.
         self.params["conv.W"] = (self.params["conv.W"] * 0.5).astype(dtype)
@@ -153,7 +153,7 @@ class UpMerge(Module):
         up_full, c_up = upsample_nearest2d_forward(to_maps(coarse), 2)
         z = to_maps(skip)
         cat = np.concatenate([z, crop_to(up_full, H, W)], axis=1)      # (B T, 2C, H, W)
-        a, c_act = self.gelu.forward(cat)
+        a, c_act = self.ops.gelu_forward(cat)
         y, c_conv = self.conv.forward(a)
         return from_maps(z + y, B, T), UpMergeCache(c_up, up_full.shape, c_act, c_conv, B, T)
 
@@ -161,7 +161,7 @@ class UpMerge(Module):
         C = self.channels
         du_m = to_maps(du)
         da, g = self.conv.backward(du_m, cache.conv)
-        dcat = self.gelu.backward(da["dx"], cache.act).dx
+        dcat = self.ops.gelu_backward(da["dx"], cache.act).dx
         dz = du_m + dcat[:, :C]
         dup_full = pad_from(dcat[:, C:], cache.up_shape[2], cache.up_shape[3])
         dcoarse = upsample_nearest2d_backward(dup_full, cache.up).dx

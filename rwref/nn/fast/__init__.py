@@ -9,7 +9,6 @@ Each file here has the same functions, signatures and caches as its reference in
     group_norm.py    rwref.nn.group_norm.group_norm_forward / group_norm_backward
     cross_entropy.py rwref.nn.cross_entropy.cross_entropy_forward / cross_entropy_backward
 
-The world model picks between a reference and its twin with its ``kernel``
-setting (``rwref.world.backend``); the scene tokenizer with its ``kernel`` setting too
-(``rwref.amvae``).
+``rwref.nn.backend`` gathers each set into one ``Ops`` (NUMPY, NUMBA); the world model
+and the scene tokenizer pick one with their ``kernel`` setting.
 """
