@@ -42,6 +42,7 @@ import numpy as np
 
 from rwref.data.classes import FREE
 from rwref.eval.occupancy_metrics import check_occupancy
+from rwref.nn.backend import resolve_ops
 from rwref.nn.module import Module, init_normal, prefix_grads
 
 from .air_mask import merge_air, split_air
@@ -133,9 +134,10 @@ class SceneTokenizer(Module):
 
     def __init__(self, rng: np.random.Generator, cfg: TokenizerConfig, variant: str = "amvae",
                  dtype=np.float32, kernel: str = "numba"):
-        """``kernel``: "numba" runs GroupNorm and swish as the fused twins of
-        ``rwref.nn.fast``, "numpy" as the reference ops (a run-time choice: not stored)."""
+        """``kernel``: "numba" runs GroupNorm, swish and the cross-entropy as the fused twins
+        of ``rwref.nn.fast``, "numpy" as the reference ops (a run-time choice: not stored)."""
         super().__init__()
+        self.kernel = resolve_ops(kernel).name
         self.cfg, self.variant = cfg, get_variant(variant)
         self.passes = layout(self.variant, cfg.groups)
         self.assignment = tuple(b for p in self.passes for b in p.codebooks)
@@ -259,7 +261,7 @@ class SceneTokenizer(Module):
                 flat_logits, flat_target = flat_logits[rows], flat_target[rows]
             if flat_target.size:
                 (l, ce, lov), c = recon_loss_forward(flat_logits, flat_target,
-                                                     self.cfg.lambda_lovasz)
+                                                     self.cfg.lambda_lovasz, self.kernel)
             else:                                                 # a batch of pure air
                 (l, ce, lov), c = (0.0, 0.0, 0.0), None
             recons.append(c)

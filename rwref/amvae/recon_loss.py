@@ -19,10 +19,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rwref.nn.backend import resolve_ops
 from rwref.nn.checks import check_array
-from rwref.nn.cross_entropy import check_labels, cross_entropy_backward, cross_entropy_forward
+from rwref.nn.cross_entropy import check_labels
 from rwref.nn.lovasz import lovasz_softmax_backward, lovasz_softmax_forward
-from rwref.nn.softmax import softmax_backward, softmax_forward
+from rwref.nn.softmax import SoftmaxCache, softmax_backward
 
 __all__ = ["recon_loss_forward", "recon_loss_backward", "ReconLossCache", "ReconLossGrads",
            "lovasz_margin"]
@@ -34,20 +35,27 @@ class ReconLossCache(NamedTuple):
     lovasz: tuple | None
     lam: float
     present: np.ndarray | None   # the class columns the Lovász term scored
+    kernel: str                  # the cross-entropy's implementation ("numba" / "numpy")
 
 
 class ReconLossGrads(NamedTuple):
     dlogits: np.ndarray
 
 
-def recon_loss_forward(logits: np.ndarray, target: np.ndarray, lam: float):
-    """logits (N, C), target (N,) int -> ((loss, ce, lovasz), cache); loss = ce + lam lovasz."""
+def recon_loss_forward(logits: np.ndarray, target: np.ndarray, lam: float,
+                       kernel: str = "numba"):
+    """logits (N, C), target (N,) int -> ((loss, ce, lovasz), cache); loss = ce + lam lovasz.
+
+    ``kernel``: the cross-entropy's implementation (``rwref.nn.backend``)."""
     check_array("logits", logits, ("N", "C"))
     check_labels("target", target, logits.shape[1], n=logits.shape[0])
-    ce, c_ce = cross_entropy_forward(logits, target)
+    ce, c_ce = resolve_ops(kernel).cross_entropy_forward(logits, target)
     if lam == 0:
-        return (float(ce), float(ce), 0.0), ReconLossCache(c_ce, None, None, 0.0, None)
-    p, c_sm = softmax_forward(logits, axis=1)
+        return (float(ce), float(ce), 0.0), ReconLossCache(c_ce, None, None, 0.0, None, kernel)
+    # The cross-entropy has computed p = softmax(logits) already: the Lovász term uses it,
+    # and the softmax backward needs nothing else.
+    p = c_ce.p
+    c_sm = SoftmaxCache(p, 1)
     # Only the classes present in the target enter the "present" Lovász mean, and an
     # absent class gets no gradient, so scoring the present columns alone gives the
     # same loss and gradient with fewer sorts (a batch rarely holds all 18 classes).
@@ -57,13 +65,13 @@ def recon_loss_forward(logits: np.ndarray, target: np.ndarray, lam: float):
     # Float32 softmax can exceed 1 by one ulp; the Lovász op checks probs in [0, 1].
     p_present = np.clip(p[:, present], 0.0, 1.0)
     lov, c_lov = lovasz_softmax_forward(p_present, remap[target])
-    cache = ReconLossCache(c_ce, c_sm, c_lov, lam, present)
+    cache = ReconLossCache(c_ce, c_sm, c_lov, lam, present, kernel)
     return (float(ce) + lam * float(lov), float(ce), float(lov)), cache
 
 
 def recon_loss_backward(dloss: float, cache: ReconLossCache) -> ReconLossGrads:
     """dlogits = dloss (dCE/dlogits + lam softmax^T dLovasz/dp)."""
-    dlogits = cross_entropy_backward(dloss, cache.ce).dlogits
+    dlogits = resolve_ops(cache.kernel).cross_entropy_backward(dloss, cache.ce).dlogits
     if cache.lovasz is not None:
         dp = np.zeros_like(dlogits)
         dp[:, cache.present] = lovasz_softmax_backward(cache.lam * dloss, cache.lovasz).dprobs
