@@ -36,7 +36,7 @@ spent in the kernel; with the settings below, 3.4 s, and the step went from
 * grow the heap in steps of 64 MiB: ``M_TOP_PAD`` (fewer ``brk`` calls);
 * never use ``mmap`` at all, so that blocks above that threshold come from the heap
   too: ``M_MMAP_MAX`` = 0. The splatting forward's pair arrays are sized by an upper
-  bound (``splat.pair_list``), 46 MB per thread for scene (a) of ``rwref bench
+  bound (``splat.fast.pair_list``), 46 MB per thread for scene (a) of ``rwref bench
   splat``; as fresh mappings, every call faulted in and zeroed the pages it wrote
   (400-900 minor faults and 3-8 ms of system time per call). From the heap: 0 faults,
   and the two-thread compositor forward 24.0 -> 21.7 ms (docs/performance.md). The tiny AM-VAE

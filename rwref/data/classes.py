@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["LIDARSEG_CATEGORIES", "OCC3D_CLASSES", "FREE", "NUM_OCC3D_CLASSES",
-           "NON_AIR_CLASSES", "RAW_TO_MERGED_NAME", "merge_lut_from_categories",
-           "DEFAULT_MERGE_LUT", "OCC3D_PALETTE", "lidarseg_index"]
+           "NON_AIR_CLASSES", "DYNAMIC_CLASSES", "RAW_TO_MERGED_NAME",
+           "merge_lut_from_categories", "DEFAULT_MERGE_LUT", "OCC3D_PALETTE", "lidarseg_index"]
 
 # (index, name) exactly as in nuScenes-lidarseg's category.json.
 LIDARSEG_CATEGORIES = [
@@ -40,6 +40,15 @@ OCC3D_CLASSES = [
 FREE = 17
 NUM_OCC3D_CLASSES = 18
 NON_AIR_CLASSES = tuple(range(17))   # M in Eq. 11
+
+# The classes whose objects can move between keyframes: vehicles, cyclists, people, and
+# "others" (0), which holds animals, strollers, wheelchairs and personal mobility devices
+# besides debris and pushables; the labels cannot tell these apart, nor parked from
+# moving. The rest (barrier, traffic cone, the flat classes, manmade, vegetation) is the
+# static background (img2occ/multiframe.py masks the neighbour frames' dynamic pixels).
+DYNAMIC_CLASSES = tuple(OCC3D_CLASSES.index(n) for n in (
+    "others", "bicycle", "bus", "car", "construction_vehicle", "motorcycle", "pedestrian",
+    "trailer", "truck"))
 
 # The lidarseg-challenge merge (raw name -> merged Occ3D name); unlisted -> "others".
 RAW_TO_MERGED_NAME = {

@@ -157,6 +157,22 @@ class TinyDataset:
             c2e.append(compose(lidar_e2g_inv, self.db.ego_to_global(sd), self.db.sensor_to_ego(sd)))
         return np.stack(imgs), np.stack(Ks), np.stack(c2e)
 
+    def calibration(self, i: int):
+        """(K (V,3,3), cam_to_ego (V,4,4)) of sample ``i``, as :meth:`cameras` gives them,
+        without reading the images (the stored size is the table's, which ``read_image``
+        checks against the files)."""
+        token = self.index[i][2].token
+        lidar_e2g_inv = invert_transform(self.ego_to_global(i))
+        Ks, c2e = [], []
+        for ch in CAMERA_NAMES:
+            sd = self.db.sample_data_for(token, ch)
+            K = self.db.camera_intrinsic(sd)
+            if (sd.height, sd.width) != self.hw:
+                K = scale_intrinsics(K, (sd.height, sd.width), self.hw)
+            Ks.append(K)
+            c2e.append(compose(lidar_e2g_inv, self.db.ego_to_global(sd), self.db.sensor_to_ego(sd)))
+        return np.stack(Ks), np.stack(c2e)
+
     def labels2d(self, i: int):
         """(depth (V,H,W) float32, semantics (V,H,W) uint8) at the preset image size."""
         token = self.index[i][2].token

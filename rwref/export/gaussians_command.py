@@ -46,7 +46,7 @@ import numpy as np
 
 from ..cli_args import unit_float
 from ..nn.atomic import is_inside
-from ..splat.composite_numpy import ALPHA_MIN
+from ..splat.composite import ALPHA_MIN
 from .gaussians_ply import opacity_to_logit, scale_to_log, write_gaussians_ply
 
 __all__ = ["register", "run_export_gaussians", "SampleGaussians", "sample_gaussians",

@@ -8,6 +8,7 @@
     anchors.py    anchors -> per-camera Gaussians (opacity, class probabilities, scale)
     model.py      the whole forward/backward, rendering through rwref.splat; the objective
     losses.py     Eq. 6-7 and rwref's auxiliary terms
+    multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
     inputs.py     sample -> inputs and 2D targets (with checks)
     train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
     calibrate.py  the occupancy threshold from 2D labels

@@ -2,6 +2,7 @@
 
     rwref train img2occ --data DIR --preset smoke|tiny|paper --out RUN_DIR [--steps N] [--seed S]
         [--lr LR] [--val-every K] [--val-samples M] [--class-weights none|inv_sqrt]
+        [--multi-frame K] [--neighbour-weight W]   (Eq. 6-7 on keyframes t-K..t+K too)
     rwref labels generate --checkpoint RUN_DIR/checkpoint.npz --data DIR --out DIR
         [--split all|train|val] [--threshold P] [--full-blocks]
     rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
@@ -60,6 +61,12 @@ def register(subparsers, groups) -> None:
     t.add_argument("--encoder-steps", type=nonneg_int, default=None,
                    help="2D warm-up steps of the image encoder before the end-to-end training "
                         "(default: the preset's; 0 = none)")
+    t.add_argument("--multi-frame", type=nonneg_int, default=0, metavar="K",
+                   help="also render the Gaussians into the cameras of the keyframes t-K..t+K "
+                        "of the scene and supervise them with those frames' 2D labels, moving "
+                        "objects masked (Eq. 6-7; default 0: the current frame only)")
+    t.add_argument("--neighbour-weight", type=nonneg_float, default=1.0, metavar="W",
+                   help="weight of the neighbour keyframes' Eq. 6-7 term (with --multi-frame)")
     t.add_argument("--checkpoint-every", type=positive_int, default=25)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
@@ -132,13 +139,15 @@ def _fail(command: str, exc: Exception) -> int:
     return 2
 
 
-def cmd_train(args) -> int:
-    from .train import TrainOptions, train_img2occ
+def train_options(args):
+    """The TrainOptions of parsed ``rwref train img2occ`` arguments."""
+    from .train import TrainOptions
     opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
                         val_samples=args.val_samples, class_weights=args.class_weights,
                         depth_weight=args.depth_weight, threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every,
-                        encoder_steps=args.encoder_steps)
+                        encoder_steps=args.encoder_steps, multi_frame=args.multi_frame,
+                        neighbour_weight=args.neighbour_weight)
     if args.paper_loss:
         opts.class_weights = "none"
         opts.depth_net_weight = opts.metric_depth_weight = 0.0
@@ -147,6 +156,12 @@ def cmd_train(args) -> int:
                  "free_space_weight"):
         if getattr(args, name) is not None:
             setattr(opts, name, getattr(args, name))
+    return opts
+
+
+def cmd_train(args) -> int:
+    from .train import train_img2occ
+    opts = train_options(args)
     try:
         m = train_img2occ(args.data, args.preset, args.out, opts, progress=not args.no_progress)
     except (ValueError, FileNotFoundError, TypeError) as exc:

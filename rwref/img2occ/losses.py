@@ -267,6 +267,7 @@ class LossValues(NamedTuple):
     term: float = 0.0      # the ray-termination term (0 when it is off)
     s2d: float = 0.0       # the auxiliary 2D semantic term (0 when it is off)
     fs: float = 0.0        # the free-space prior (0 when it is off)
+    nb: float = 0.0        # Eq. 6-7 on the neighbour keyframes' cameras (multiframe.py)
 
 
 class Img2OccLossCache(NamedTuple):

@@ -12,6 +12,8 @@ The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
         (o_vn, s_vn, sigma) = AnchorDecoder(density_n, sem_n, h_n, mu_n - c_v)
         (S_v, D_v, A_v) = render(mu, identity rotations, sigma, o_v, s_v; E_v, K_v)   Eq. 1-5
     L = L_sem(S, labels) + L_dep(D, depth labels)                                   Eq. 6-7
+    (+ the same Eq. 6-7 on the cameras of neighbouring keyframes: ``multiframe.py``
+     decodes frame t's Gaussians for them with ``decode_camera`` and renders them)
 
 The evidence prior. A voxel at the depth where the depth distributions of the
 cameras that see it peak is likely a surface; e is that probability (scaled so a
@@ -53,7 +55,7 @@ from ..nn.conv2d import Conv2d
 from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
 from ..nn.module import Module, prefix_grads
 from ..nn.softmax import stable_softmax
-from ..splat.composite_numpy import ALPHA_MIN
+from ..splat.composite import ALPHA_MIN
 from ..splat.render import render, render_backward
 from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
 from .blocks import conv_module_backward
@@ -63,6 +65,7 @@ from .geometry import NUM_POSITIONAL
 Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (values ~1)
 EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
+from .multiframe import CameraGaussians, neighbour_term_backward, neighbour_term_forward
 from .losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
                      free_space_loss_backward, free_space_loss_forward, img2occ_loss_backward,
                      img2occ_loss_forward, metric_depth_loss_backward, metric_depth_loss_forward,
@@ -244,11 +247,7 @@ class Img2Occ(Module):
         vout, vcache = self.volume_forward(inputs)
         geom = inputs.geometry
         dt = vout.density_logit.dtype
-        N = vout.density_logit.size
-        dens = vout.density_logit.reshape(N)
-        sem = vout.sem_logits.reshape(NUM_SEM_CLASSES, N).T
-        scl = vout.scale_logits.reshape(3, N).T
-        feat = vout.features.reshape(vout.features.shape[0], N).T
+        per_anchor = self.per_anchor(vout)
         H, W = geom.image_hw
         V = geom.viewmats.shape[0]
         semantic = np.empty((V, H, W, NUM_CHANNELS), dt)
@@ -257,38 +256,78 @@ class Img2Occ(Module):
         depth = np.empty((V, H, W), dt)
         alpha = np.empty((V, H, W), dt)
         ngauss = np.zeros(V, np.int64)
-        quat = np.array([1.0, 0.0, 0.0, 0.0], dt)
         cams = []
         for v in range(V):
-            idx = np.nonzero(geom.frustum[v])[0]
-            rel = (geom.centres[idx] - geom.cam_centres[v]).astype(dt)
-            (o, col, sc), acache = self.anchors.forward(dens[idx], sem[idx], scl[idx], feat[idx],
-                                                        rel, self.spec.voxel_size)
-            live = o >= dt.type(ALPHA_MIN) if prune else np.ones(o.shape, bool)
-            n_live = int(live.sum())
-            ngauss[v] = n_live
-            col = col[live]
+            g, cam = self.decode_camera(per_anchor, geom.centres, geom.frustum[v],
+                                         geom.cam_centres[v], prune)
+            ngauss[v] = g.opacities.shape[0]
+            col = g.colors
             if depth2:                   # each Gaussian's camera z (a constant), squared and scaled
-                z2 = (geom.z[v, idx[live]] / Z2_SCALE) ** 2
+                z2 = (geom.z[v, cam.idx[cam.live]] / Z2_SCALE) ** 2
                 col = np.concatenate([col, z2[:, None].astype(dt)], axis=1)
-            out, rcache = render(geom.centres[idx[live]].astype(dt),
-                                 np.broadcast_to(quat, (n_live, 4)).copy(), sc[live], o[live],
-                                 col, geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
+            out, rcache = render(g.means, g.quats, g.scales, g.opacities, col,
+                                 geom.viewmats[v:v + 1], geom.Ks[v:v + 1], W, H,
                                  bg, backend=backend)
             semantic[v] = out.semantic[0, ..., :NUM_CHANNELS]
             depth[v], alpha[v] = out.depth[0], out.alpha[0]
             if depth2:
                 second[v] = out.semantic[0, ..., NUM_CHANNELS]
-            cams.append(_CameraCache(idx, live, acache, rcache))
+            cams.append(cam._replace(render=rcache))
         maps = RenderedMaps(semantic, depth, alpha, ngauss, second)
         return (vout, maps), _ForwardCache(vcache, tuple(cams), dt, depth2)
 
+    # ------------------------------------------------------------------ per camera
+    @staticmethod
+    def per_anchor(vout):
+        """VolumeOutputs -> (density (N,), sem (N, 17), scale logits (N, 3), features (N, w))."""
+        N = vout.density_logit.size
+        return (vout.density_logit.reshape(N), vout.sem_logits.reshape(NUM_SEM_CLASSES, N).T,
+                vout.scale_logits.reshape(3, N).T,
+                vout.features.reshape(vout.features.shape[0], N).T)
+
+    def decode_camera(self, per_anchor, centres, frustum, cam_centre, prune: bool = True):
+        """The Gaussians one camera renders: the anchors of its frustum (N,) bool through
+        the anchor decoder (``per_anchor(vout)``, voxel centres (N, 3), camera centre (3,),
+        ego frame), those below 1/255 opacity pruned -> (CameraGaussians, camera cache)."""
+        dens, sem, scl, feat = per_anchor
+        dt = dens.dtype
+        idx = np.nonzero(frustum)[0]
+        rel = (centres[idx] - cam_centre).astype(dt)
+        (o, col, sc), acache = self.anchors.forward(dens[idx], sem[idx], scl[idx], feat[idx],
+                                                    rel, self.spec.voxel_size)
+        live = o >= dt.type(ALPHA_MIN) if prune else np.ones(o.shape, bool)
+        n_live = int(live.sum())
+        quat = np.array([1.0, 0.0, 0.0, 0.0], dt)
+        g = CameraGaussians(centres[idx[live]].astype(dt),
+                            np.broadcast_to(quat, (n_live, 4)).copy(), sc[live], o[live],
+                            col[live])
+        return g, _CameraCache(idx, live, acache, None)
+
+    def camera_backward(self, cam: _CameraCache, dopacities, dcolors, dscales, acc):
+        """Cotangents of one camera's live Gaussians (M,), (M, >=18), (M, 3) (or None: none)
+        -> the anchor decoder's backward, scatter-added into the per-anchor cotangents
+        ``acc`` = (ddens (N,), dsem (N, 17), dscl (N, 3), dfeat (N, w)); -> its grads."""
+        dt = acc[0].dtype
+        M = cam.idx.size
+        dop = np.zeros(M, dt)
+        dcol = np.zeros((M, NUM_CHANNELS), dt)
+        dsc = np.zeros((M, 3), dt)
+        if dopacities is not None:
+            dop[cam.live] = dopacities
+            dcol[cam.live] = dcolors[:, :NUM_CHANNELS]   # a z^2 channel is a constant
+            dsc[cam.live] = dscales
+        d, g = self.anchors.backward(dop, dcol, dsc, cam.anchors)
+        for a, key in zip(acc, ("ddensity", "dsem", "dscale_logits", "dfeatures")):
+            a[cam.idx] += d[key]                 # idx has no repeats within a camera
+        return g
+
     def backward(self, dsemantic, ddepth, cache: _ForwardCache, ddepth_logits=None,
-                 dalpha=None, ddepth2=None, dsem2d=None, ddensity=None) -> dict:
+                 dalpha=None, ddepth2=None, dsem2d=None, ddensity=None,
+                 dvoxels=None) -> dict:
         """Cotangents of the rendered maps (V, H, W, 18), (V, H, W) (optionally of the depth
         logits (V, D, H/4, W/4), the alpha (V, H, W), after a ``depth2`` forward the
-        second moment (V, H, W), the 2D semantic logits and the density logit (X, Y, Z))
-        -> grads (keys == params)."""
+        second moment (V, H, W), the 2D semantic logits, the density logit (X, Y, Z) and
+        those of more cameras' Gaussians, ``multiframe.VoxelCotangents``) -> grads."""
         C, X, Y, Z = cache.volume.shape
         N = X * Y * Z
         dt = cache.dtype
@@ -301,10 +340,7 @@ class Img2Occ(Module):
         dfeat = np.zeros((N, w), dt)
         agrads = None
         for v, cam in enumerate(cache.cameras):
-            M = cam.idx.size
-            dop = np.zeros(M, dt)
-            dcol = np.zeros((M, NUM_CHANNELS), dt)
-            dsc = np.zeros((M, 3), dt)
+            dop = dcol = dsc = None
             if cam.live.any():
                 ds = dsemantic[v:v + 1]
                 if cache.depth2:
@@ -312,15 +348,14 @@ class Img2Occ(Module):
                     ds = np.concatenate([ds, d2[..., None]], axis=-1)
                 da = np.zeros_like(ddepth[v:v + 1]) if dalpha is None else dalpha[v:v + 1]
                 rg = render_backward(ds, ddepth[v:v + 1], da, cam.render)
-                dop[cam.live] = rg.dopacities
-                dcol[cam.live] = rg.dcolors[:, :NUM_CHANNELS]   # the z^2 channel is a constant
-                dsc[cam.live] = rg.dscales
-            d, g = self.anchors.backward(dop, dcol, dsc, cam.anchors)
-            ddens[cam.idx] += d["ddensity"]          # idx has no repeats within a camera
-            dsem[cam.idx] += d["dsem"]
-            dscl[cam.idx] += d["dscale_logits"]
-            dfeat[cam.idx] += d["dfeatures"]
+                dop, dcol, dsc = rg.dopacities, rg.dcolors, rg.dscales
+            g = self.camera_backward(cam, dop, dcol, dsc, (ddens, dsem, dscl, dfeat))
             agrads = g if agrads is None else {k: agrads[k] + g[k] for k in g}
+        if dvoxels is not None:                      # the Gaussians of more cameras
+            check_array("dvoxels.ddensity", dvoxels.ddensity, (N,), finite=False)
+            for a, b in zip((ddens, dsem, dscl, dfeat), dvoxels[:4]):
+                a += b
+            agrads = {k: agrads[k] + dvoxels.anchor_grads[k] for k in agrads}
         if ddensity is not None:                     # a loss on the volume itself
             check_array("ddensity", ddensity, (X, Y, Z), finite=False)
             ddens += ddensity.reshape(N).astype(dt)
@@ -338,17 +373,19 @@ class Img2OccObjective:
 
     L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
         + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
-        + free_space_weight L_fs
+        + free_space_weight L_fs + neighbour_weight L_nb
     (L_dn, L_md, L_term, L_s2d, L_fs: the optional auxiliary terms of ``losses.py``;
-    all 0 = the paper's loss alone).
-    forward(inputs, targets) -> (L, cache); backward(dL, cache) -> ({}, grads).
+    all 0 = the paper's loss alone; L_nb: Eq. 6-7 on the cameras of neighbouring
+    keyframes, ``multiframe.py``, when ``neighbours`` are given).
+    forward(inputs, targets, neighbours=None) -> (L, cache); backward(dL, cache) -> ({}, grads).
     ``params`` is the model's own dict (no copy).
     """
 
     def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
                  depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
                  termination_weight: float = 0.0, sem2d_weight: float = 0.0,
-                 backend: str = "numba", free_space_weight: float = 0.0):
+                 backend: str = "numba", free_space_weight: float = 0.0,
+                 neighbour_weight: float = 1.0):
         self.model = model
         self.params = model.params
         self.class_weights = class_weights
@@ -358,10 +395,12 @@ class Img2OccObjective:
         self.termination_weight = float(termination_weight)
         self.sem2d_weight = float(sem2d_weight)
         self.free_space_weight = float(free_space_weight)
+        self.neighbour_weight = float(neighbour_weight)
         self.backend = backend
 
-    def run(self, inputs, targets):
-        """-> (LossValues, VolumeOutputs, RenderedMaps, cache)."""
+    def run(self, inputs, targets, neighbours=None):
+        """-> (LossValues, VolumeOutputs, RenderedMaps, cache). ``neighbours``: a
+        ``multiframe.Neighbours`` (or None) adds neighbour_weight L_nb."""
         (vout, maps), fcache = self.model.forward(inputs, self.backend,
                                                   depth2=bool(self.termination_weight))
         values, lcache = img2occ_loss_forward(maps.semantic, maps.depth, targets.labels,
@@ -395,14 +434,22 @@ class Img2OccObjective:
             l_fs, fcache_fs = free_space_loss_forward(vout.density_logit, vout.count > 0)
             values = values._replace(total=values.total + self.free_space_weight * float(l_fs),
                                      fs=float(l_fs))
-        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache, fcache_fs)
+        nbcache = None
+        if neighbours is not None and self.neighbour_weight:
+            l_nb, nbcache = neighbour_term_forward(self.model, vout, inputs.geometry.centres,
+                                                   neighbours, self.class_weights,
+                                                   self.depth_weight, self.backend)
+            values = values._replace(total=values.total + self.neighbour_weight * l_nb.total,
+                                     nb=l_nb.total)
+        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache, fcache_fs,
+                                    nbcache)
 
-    def forward(self, inputs, targets):
-        values, _, _, cache = self.run(inputs, targets)
+    def forward(self, inputs, targets, neighbours=None):
+        values, _, _, cache = self.run(inputs, targets, neighbours)
         return np.float64(values.total), cache
 
     def backward(self, dloss, cache):
-        fcache, lcache, dcache, mcache, tcache, scache, fscache = cache
+        fcache, lcache, dcache, mcache, tcache, scache, fscache, nbcache = cache
         dsem, ddep = img2occ_loss_backward(dloss, lcache)
         if mcache is not None:
             ddep = ddep + metric_depth_loss_backward(float(dloss) * self.metric_depth_weight, mcache)
@@ -420,4 +467,9 @@ class Img2OccObjective:
         dfs = None
         if fscache is not None:
             dfs = free_space_loss_backward(float(dloss) * self.free_space_weight, fscache)
-        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d, dfs)
+        dvox = None
+        if nbcache is not None:
+            dvox = neighbour_term_backward(self.model, float(dloss) * self.neighbour_weight,
+                                           nbcache)
+        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d, dfs,
+                                       dvox)

@@ -13,7 +13,11 @@ all six cameras, and take the default objective
         terms on the same 2D labels, ``losses.py``; L_sem class-weighted "inv_sqrt")
 
 (``--paper-loss`` / every auxiliary weight 0 and class_weights "none" is Eq. 7
-alone), backward to every parameter, clip
+alone). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
+the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
+their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
+(``multiframe.py``; K = 0, the default, is the current frame alone). Then
+backward to every parameter, clip
 the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
 a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
 progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
@@ -57,6 +61,7 @@ from ..nn.optim import AdamW, CosineSchedule
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
 from .model import Img2Occ, Img2OccObjective, spec_from_preset
+from .multiframe import load_neighbours
 from .calibrate import calibrate_threshold
 from .pretrain import warmup_encoder
 from .surface_layers import calibrate_surface_layers
@@ -64,7 +69,7 @@ from .predict import MODEL_TAG, predict_occupancy
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
            "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME", "CALIBRATION_NAME", "read_threshold",
-           "read_surface_layers",
+           "read_surface_layers", "options_from_meta",
            "objective_from_options"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
@@ -93,6 +98,25 @@ class TrainOptions:
     weight_decay: float = 0.01
     warmup: int = 10
     threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
+    # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only
+    multi_frame: int = 0
+    neighbour_weight: float = 1.0    # weight of L_nb, the neighbour keyframes' term
+
+
+# The fields a run's meta may lack (older runs) and the value those runs trained with.
+_OLD_RUN_VALUES = {"multi_frame": 0, "neighbour_weight": 1.0}
+
+
+def options_from_meta(meta: dict) -> TrainOptions:
+    """The TrainOptions of a checkpoint's meta (its "options" dict). A run made before a
+    field existed trained without it: such fields take that old behaviour (multi_frame 0);
+    keys this version does not know are ignored."""
+    stored = dict(meta.get("options") or {})
+    fields = TrainOptions.__dataclass_fields__
+    values = {k: v for k, v in stored.items() if k in fields}
+    for k, old in _OLD_RUN_VALUES.items():
+        values.setdefault(k, old)
+    return TrainOptions(**values)
 
 
 def _decays(name: str) -> bool:
@@ -136,7 +160,8 @@ def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=Non
     """The training objective of ``opts`` (class weights passed in, or none)."""
     return Img2OccObjective(model, class_weights, opts.depth_weight, opts.depth_net_weight,
                             opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight,
-                            free_space_weight=opts.free_space_weight)
+                            free_space_weight=opts.free_space_weight,
+                            neighbour_weight=opts.neighbour_weight)
 
 
 def read_threshold(run_dir):
@@ -175,6 +200,10 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         raise ValueError(f"--steps must be >= 1, got {steps}")
     if opt_.class_weights not in ("none", "inv_sqrt"):
         raise ValueError(f"class_weights: expected 'none' or 'inv_sqrt', got {opt_.class_weights!r}")
+    if int(opt_.multi_frame) != opt_.multi_frame or opt_.multi_frame < 0:
+        raise ValueError(f"multi_frame: expected an integer K >= 0, got {opt_.multi_frame!r}")
+    if not opt_.neighbour_weight >= 0:
+        raise ValueError(f"neighbour_weight: expected a weight >= 0, got {opt_.neighbour_weight!r}")
     train = train_set if train_set is not None else TinyDataset(data_root, preset, "train")
     val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
     if len(train) == 0:
@@ -188,6 +217,13 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
             if old.get(key) != want:
                 raise ValueError(f"{ckpt} holds a run with {key}={old.get(key)!r}, this run has "
                                  f"{key}={want!r}; use another --out folder")
+        old_opts = options_from_meta(old)      # the objective must not change on resume
+        keys = ("multi_frame", "neighbour_weight") if opt_.multi_frame else ("multi_frame",)
+        for key in keys:
+            if getattr(old_opts, key) != getattr(opt_, key):
+                raise ValueError(f"{ckpt} holds a run with {key}={getattr(old_opts, key)!r}, "
+                                 f"this run has {key}={getattr(opt_, key)!r}; use another "
+                                 f"--out folder")
 
     model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
     weights = (class_weights_from_labels(train).astype(np.float32)
@@ -222,13 +258,15 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         t0 = time.perf_counter()
         i = int(rng.integers(len(train)))
         inputs, targets = prepare_sample(train[i], spec, model.dtype)
-        values, _, maps, cache = objective.run(inputs, targets)
+        neighbours = (load_neighbours(train, i, spec, opt_.multi_frame, model.dtype)
+                      if opt_.multi_frame else None)
+        values, _, maps, cache = objective.run(inputs, targets, neighbours)
         _, grads = objective.backward(1.0, cache)
         timing["steps"] += 1
         timing["seconds"] += time.perf_counter() - t0
         return values.total, grads, {"sem": values.sem, "dep": values.dep, "dn": values.dn,
                                      "md": values.md, "term": values.term, "s2d": values.s2d,
-                                     "fs": values.fs,
+                                     "fs": values.fs, "nb": values.nb,
                                      "gauss": float(maps.num_gaussians.mean())}
 
     rng = np.random.default_rng([opt_.seed, 1])

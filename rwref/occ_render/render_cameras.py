@@ -42,7 +42,8 @@ import numpy as np
 from ..data.recording import CAMERA_NAMES
 from ..data.transforms import compose, invert_transform
 from ..nn.checks import check_array
-from ..splat.render import BACKENDS, render
+from ..splat.backend import resolve_backend
+from ..splat.render import render
 from .voxel_gaussians import VoxelGaussians, background
 
 __all__ = ["SampleRig", "CameraRender", "sample_rig", "render_camera", "render_cameras",
@@ -96,8 +97,7 @@ def sample_rig(data_root, token: str) -> SampleRig:
 def render_camera(g: VoxelGaussians, K: np.ndarray, cam_to_ego: np.ndarray, hw: tuple,
                   backend: str = "numba", near: float = NEAR) -> CameraRender:
     """Render the Gaussians ``g`` into one camera: K (3, 3), cam_to_ego (4, 4), hw (H, W)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: expected one of {sorted(BACKENDS)}, got {backend!r}")
+    be = resolve_backend(backend)          # a bad name is refused before any work
     check_array("K", K, (3, 3))
     check_array("cam_to_ego", cam_to_ego, (4, 4))
     H, W = int(hw[0]), int(hw[1])
@@ -107,7 +107,7 @@ def render_camera(g: VoxelGaussians, K: np.ndarray, cam_to_ego: np.ndarray, hw: 
     viewmat = invert_transform(np.asarray(cam_to_ego, np.float64))
     out, cache = render(g.means, g.quats, g.scales, g.opacities, g.colors,
                         viewmat[None], np.asarray(K, np.float64)[None], W, H,
-                        background(dt), backend=backend, near=near)
+                        background(dt), backend=be, near=near)
     alpha = out.alpha[0].astype(np.float32)
     # argmax takes the first of equal channels: a class before free at an exact tie
     semantic = np.argmax(out.semantic[0], axis=-1).astype(np.uint8)

@@ -49,7 +49,7 @@ import numpy as np
 from ..config import GridConfig
 from ..data.classes import FREE, NUM_OCC3D_CLASSES
 from ..img2occ.anchors import SCALE_INIT
-from ..splat.composite_numpy import ALPHA_MAX
+from ..splat.composite import ALPHA_MAX
 from ..viz.voxels import check_mask, check_occupancy
 
 __all__ = ["VoxelGaussians", "voxel_gaussians", "background", "HARD_OPACITY", "SCALE_VOXELS",

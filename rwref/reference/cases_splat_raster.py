@@ -2,7 +2,7 @@
 
 Ten Gaussians given directly in 2D (means2d, conics, opacities, colors,
 depths, radii) on a 20 x 18 image, C = 3, float64, composited by the NumPy
-reference (:mod:`rwref.splat.composite_numpy`). The scene takes every branch
+reference (:mod:`rwref.splat.composite`). The scene takes every branch
 of the compositor and keeps a margin from each of its discontinuities, so a
 cross-checker's rounding cannot flip a decision:
 
@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.splat.composite_numpy import composite_backward, composite_forward
+from rwref.splat.composite import composite_backward, composite_forward
 
 from .registry import case_arrays, register
 

@@ -30,7 +30,9 @@ is 0): z < near or z > far; det <= 0 or a non-positive diagonal of Sigma'
 (only possible with a non-PSD ``covars=`` input or a negative eps2d); a box
 entirely off the image: u + r_x <= 0 or u - r_x >= width or v + r_y <= 0 or
 v - r_y >= height. (gsplat leaves culled rows of means2d/conics/depths
-unwritten; we write 0 so that the values are defined.)
+unwritten; we write 0 so that the values are defined.) Before projecting, render()
+keeps per camera only a cheap superset of the Gaussians this culling keeps
+(:func:`camera_candidates`), which gives the same result for less work.
 
 Non-differentiable points (tests keep a margin from them):
 * the clamp boundary x/z = lim (a kink of J; on the boundary itself we use the
@@ -65,7 +67,7 @@ from .covariance import CovarianceCache, covariance_backward, covariance_forward
 
 __all__ = ["RADIUS_SIGMAS", "CLAMP_MARGIN", "ProjectedGaussians", "ProjectedCotangents",
            "ProjectionCache", "ProjectionGrads", "project_forward", "project_backward",
-           "clamp_limits"]
+           "clamp_limits", "camera_candidates"]
 
 RADIUS_SIGMAS = 3.33     # the box half-width in standard deviations (gsplat's "extend")
 CLAMP_MARGIN = 0.3       # the clamp allows 30% of tan_fov beyond the image border
@@ -134,6 +136,38 @@ def clamp_limits(K: np.ndarray, width: int, height: int):
             cy / fy + CLAMP_MARGIN * tan_fovy, (height - cy) / fy + CLAMP_MARGIN * tan_fovy)
 
 
+def camera_candidates(means, scales, viewmat, K, width: int, height: int, near: float,
+                      far: float, eps2d: float = 0.3) -> np.ndarray:
+    """Indices of the Gaussians that :func:`project_forward` might keep: a cheap superset.
+
+    A ring of cameras sees each Gaussian from one or two cameras, so projecting
+    everything into every camera wastes most of the work. A Gaussian is
+    certainly culled by the projection if its camera z is outside [near, far]
+    (with a 1e-6 relative margin), or if even an upper bound of its box misses
+    the image. The bound: Sigma'_00 = j^T Sigma_c j + eps2d with j the first
+    row of the EWA Jacobian, |j|^2 <= (fx/z)^2 (1 + L^2) (L = the larger clamp
+    limit of x/z), and j^T Sigma_c j <= |j|^2 max(scale)^2; the radius is then
+    at most 3.33 sqrt(.) + 1 px (the ceil), to which we add 1 % and 2 px.
+    Projecting only these rows gives exactly the same result (the projection is
+    per Gaussian); the others get zero gradient, as culled rows do.
+    """
+    cam = means @ viewmat[:3, :3].T + viewmat[:3, 3]
+    z = cam[:, 2]
+    ok = (z >= near * (1.0 - 1e-6)) & (z <= far * (1.0 + 1e-6))
+    zs = np.where(ok, z, 1.0)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    lxn, lxp, lyn, lyp = clamp_limits(K, width, height)
+    s_max = np.abs(scales).max(axis=1) if scales.shape[0] else np.zeros(0)
+    rx = 1.01 * RADIUS_SIGMAS * np.sqrt((fx / zs * s_max) ** 2 * (1 + max(lxn, lxp) ** 2)
+                                        + eps2d) + 2.0
+    ry = 1.01 * RADIUS_SIGMAS * np.sqrt((fy / zs * s_max) ** 2 * (1 + max(lyn, lyp) ** 2)
+                                        + eps2d) + 2.0
+    u = fx * cam[:, 0] / zs + cx
+    v = fy * cam[:, 1] / zs + cy
+    ok &= (u + rx > 0) & (u - rx < width) & (v + ry > 0) & (v - ry < height)
+    return np.flatnonzero(ok)
+
+
 def _check_camera(viewmat, K, width, height, near, far, eps2d):
     check_array("viewmat", viewmat, (4, 4))
     check_array("K", K, (3, 3))
@@ -151,23 +185,21 @@ def _check_camera(viewmat, K, width, height, near, far, eps2d):
 
 
 def project_forward(means, quats, scales, viewmat, K, width, height, near=0.01, far=1e10,
-                    eps2d=0.3, antialiased=False, covars=None, *, check_finite=True):
+                    eps2d=0.3, antialiased=False, covars=None):
     """Eq. 3 for N Gaussians in one camera -> (ProjectedGaussians, ProjectionCache).
 
     means (N, 3) world; quats (N, 4) (w, x, y, z) and scales (N, 3), or
     ``covars`` (N, 3, 3) world covariances instead (then quats/scales may be
     None and are ignored); viewmat (4, 4) world->camera (OpenCV); K (3, 3);
     width, height in pixels. See the module docstring for every step, the
-    culling rules and the non-differentiable points. ``check_finite=False`` skips
-    the finite check of means, quats and scales (their shapes are still checked), for
-    a caller that has checked them (render: the whole scene once, not per camera).
+    culling rules and the non-differentiable points.
     """
-    dims = check_array("means", means, ("N", 3), finite=check_finite)
+    dims = check_array("means", means, ("N", 3))
     if covars is None:
         if quats is None or scales is None:
             raise ValueError("project_forward: pass quats and scales, or covars")
-        check_array("quats", quats, ("N", 4), dims, finite=check_finite)
-        check_array("scales", scales, ("N", 3), dims, finite=check_finite)
+        check_array("quats", quats, ("N", 4), dims)
+        check_array("scales", scales, ("N", 3), dims)
         covars, cov_cache = covariance_forward(quats, scales)
     else:
         check_array("covars", covars, ("N", 3, 3), dims)

@@ -54,7 +54,7 @@ def test_a_parent_on_openmp_threads_gets_a_clear_error():
     r = _run("""
         import numba
         import numpy as np
-        from rwref.splat.pixel_box import cut_and_box_numba
+        from rwref.splat.fast.pixel_box import cut_and_box_numba
         cut_and_box_numba(np.ones((4, 3), np.float32), np.full(4, 0.5, np.float32), np.float32)
         if numba.threading_layer() != "omp":
             print("skip: threading layer", numba.threading_layer())

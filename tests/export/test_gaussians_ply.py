@@ -17,7 +17,7 @@ from rwref.img2occ.model import Img2Occ, spec_from_preset
 from rwref.img2occ.predict import MODEL_TAG, load_img2occ
 from rwref.nn.activations import stable_sigmoid
 from rwref.nn.checkpoint import save_checkpoint
-from rwref.splat.composite_numpy import ALPHA_MIN
+from rwref.splat.composite import ALPHA_MIN
 
 SMOKE = os.path.join(os.path.dirname(__file__), "..", "..", "tiny_data", "smoke")
 needs_smoke = pytest.mark.skipif(not os.path.isdir(SMOKE), reason="tiny_data/smoke not present")

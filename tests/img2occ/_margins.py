@@ -26,49 +26,65 @@ def forward_margins(model, inputs, targets) -> dict:
     (vout, maps), cache = model.forward(inputs)
     geom = inputs.geometry
     H, W = geom.image_hw
-    skip = clamp = stop = live_cut = radius = np.inf
-    n_pairs = 0
+    out = dict(skip=np.inf, clamp=np.inf, stop=np.inf, live=np.inf, radius=np.inf, pairs=0)
     for v, cam in enumerate(cache.cameras):
         o_all = cam.anchors.opacity
-        live_cut = min(live_cut, float(np.min(np.abs(255.0 * o_all - 1.0))) if o_all.size else np.inf)
+        if o_all.size:
+            out["live"] = min(out["live"], float(np.min(np.abs(255.0 * o_all - 1.0))))
         idx = cam.idx[cam.live]
         if idx.size == 0:
             continue
-        o = o_all[cam.live]
-        scales = cam.anchors.sigma[cam.live].astype(np.float64)
         quats = np.tile([1.0, 0, 0, 0], (idx.size, 1))
-        proj, _ = project_forward(geom.centres[idx], quats, scales, geom.viewmats[v], geom.Ks[v],
-                                  W, H)
-        a, b, c = proj.conics.T
-        det = a * c - b * b
+        m = camera_margins(geom.centres[idx], quats, cam.anchors.sigma[cam.live].astype(np.float64),
+                           cam.anchors.opacity[cam.live], geom.viewmats[v], geom.Ks[v], W, H,
+                           targets.mask[v])
+        out = merge_margins(out, m)
+    return out
+
+
+def merge_margins(a: dict, b: dict) -> dict:
+    """The smaller margin of each kind, the pairs added."""
+    return {k: (a[k] + b[k] if k == "pairs" else min(a[k], b[k])) for k in a}
+
+
+def camera_margins(means, quats, scales, opacities, viewmat, K, W, H, pixels) -> dict:
+    """Margins of one camera's Gaussians over the pixels (H, W) bool the loss sees
+    (``live`` is inf: the liveness cut is the model's, see ``forward_margins``)."""
+    skip = clamp = stop = radius = np.inf
+    n_pairs = 0
+    proj, _ = project_forward(means, quats, scales, viewmat, K, W, H)
+    a, b, c = proj.conics.T
+    det = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
         cov_xx, cov_yy = c / det, a / det                      # diagonal of Sigma'
         ext = 3.33 * np.sqrt(np.stack([cov_xx, cov_yy], 1))
-        radius = min(radius, float(np.min(np.abs(ext - np.round(ext)))))
-        order = sorted(range(idx.size), key=lambda i: (float(proj.depths[i]), i))
-        r = proj.radii
-        for (i_pix, j_pix) in zip(*np.nonzero(targets.mask[v])):
-            tx, ty = j_pix // TS, i_pix // TS
-            T = 1.0
-            for g in order:
-                if r[g, 0] <= 0 or r[g, 1] <= 0:
-                    continue
-                u, vv = proj.means2d[g]
-                if not (math.floor(u / TS - r[g, 0] / TS) <= tx < math.ceil(u / TS + r[g, 0] / TS)
-                        and math.floor(vv / TS - r[g, 1] / TS) <= ty
-                        < math.ceil(vv / TS + r[g, 1] / TS)):
-                    continue
-                dx, dy = j_pix + 0.5 - u, i_pix + 0.5 - vv
-                s = 0.5 * (a[g] * dx * dx + c[g] * dy * dy) + b[g] * dx * dy
-                og = float(o[g]) * math.exp(-s)
-                n_pairs += 1
-                skip = min(skip, abs(og / ALPHA_MIN - 1.0))
-                clamp = min(clamp, abs(og / ALPHA_MAX - 1.0))
-                alpha = min(og, ALPHA_MAX)
-                if alpha < ALPHA_MIN:
-                    continue
-                nt = T * (1.0 - alpha)
-                stop = min(stop, abs(nt / T_MIN - 1.0))
-                if nt <= T_MIN:
-                    break
-                T = nt
-    return dict(skip=skip, clamp=clamp, stop=stop, live=live_cut, radius=radius, pairs=n_pairs)
+        # a culled row (conic 0) makes this NaN, which min() in merge_margins passes over
+        radius = float(np.min(np.abs(ext - np.round(ext))))
+    r = proj.radii
+    order = sorted(range(means.shape[0]), key=lambda i: (float(proj.depths[i]), i))
+    for (i_pix, j_pix) in zip(*np.nonzero(pixels)):
+        tx, ty = j_pix // TS, i_pix // TS
+        T = 1.0
+        for g in order:
+            if r[g, 0] <= 0 or r[g, 1] <= 0:
+                continue
+            u, vv = proj.means2d[g]
+            if not (math.floor(u / TS - r[g, 0] / TS) <= tx < math.ceil(u / TS + r[g, 0] / TS)
+                    and math.floor(vv / TS - r[g, 1] / TS) <= ty
+                    < math.ceil(vv / TS + r[g, 1] / TS)):
+                continue
+            dx, dy = j_pix + 0.5 - u, i_pix + 0.5 - vv
+            s = 0.5 * (a[g] * dx * dx + c[g] * dy * dy) + b[g] * dx * dy
+            og = float(opacities[g]) * math.exp(-s)
+            n_pairs += 1
+            skip = min(skip, abs(og / ALPHA_MIN - 1.0))
+            clamp = min(clamp, abs(og / ALPHA_MAX - 1.0))
+            alpha = min(og, ALPHA_MAX)
+            if alpha < ALPHA_MIN:
+                continue
+            nt = T * (1.0 - alpha)
+            stop = min(stop, abs(nt / T_MIN - 1.0))
+            if nt <= T_MIN:
+                break
+            T = nt
+    return dict(skip=skip, clamp=clamp, stop=stop, live=np.inf, radius=radius, pairs=n_pairs)

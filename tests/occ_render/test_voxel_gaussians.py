@@ -8,7 +8,7 @@ from rwref.data.classes import FREE
 from rwref.img2occ.anchors import SCALE_INIT
 from rwref.occ_render.voxel_gaussians import (HARD_OPACITY, NUM_CHANNELS, background,
                                               voxel_gaussians)
-from rwref.splat.composite_numpy import ALPHA_MAX
+from rwref.splat.composite import ALPHA_MAX
 
 GRID = GridConfig((-4.0, -4.0, -0.8), (4.0, 4.0, 0.8), 0.4)     # 20 x 20 x 4
 

@@ -17,9 +17,10 @@ sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
 from _composite_scenes import (brute_force, gradcheck_scene, make_scene, margins,  # noqa: E402
                                random_scene)
 from rwref.nn.gradcheck import assert_gradcheck  # noqa: E402
-from rwref.splat import composite_numba, composite_numpy
+from rwref.splat import composite  # noqa: E402
+from rwref.splat.fast import composite_numba  # noqa: E402
 
-BACKENDS = [pytest.param(composite_numpy, id="numpy"), pytest.param(composite_numba, id="numba")]
+BACKENDS = [pytest.param(composite, id="numpy"), pytest.param(composite_numba, id="numba")]
 WRT = ["means2d", "conics", "opacities", "colors", "depths"]
 
 
@@ -181,7 +182,7 @@ def _gradcheck(backend, scene):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_gradcheck_numpy(seed):
-    _gradcheck(composite_numpy, gradcheck_scene(seed, n=12 + 4 * seed))
+    _gradcheck(composite, gradcheck_scene(seed, n=12 + 4 * seed))
 
 
 @pytest.mark.slow   # pure-Python speed under NUMBA_DISABLE_JIT (it is fast when compiled)
@@ -273,32 +274,6 @@ def test_one_bad_cotangent_anywhere_is_named(backend, dtype):
         want = backend.composite_backward(*huge, cache, check_finite=False)
     for a, b in zip(got, want):
         np.testing.assert_array_equal(a, b)
-
-
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_out_buffers_receive_the_images_and_bad_ones_are_refused(backend):
-    """``out=`` (render() passes slices of its (V, H, W, ...) outputs) gets exactly the
-    images the call would return, and a wrong shape, dtype or layout is named."""
-    scene = random_scene(np.random.default_rng(3), 30, 24, 20)
-    want, _ = run(backend, scene)
-    stack = np.full((2, 20, 24, 3), np.nan)
-    depth, alpha = np.full((2, 20, 24), np.nan), np.full((2, 20, 24), np.nan)
-    out = composite_numpy.CompositeOutputs(stack[1], depth[1], alpha[1])
-    got, cache = backend.composite_forward(**scene, out=out)
-    assert np.shares_memory(got.image, stack) and np.shares_memory(got.alpha, alpha)
-    for a, b in zip(got, want):
-        np.testing.assert_array_equal(a, b)
-    assert np.isnan(stack[0]).all() and np.isnan(depth[0]).all()      # the rest untouched
-    backend.composite_backward(*[np.ones_like(x) for x in want], cache)
-    for bad, match in [
-        (out._replace(image=np.zeros((20, 24, 2))), r"out.image: expected a float64 array"),
-        (out._replace(depth=np.zeros((20, 24), np.float32)), "out.depth"),
-        (out._replace(alpha=np.zeros((20, 48))[:, ::2]), "out.alpha: expected a writeable"),
-    ]:
-        with pytest.raises(ValueError, match=match):
-            backend.composite_forward(**scene, out=bad)
-    with pytest.raises(TypeError, match="out: expected CompositeOutputs"):
-        backend.composite_forward(**scene, out=(stack[1], depth[1], alpha[1]))
 
 
 def test_reference_case_is_safe_and_backend_independent():

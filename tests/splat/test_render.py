@@ -243,7 +243,7 @@ def test_camera_candidates_keep_every_gaussian_the_projection_keeps():
     quats = rng.standard_normal((n, 4))
     scales = np.exp(rng.uniform(np.log(0.01), np.log(3.0), (n, 3)))
     viewmats, Ks = ring_rig(64, 36)
-    from rwref.splat.render import camera_candidates
+    from rwref.splat.projection import camera_candidates
     total_kept = 0
     for v in range(6):
         p, _ = project_forward(means, quats, scales, viewmats[v], Ks[v], 64, 36)
@@ -255,7 +255,7 @@ def test_camera_candidates_keep_every_gaussian_the_projection_keeps():
 
 
 def test_render_equals_the_unpruned_pipeline():
-    from rwref.splat import composite_numpy
+    from rwref.splat import composite
     rng = np.random.default_rng(7)
     n = 400
     ang = rng.uniform(0, 2 * np.pi, n)
@@ -268,7 +268,7 @@ def test_render_equals_the_unpruned_pipeline():
     out, _ = render(*g, viewmats, Ks, 40, 24, bg, backend="numpy")
     for v in range(6):
         p, _ = project_forward(g[0], g[1], g[2], viewmats[v], Ks[v], 40, 24)
-        ref, _ = composite_numpy.composite_forward(p.means2d, p.conics, g[3], g[4], p.depths,
-                                                   p.radii, 40, 24, bg)
+        ref, _ = composite.composite_forward(p.means2d, p.conics, g[3], g[4], p.depths,
+                                             p.radii, 40, 24, bg)
         np.testing.assert_allclose(out.semantic[v], ref.image, rtol=0, atol=1e-12)
         np.testing.assert_allclose(out.depth[v], ref.depth, rtol=0, atol=1e-11)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from rwref.splat.fast.tiles_numba import bin_gaussians_numba
 from rwref.splat.tiles import TileBins, bin_gaussians, gaussian_tile_ranges, tile_grid
-from rwref.splat.tiles_numba import bin_gaussians_numba
 
 
 def brute_force_bins(means2d, radii, depths, width, height, ts=16):

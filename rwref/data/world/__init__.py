@@ -23,7 +23,8 @@ Everything is deterministic given ``(seed, scene_index)``. No equation of the
 paper lives here; the frames, grid and class conventions are DESIGN.md §4.
 The hot loops (ray casting, voxelising, DDA traversal) are Numba kernels, each
 with a NumPy twin of the same signature and a parity test; with the JIT
-disabled (``NUMBA_DISABLE_JIT=1``) the twins are used automatically.
+disabled (``NUMBA_DISABLE_JIT=1``) ``backend="auto"`` uses the twins
+(``rwref.core.backend``).
 """
 
 from .generate import generate_scene

@@ -29,12 +29,12 @@ primitive) have the same signature and give identical grids.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 from numba import njit, prange
 
 from .. import pmath
 from ...config import OCC3D_GRID, GridConfig
+from ...core.backend import backend_name
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
 from .raycast import _ground_labels_numpy
@@ -186,8 +186,7 @@ def voxelize_world(prims: PrimitiveSet, ego_to_global: np.ndarray, grid: GridCon
     """Occ3D semantics (X, Y, Z) uint8 of the world around the ego pose ``ego_to_global``."""
     if ego_to_global.shape != (4, 4):
         raise ValueError(f"ego_to_global: expected (4, 4), got {ego_to_global.shape}")
-    if backend not in ("auto", "numba", "numpy"):
-        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    use_numba = backend_name(backend) == "numba"     # a bad name is refused before any work
     shape = np.array(grid.shape, dtype=np.int64)
     gmin = np.array(grid.range_min, dtype=np.float64)
     size = float(grid.voxel_size)
@@ -204,7 +203,6 @@ def voxelize_world(prims: PrimitiveSet, ego_to_global: np.ndarray, grid: GridCon
     gxy = pmath.rotate_rows(np.stack([CX.ravel(), CY.ravel()], 1), ego_to_global[:2, :2]) + ego_to_global[:2, 3]
     labels = _ground_labels_numpy(gxy[:, 0], gxy[:, 1], local.rects, local.num_objects)
     ground_class = DEFAULT_MERGE_LUT[local.raw[labels]].reshape(shape[0], shape[1]).astype(np.uint8)
-    use_numba = backend == "numba" or (backend == "auto" and not numba.config.DISABLE_JIT)
     fn = voxelize_numba if use_numba else voxelize_numpy
     return fn(boxes, cyl, sph, obj_class, ranges, ground_class, ground_layer_index(grid), gmin, size,
               shape, int(nsub), PRIORITY)

@@ -43,10 +43,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numba import njit, prange
 
+from ...core.backend import backend_name
 from .. import pmath
 from ..classes import DEFAULT_MERGE_LUT, FREE
 from .primitives import PrimitiveSet
@@ -381,13 +381,6 @@ def raycast_numpy(origins, dirs, t_max, boxes, cylinders, spheres, rects, ray_li
 
 # ----------------------------------------------------------------------------- public entry
 
-def _use_numba(backend: str) -> bool:
-    if backend not in ("auto", "numba", "numpy"):
-        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
-    # Without the JIT the Numba kernel is a pure-Python loop: the vectorised twin is faster.
-    return backend == "numba" or (backend == "auto" and not numba.config.DISABLE_JIT)
-
-
 def cast_rays(origins: np.ndarray, dirs: np.ndarray, prims: PrimitiveSet, t_max=np.inf,
               backend: str = "auto", chunk: int = 4096, num_bins: int = 1024) -> RayHits:
     """First hits of rays o + t d against ``prims``.
@@ -412,7 +405,7 @@ def cast_rays(origins: np.ndarray, dirs: np.ndarray, prims: PrimitiveSet, t_max=
         raise AssertionError("visit_lists: inconsistent visiting lists")
     args = (prims.boxes, prims.cylinders, prims.spheres, prims.rects, ray_list, list_start,
             list_prim, list_key, list_ref, z_max)
-    if _use_numba(backend):
+    if backend_name(backend) == "numba":
         t, prim, normal = raycast_numba(origins, dirs, t_max, *args)
     else:
         # Chunks keep the (rays x primitives) arrays of the twin small.

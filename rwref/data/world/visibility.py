@@ -37,12 +37,12 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
 
 from .. import pmath
 from ...config import OCC3D_GRID, GridConfig
+from ...core.backend import backend_name
 from ..classes import FREE
 
 __all__ = ["dda_mark_numba", "dda_mark_numpy", "mask_from_rays", "lidar_mask", "camera_mask",
@@ -171,10 +171,7 @@ def mask_from_rays(origins, dirs, t_end, occupied, stop_at_occupied: bool,
     if occupied.shape != tuple(shape):
         raise ValueError(f"occupied: expected {tuple(shape)}, got {occupied.shape}")
     t_end = np.broadcast_to(np.asarray(t_end, dtype=np.float64), (len(dirs),)).copy()
-    if backend not in ("auto", "numba", "numpy"):
-        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
-    use_numba = backend == "numba" or (backend == "auto" and not numba.config.DISABLE_JIT)
-    fn = dda_mark_numba if use_numba else dda_mark_numpy
+    fn = dda_mark_numba if backend_name(backend) == "numba" else dda_mark_numpy
     return fn(origins, dirs, t_end, bool(stop_at_occupied), np.ascontiguousarray(occupied, bool),
               np.array(grid.range_min, dtype=np.float64), float(grid.voxel_size), shape)
 

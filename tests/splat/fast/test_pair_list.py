@@ -4,10 +4,12 @@ reference composites, with its G values, inside the per-tile slices."""
 import numpy as np
 import pytest
 
-from rwref.splat import composite_numba, composite_numpy
-from rwref.splat.composite_numpy import ALPHA_MAX, exp_neg
+from rwref.splat import composite
+from rwref.splat.composite import ALPHA_MAX
+from rwref.splat.fast import composite_numba
+from rwref.splat.fast.exp_neg import exp_neg
 
-from ._composite_scenes import random_scene
+from .._composite_scenes import random_scene
 
 
 def _scene(dtype, n=150, seed=3):
@@ -70,8 +72,8 @@ def test_recorded_pairs_are_the_composited_pairs(dtype):
 
 def test_reference_cache_has_no_pairs_and_still_feeds_the_numba_backward():
     scene = _scene(np.float64, seed=4)
-    out, c_ref = composite_numpy.composite_forward(**scene)
-    assert c_ref.pairs is None
+    out, c_ref = composite.composite_forward(**scene)
+    assert "pairs" not in c_ref._fields
     _, c_nb = composite_numba.composite_forward(**scene)
     cot = [np.random.default_rng(5).standard_normal(x.shape) for x in out]
     g_ref = composite_numba.composite_backward(*cot, c_ref)   # pairs rebuilt from the inputs
@@ -95,7 +97,7 @@ def test_tiles_use_disjoint_slots_inside_the_list_and_big_tiles_are_refused():
     assert all(a <= b for a, b in spans) and spans[-1][1] <= pl.G.shape[0]
     assert all(b0 <= a1 for (_, b0), (a1, _) in zip(spans, spans[1:]))   # no overlaps
     assert sum(b - a for a, b in spans) == pl.G.shape[0] == pl.pixel.shape[0]   # no gaps
-    from rwref.splat.pair_list import allocate_pairs
+    from rwref.splat.fast.pair_list import allocate_pairs
     big = bins._replace(tile_size=512)
     with pytest.raises(ValueError, match="tile_size 512"):
         allocate_pairs(big, cache.means2d, np.zeros(0), np.zeros(0), 40, 35, np.float32,
@@ -105,14 +107,14 @@ def test_tiles_use_disjoint_slots_inside_the_list_and_big_tiles_are_refused():
 def test_pixel_index_type_follows_the_tile_size_and_both_give_the_reference():
     """16 x 16 tiles store one-byte pixel indices, 32 x 32 tiles two-byte ones (1024
     pixels do not fit a byte); both give the reference's outputs and gradients."""
-    from rwref.splat.pair_list import pixel_index_dtype
+    from rwref.splat.fast.pair_list import pixel_index_dtype
     assert pixel_index_dtype(16) == np.uint8 and pixel_index_dtype(17) == np.uint16
     assert pixel_index_dtype(256) == np.uint16
     scene = random_scene(np.random.default_rng(8), 200, 70, 45, channels=3, dtype=np.float64,
                          std=(0.7, 5.0))
     for tile_size, kind in ((16, np.uint8), (32, np.uint16)):
         out_nb, c_nb = composite_numba.composite_forward(**scene, tile_size=tile_size)
-        out_np, c_np = composite_numpy.composite_forward(**scene, tile_size=tile_size)
+        out_np, c_np = composite.composite_forward(**scene, tile_size=tile_size)
         pixel = c_nb.pairs.flat(c_nb.bins.tile_offsets).pixel
         assert pixel.dtype == kind
         assert pixel.max() > (200 if tile_size == 32 else 100)   # the indices are used
@@ -120,5 +122,5 @@ def test_pixel_index_type_follows_the_tile_size_and_both_give_the_reference():
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
         cot = [np.random.default_rng(9).standard_normal(x.shape) for x in out_np]
         for a, b in zip(composite_numba.composite_backward(*cot, c_nb),
-                        composite_numpy.composite_backward(*cot, c_np)):
+                        composite.composite_backward(*cot, c_np)):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)

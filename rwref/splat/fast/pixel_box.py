@@ -69,7 +69,7 @@ def cut_and_box_numba(conics: np.ndarray, opacities: np.ndarray, dtype):
 
     The same float64 operations in the same order; only ``log`` may differ from
     NumPy's in the last bit, which the cut's 1e-3 margin absorbs
-    (``tests/splat/test_pixel_box.py``). In the two-thread (b) compositor of
+    (``tests/splat/fast/test_pixel_box.py``). In the two-thread (b) compositor of
     ``rwref bench splat`` the NumPy version was a serial ~1.2 ms per camera, in the
     forward and again in the backward.
     """

@@ -18,7 +18,7 @@ five gradient arrays:
     d[g] = sum over the rows r with row_ids[r] = g, in increasing r, of rows[r]
 
 The sum runs serially in entry order (tile order), so the gradients do not depend on
-the number of threads; the NumPy reference (``composite_numpy``) accumulates in the
+the number of threads; the NumPy reference (``composite``) accumulates in the
 same tile order, and the parity tests compare the two.
 
 Why serial: the pass streams the whole rows array once and is bound by memory, not
@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .composite_numpy import CompositeGrads
+from ..composite import CompositeGrads
 
 __all__ = ["composited_entries", "reduce_rows", "reduce_rows_numpy"]
 

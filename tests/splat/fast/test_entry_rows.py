@@ -4,11 +4,11 @@ per-Gaussian sums against their NumPy twin and a hand-made case."""
 import numpy as np
 import pytest
 
-from rwref.splat import composite_numba
-from rwref.splat.entry_rows import composited_entries, reduce_rows, reduce_rows_numpy
-from rwref.splat.pair_list import PairList
+from rwref.splat.fast import composite_numba
+from rwref.splat.fast.entry_rows import composited_entries, reduce_rows, reduce_rows_numpy
+from rwref.splat.fast.pair_list import PairList
 
-from ._composite_scenes import random_scene
+from .._composite_scenes import random_scene
 
 
 def test_reduce_rows_by_hand():

@@ -1,12 +1,13 @@
 """Alpha compositing, Eq. 4-5: the Numba backward kernel of ``composite_numba``.
 
 ``composite_numba.composite_backward`` prepares its arrays and calls one of the two
-drivers here: ``backward_kernel_parallel`` (a ``prange`` over the tiles in the
-interleaved order) or ``backward_kernel_serial`` (tiny workloads). Per tile, back to
+drivers of the one per-tile body here: ``backward_kernel_parallel`` (a ``prange`` over
+the tiles in the interleaved order) or ``backward_kernel_serial`` (a ``range``, for tiny
+workloads, where waking the thread pool costs more than the work). Per tile, back to
 front from T_final over the pairs the forward recorded (``pair_list``): T is recovered
 as T_i = T_{i+1} / (1 - alpha_i), B (the loss behind) accumulates, and each entry with
 pairs writes its own gradient row (``entry_rows``), so no two threads write one place.
-The maths and the non-differentiable points are in ``composite_numpy``'s docstring.
+The maths and the non-differentiable points are in ``composite``'s docstring.
 
 While each tile reads the cotangents it also checks them: ``tile_bad[t]`` is set if a
 value is not finite (or so large that the probe overflows); composite_backward then
@@ -15,10 +16,29 @@ runs the exact check, which names the index.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["backward_kernel_parallel", "backward_kernel_serial"]
+from .pair_list import PairList
+
+__all__ = ["Cotangents", "GradientRows", "backward_kernel_parallel", "backward_kernel_serial"]
+
+
+class Cotangents(NamedTuple):
+    """The cotangents of the forward's outputs, in its dtype, C-contiguous."""
+    dimage: np.ndarray   # (H, W, C)
+    ddepth: np.ndarray   # (H, W)
+    dalpha: np.ndarray   # (H, W)
+
+
+class GradientRows(NamedTuple):
+    """What the kernel writes: one gradient row per composited tile-list entry (``entry_rows``)."""
+    row_start: np.ndarray   # (tiles + 1,) int64: tile t's rows are row_start[t] .. [t + 1]
+    rows: np.ndarray        # (R, 7 + C): dmean_x, dmean_y, da, db, dc, dopacity, ddepth, dcolors
+    row_ids: np.ndarray     # (R,) int64: the Gaussian of each row
+    tile_bad: np.ndarray    # (tiles,) bool: the tile read a non-finite cotangent
 
 
 @njit(cache=True, fastmath={"reassoc"})
@@ -33,10 +53,14 @@ def _dot(x, y):
 
 
 @njit(cache=True)
-def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                   opacities, colors, depths, background, consts, T_final, last_count,
-                   pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, dimage,
-                   ddepth, dalpha, row_start, rows, row_ids, tile_bad):
+def _backward_tile(t, tiles, splats, T_final, last_count, pairs, cots, grads):
+    """Tile t back to front. ``tiles``: tiles_numba.TileLists; ``splats``:
+    composite_numba.Splats; ``pairs``: pair_list.PairList."""
+    offsets, ids, tiles_x, tile_size, width, height = tiles
+    means2d, conics, opacities, colors, depths, background, consts = splats
+    pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows = pairs
+    dimage, ddepth, dalpha = cots
+    row_start, rows, row_ids, tile_bad = grads
     half, one, alpha_max = consts[0], consts[1], consts[2]
     dt = means2d.dtype.type
     C = colors.shape[1]
@@ -138,28 +162,17 @@ def _backward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, 
 
 
 @njit(parallel=True, cache=True)
-def backward_kernel_parallel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                              conics, opacities, colors, depths, background, consts, T_final,
-                              last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                              tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                              tile_bad):
+def backward_kernel_parallel(tile_order, tiles, splats, T_final, last_count, pairs, cots, grads):
+    # Numba cannot pass a tuple inside a named tuple (PairList.pixel, .G) into a prange
+    # body: the fields go in one by one and the PairList is rebuilt inside.
+    pair_start, pixel, G, entry_end, tile_worker, tile_rows = pairs
     for k in prange(tile_order.shape[0]):
-        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                       tile_bad)
+        _backward_tile(tile_order[k], tiles, splats, T_final, last_count,
+                       PairList(pair_start, pixel, G, entry_end, tile_worker, tile_rows), cots,
+                       grads)
 
 
 @njit(cache=True)
-def backward_kernel_serial(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d,
-                            conics, opacities, colors, depths, background, consts, T_final,
-                            last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                            tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                            tile_bad):
+def backward_kernel_serial(tile_order, tiles, splats, T_final, last_count, pairs, cots, grads):
     for k in range(tile_order.shape[0]):
-        _backward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height, means2d,
-                       conics, opacities, colors, depths, background, consts, T_final,
-                       last_count, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                       tile_rows, dimage, ddepth, dalpha, row_start, rows, row_ids,
-                       tile_bad)
+        _backward_tile(tile_order[k], tiles, splats, T_final, last_count, pairs, cots, grads)

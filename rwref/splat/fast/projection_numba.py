@@ -3,7 +3,7 @@
 Same contract as ``projection.project_forward`` / ``project_backward`` on the quats +
 scales path: the same checks, :class:`ProjectedGaussians`, :class:`ProjectionGrads` and
 dtypes, equal up to the order of floating-point operations
-(``tests/splat/test_projection_numba.py``). The reference's docstring has the maths,
+(``tests/splat/fast/test_projection_numba.py``). The reference's docstring has the maths,
 the culling and the non-differentiable points, ``docs/derivations/ewa_projection.md``
 the backward. No ``covars=`` path (use the reference). Also the twin of render()'s
 pre-cull, :func:`camera_candidates_numba`.
@@ -41,9 +41,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from rwref.nn.checks import check_array
-from .covariance import QUAT_NORM_EPS
-from .projection import (RADIUS_SIGMAS, ProjectedGaussians, ProjectionGrads, _check_camera,
+from ...nn.checks import check_array
+from ..covariance import QUAT_NORM_EPS
+from ..projection import (RADIUS_SIGMAS, ProjectedGaussians, ProjectionGrads, _check_camera,
                          _cotangent, clamp_limits)
 
 __all__ = ["CHUNK", "ProjectionNumbaCache", "project_forward_numba", "project_backward_numba",
@@ -238,8 +238,10 @@ def project_forward_numba(means, quats, scales, viewmat, K, width, height, near=
     """Eq. 2-3 for N Gaussians in one camera, parallel -> (ProjectedGaussians, cache).
 
     The twin of ``project_forward(means, quats, scales, viewmat, K, width, height, near,
-    far, eps2d, antialiased, check_finite=check_finite)``: the same checks and error
-    messages, the same outputs.
+    far, eps2d, antialiased)``: the same checks and error messages, the same outputs.
+    ``check_finite=False`` skips the finite check of means, quats and scales (their
+    shapes are still checked): render() checks the whole scene once, not every camera's
+    rows again.
     """
     if quats is None or scales is None:
         raise ValueError("project_forward_numba: pass quats and scales (the Numba twin has "
@@ -436,7 +438,7 @@ def project_backward_numba(dprojected, cache: ProjectionNumbaCache) -> Projectio
 
 @njit(cache=True)
 def _candidates_chunk(c, means, scales, view, cam, ok):
-    """render.camera_candidates' test for Gaussians c * CHUNK ...: the same float64
+    """projection.camera_candidates' test for Gaussians c * CHUNK ...: the same float64
     expressions in the same order (see its docstring for the bound)."""
     fx, fy, cx, cy = cam[_FX], cam[_FY], cam[_CX], cam[_CY]
     lx2, ly2 = max(cam[_LXN], cam[_LXP]) ** 2, max(cam[_LYN], cam[_LYP]) ** 2
@@ -470,7 +472,7 @@ def _candidates_serial(means, scales, view, cam, ok):
 
 def camera_candidates_numba(means, scales, viewmat, K, width: int, height: int, near: float,
                             far: float, eps2d: float = 0.3) -> np.ndarray:
-    """The twin of ``render.camera_candidates`` (the same indices) as one parallel pass.
+    """The twin of ``projection.camera_candidates`` (the same indices) as one parallel pass.
 
     With the projection in Numba, the NumPy pre-cull became render()'s largest cost outside
     the compositor (~10 ms per camera for the (b) scene's 62,509 Gaussians, serial).

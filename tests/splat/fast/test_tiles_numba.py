@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from rwref.splat.fast.tiles_numba import bin_gaussians_numba
 from rwref.splat.tiles import bin_gaussians
-from rwref.splat.tiles_numba import bin_gaussians_numba
 
 
 def _assert_same_bins(means, radii, depths, width, height, tile_size=16):
@@ -71,7 +71,7 @@ def test_empty_and_all_culled():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_depth_order_is_the_stable_argsort(dtype):
     """Ties by index, negative depths, -0.0 beside +0.0 (equal as floats), huge and tiny."""
-    from rwref.splat.tiles_numba import depth_order
+    from rwref.splat.fast.tiles_numba import depth_order
     rng = np.random.default_rng(0)
     d = np.round(rng.uniform(-5, 5, 4000), 1)
     d[:6] = [0.0, -0.0, 0.0, -0.0, 3e38 if dtype == np.float32 else 1e300, -1e-40]
@@ -86,7 +86,7 @@ def test_depth_order_is_the_stable_argsort(dtype):
 def test_any_number_of_parts_gives_the_reference_bins(parts):
     """The parallel counting sort splits the depth order into parts (one per thread):
     the bins must not depend on how many, including parts that hold no Gaussian."""
-    from rwref.splat import tiles_numba
+    from rwref.splat.fast import tiles_numba
     rng = np.random.default_rng(11)
     n, W, H = 5000, 352, 192
     means = np.stack([rng.uniform(-40, W + 40, n), rng.uniform(-40, H + 40, n)], 1)
@@ -105,7 +105,7 @@ def test_any_number_of_parts_gives_the_reference_bins(parts):
 
 
 def test_large_scenes_take_the_parallel_path(monkeypatch):
-    from rwref.splat import tiles_numba
+    from rwref.splat.fast import tiles_numba
     seen = []
     real = tiles_numba._counting_sort
     monkeypatch.setattr(tiles_numba, "_counting_sort",

@@ -4,8 +4,8 @@ twins against the NumPy lines, by hand, and bad input."""
 import numpy as np
 import pytest
 
-from rwref.splat.camera_scatter import (add_rows_numba, add_rows_numpy, take_rows_numba,
-                                       take_rows_numpy)
+from rwref.splat.fast.camera_scatter import (add_rows_numba, add_rows_numpy, take_rows_numba,
+                                            take_rows_numpy)
 
 
 def test_by_hand():

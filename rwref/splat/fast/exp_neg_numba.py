@@ -1,10 +1,10 @@
-"""exp(-s) in Numba, bitwise equal to the NumPy reference ``composite_numpy.exp_neg``.
+"""exp(-s) in Numba, bitwise equal to its NumPy twin ``exp_neg.exp_neg``.
 
 The compositor's alpha test (o exp(-sigma) >= 1/255) and its early stop are
 discrete decisions: a last-bit difference in exp between the two backends could
 flip one and change a pixel. So both evaluate the same Cody-Waite reduction and
 Taylor polynomial with the same operations in the same order, in the working
-dtype (see ``composite_numpy.exp_neg``: degree 13 in float64, accurate to 1 ulp on
+dtype (see ``exp_neg.exp_neg``: degree 13 in float64, accurate to 1 ulp on
 [0, 6]; degree 7 in float32, to 1.25 ulp), and the parity test
 ``test_exp_neg_twins_are_bitwise_equal_and_accurate`` compares them bit for bit.
 """
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .composite_numpy import (_INV_LN2, _INV_LN2_32, _LN2_HI, _LN2_HI_32, _LN2_LO, _LN2_LO_32,
-                              EXP32_COEFS, EXP_COEFS)
+from .exp_neg import (_INV_LN2, _INV_LN2_32, _LN2_HI, _LN2_HI_32, _LN2_LO, _LN2_LO_32,
+                      EXP32_COEFS, EXP_COEFS)
 
 __all__ = ["exp_neg_scalar", "exp_neg32_scalar", "exp_neg_batch", "exp_neg_numba"]
 
@@ -26,7 +26,7 @@ _F32 = np.float32
 
 @njit(cache=True, inline="always")
 def exp_neg_scalar(s):
-    """Scalar twin of composite_numpy.exp_neg in float64: the same operations in the same
+    """Scalar twin of exp_neg.exp_neg in float64: the same operations in the same
     order (Numba does not contract a * b + c into an FMA, so the results are bitwise equal)."""
     k = np.floor(s * _INV_LN2 + 0.5)
     r = (k * _LN2_HI - s) + k * _LN2_LO
@@ -61,7 +61,7 @@ def exp_neg_scalar(s):
 
 @njit(cache=True, inline="always")
 def exp_neg32_scalar(s):
-    """Scalar twin of composite_numpy.exp_neg in float32 (s a float32): every constant
+    """Scalar twin of exp_neg.exp_neg in float32 (s a float32): every constant
     is a float32, so no operation is widened to float64."""
     k = np.floor(s * _INV_LN2_32 + _F32(0.5))
     r = (k * _LN2_HI_32 - s) + k * _LN2_LO_32

@@ -2,7 +2,7 @@
 (render backward).
 
 render() gives each camera only its candidates, the Gaussians ``idx`` that can reach its
-image (``render.camera_candidates``), so the backward of camera v returns gradients for
+image (``projection.camera_candidates``), so the backward of camera v returns gradients for
 those rows only and adds them into the scene's gradient arrays:
 
     dst[idx[i]] += src[i]        i = 0 .. len(idx) - 1, idx strictly increasing

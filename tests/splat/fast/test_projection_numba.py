@@ -9,13 +9,13 @@ import pytest
 from rwref.nn.gradcheck import assert_gradcheck
 from rwref.reference.cases_splat_projection import (CAMERA_HEIGHT, CAMERA_K, CAMERA_VIEWMAT,
                                                     CAMERA_WIDTH, camera_to_world, random_scene)
-from rwref.splat import projection_numba
+from rwref.splat.fast import projection_numba
+from rwref.splat.fast.projection_numba import (ProjectionNumbaCache, project_backward_numba,
+                                               project_forward_numba)
 from rwref.splat.projection import (ProjectedCotangents, ProjectedGaussians, ProjectionCache,
                                     clamp_limits, project_backward, project_forward)
-from rwref.splat.projection_numba import (ProjectionNumbaCache, project_backward_numba,
-                                          project_forward_numba)
 
-sys.path.insert(0, os.path.dirname(__file__))  # the reference test's scene helpers
+sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))  # tests/splat: test_projection
 from test_projection import assert_margins  # noqa: E402
 from test_projection import projector as reference_projector  # noqa: E402
 
@@ -317,7 +317,7 @@ def test_bad_cotangent_and_missing_quats(rng):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_camera_candidates_twin_gives_the_same_indices(dtype):
     from rwref.bench.splat import ring_rig
-    from rwref.splat.render import camera_candidates
+    from rwref.splat.projection import camera_candidates
     rng = np.random.default_rng(6)       # the scene of test_render's candidates test
     n = 4000
     ang, dist = rng.uniform(0, 2 * np.pi, n), np.exp(rng.uniform(np.log(0.05), np.log(60.0), n))

@@ -29,8 +29,9 @@ After the forward, ``compact_pairs`` gives each array's unused tail back
 (``ndarray.resize``, a realloc that shrinks in place, no copy), so a cache holds only
 the pairs it has: 5 bytes per pair in float32 with 16 x 16 tiles
 (``pixel_index_dtype``). (One shared array in regions would need moving together
-afterwards: 3-5 ms of serial copying per 6 cameras of ``rwref bench splat`` (b).) Which worker stored a tile's pairs changes no result.
-``PairList.flat()`` gives the same pairs in one array, for reading and tests.
+afterwards: 3-5 ms of serial copying per 6 cameras of ``rwref bench splat`` (b).)
+Which worker stored a tile's pairs changes no result. ``PairList.flat()`` gives the
+same pairs in one array, for reading and tests.
 
 Changing nothing in the results: the backward computes the same floating-point
 operations on the same G values as the one that recomputed them.
@@ -44,6 +45,7 @@ import numpy as np
 from numba import njit, prange
 
 from .pixel_box import pixel_range
+from .tiles_numba import tile_lists
 
 __all__ = ["PairList", "FlatPairs", "allocate_pairs", "compact_pairs", "pixel_index_dtype",
            "MAX_TILE_PIXELS"]
@@ -90,12 +92,12 @@ class PairList(NamedTuple):
 
 
 @njit(parallel=True, cache=True)
-def _capacity_kernel(tile_order, offsets, ids, tiles_x, tile_size, width, height, means2d, hx,
-                     hy, cap):
+def _capacity_kernel(tile_order, tiles, means2d, hx, hy, cap):
     # Over the tiles in the forward's interleaved order: prange splits it into one
     # contiguous share per thread, and in image order one thread would get the sky and
     # the other the ground. (b) of ``rwref bench splat``, six cameras, two threads:
     # 1.47 -> 0.83 ms (one thread: 1.59).
+    offsets, ids, tiles_x, tile_size, width, height = tiles
     for k in prange(tile_order.shape[0]):
         t = tile_order[k]
         ty = t // tiles_x
@@ -118,8 +120,7 @@ def allocate_pairs(bins, means2d, hx, hy, width: int, height: int, dtype, tile_o
     tiles tile_order[chunks[w]:chunks[w + 1]] into ``pixel[w]`` and ``G[w]``."""
     index_dtype = pixel_index_dtype(bins.tile_size)
     cap = np.empty(bins.num_tiles, np.int64)
-    _capacity_kernel(tile_order, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
-                     bins.tile_size, int(width), int(height), means2d, hx, hy, cap)
+    _capacity_kernel(tile_order, tile_lists(bins, width, height), means2d, hx, hy, cap)
     n_tiles = bins.num_tiles
     # Worker w gets the w-th interleaved group of tile_order (tiles w, w + k, w + 2k, ...;
     # composite_numba._interleaved_tile_order), so each worker samples the whole image.

@@ -1,7 +1,7 @@
 """Alpha compositing of projected Gaussians, Eq. 4-5: the readable NumPy reference.
 
-This is the file to study. ``composite_numba.py`` implements the same contract
-(same signature, same cache, same results to rounding) as a parallel kernel.
+This is the file to study. ``fast/composite_numba.py`` implements the same contract
+(the same signature, cache and results to rounding) as a parallel kernel.
 
 Forward (per pixel p with centre x_p = (i + 0.5, j + 0.5), DESIGN.md §4)
 ------------------------------------------------------------------------
@@ -49,9 +49,9 @@ Non-differentiable points (tests keep a margin from them):
   * sigma = 0 for a conic that is not positive definite (the sigma < 0 skip).
 
 Precision: all arithmetic is in the inputs' dtype (float32 or float64), G =
-exp(-sigma) included: :func:`exp_neg` evaluates it with plain + and * (to 1 ulp in
-float64, 1.25 ulp in float32), with the same operations in both backends. So both
-backends get bitwise the same G and take the same discrete decisions (skip, stop).
+exp(-sigma) included. G comes from ``fast/exp_neg.py``'s :func:`exp_neg`, not
+``np.exp``: the Numba kernel evaluates the same operations, so both backends get
+bitwise the same G and take the same discrete decisions (skip, stop).
 
 Shapes: means2d (N, 2), conics (N, 3), opacities (N,), colors (N, C),
 depths (N,), radii (N, 2) int, background (C,) -> image (H, W, C),
@@ -65,11 +65,12 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.checks import check_array, check_in_range, check_shape
+from .fast.exp_neg import SIGMA_CLIP, exp_neg
 from .tiles import TILE_SIZE, TileBins, bin_gaussians
 
-__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "SIGMA_CLIP", "EXP_COEFS", "EXP32_COEFS",
-           "exp_neg", "CompositeOutputs", "CompositeGrads",
-           "CompositeCache", "prepare_composite", "composite_forward", "composite_backward",
+__all__ = ["ALPHA_MAX", "ALPHA_MIN", "T_MIN", "CompositeOutputs", "CompositeGrads",
+           "CompositeCache", "check_composite_inputs", "working_arrays", "binned_radii",
+           "prepare_composite", "composite_forward", "composite_backward",
            "check_composite_cotangents"]
 
 ALPHA_MAX = 0.999        # alpha clamp (keeps 1 - alpha >= 1e-3 for the backward division)
@@ -104,8 +105,6 @@ class CompositeCache(NamedTuple):
     n_visited: np.ndarray   # (H, W) int32: tile-list entries evaluated (Gaussian-pixel pairs)
     width: int
     height: int
-    pairs: tuple | None = None   # composite_numba's PairList (the composited pairs); the
-                                 # reference records none, its backward needs none
 
 
 class _Consts(NamedTuple):
@@ -122,66 +121,54 @@ def _consts(dtype) -> _Consts:
     return _Consts(t(0.5), t(1.0), t(ALPHA_MAX), t(ALPHA_MIN), t(T_MIN))
 
 
-def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, height,
-                      background, tile_size=TILE_SIZE, binner=bin_gaussians,
-                      check_attributes=True):
-    """Shared entry checks and tile binning of both backends.
-
-    ``binner`` bins the Gaussians: ``tiles.bin_gaussians`` (NumPy, the reference)
-    or its Numba twin ``tiles_numba.bin_gaussians_numba``; the bins are identical.
-
-    Returns ``(arrays, bins)`` where ``arrays`` = (means2d, conics, opacities,
-    colors, depths, background) all in one float dtype (the result type of the
-    inputs). Gaussians with opacity < 1/255 can never pass the alpha test
-    (alpha <= o), so they are not binned; this changes no output or gradient.
-    ``check_attributes=False`` skips the value checks of opacities (finite, in [0, 1])
-    and colors (finite), for a caller that has checked them (render: the whole scene
-    once, not every camera's rows again); shapes are always checked, and the projected
-    means2d, conics and depths always for finite values.
-    """
+def check_composite_inputs(means2d, conics, opacities, colors, depths, radii,
+                           background) -> None:
+    """The entry checks: shapes, float dtypes, finite values, opacities in [0, 1] and an
+    integer radii array. A ValueError (TypeError for a dtype) names the array and the
+    first bad index."""
     dims = check_array("means2d", means2d, ("N", 2))
     check_array("conics", conics, ("N", 3), dims)
-    check_array("opacities", opacities, ("N",), dims, finite=check_attributes)
-    if check_attributes:
-        check_in_range("opacities", opacities, 0.0, 1.0)
-    check_array("colors", colors, ("N", "C"), dims, finite=check_attributes)
+    check_array("opacities", opacities, ("N",), dims)
+    check_in_range("opacities", opacities, 0.0, 1.0)
+    check_array("colors", colors, ("N", "C"), dims)
     check_array("depths", depths, ("N",), dims)
     check_shape("radii", radii, ("N", 2), dims)
     if radii.dtype.kind not in "iu":
         raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
-    background = np.asarray(background)
-    check_array("background", background, ("C",), dims)
+    check_array("background", np.asarray(background), ("C",), dims)
+
+
+def working_arrays(means2d, conics, opacities, colors, depths, background) -> tuple:
+    """The inputs, C-contiguous, in one float dtype: the result type of the first five."""
     dtype = np.result_type(means2d, conics, opacities, colors, depths)
-    arrays = tuple(np.ascontiguousarray(a, dtype=dtype)
-                   for a in (means2d, conics, opacities, colors, depths, background))
-    live = opacities.astype(dtype) >= _consts(dtype).alpha_min
-    radii_live = np.where(live[:, None], radii, 0)
-    bins = binner(arrays[0], radii_live, arrays[4], width, height, tile_size)
+    return tuple(np.ascontiguousarray(a, dtype=dtype)
+                 for a in (means2d, conics, opacities, colors, depths, background))
+
+
+def binned_radii(opacities, radii):
+    """The radii to bin with: 0 (not binned) for a Gaussian with opacity < 1/255. It can
+    never pass the alpha test (alpha <= o), so leaving it out changes no output or
+    gradient. ``opacities`` in the working dtype."""
+    live = opacities >= _consts(opacities.dtype).alpha_min
+    return np.where(live[:, None], radii, 0)
+
+
+def prepare_composite(means2d, conics, opacities, colors, depths, radii, width, height,
+                      background, tile_size=TILE_SIZE):
+    """Entry checks and tile binning (``tiles.bin_gaussians``) -> ``(arrays, bins)``,
+    ``arrays`` = (means2d, conics, opacities, colors, depths, background) in one float
+    dtype (:func:`working_arrays`)."""
+    check_composite_inputs(means2d, conics, opacities, colors, depths, radii, background)
+    arrays = working_arrays(means2d, conics, opacities, colors, depths, background)
+    bins = bin_gaussians(arrays[0], binned_radii(arrays[2], radii), arrays[4], width, height,
+                         tile_size)
     return arrays, bins
-
-
-def check_out(out, width: int, height: int, channels: int, dtype):
-    """Validate the ``out=`` buffers of composite_forward: a CompositeOutputs of
-    C-contiguous arrays, image (H, W, C), depth and alpha (H, W), in the forward's dtype."""
-    if not isinstance(out, CompositeOutputs):
-        raise TypeError(f"out: expected CompositeOutputs, got {type(out).__name__}")
-    for name, arr, shape in (("image", out.image, (height, width, channels)),
-                             ("depth", out.depth, (height, width)),
-                             ("alpha", out.alpha, (height, width))):
-        if not isinstance(arr, np.ndarray) or arr.shape != shape or arr.dtype != dtype:
-            got = (arr.shape, arr.dtype) if isinstance(arr, np.ndarray) else type(arr).__name__
-            raise ValueError(f"out.{name}: expected a {np.dtype(dtype)} array of shape {shape}, "
-                             f"got {got}")
-        if not arr.flags.c_contiguous or not arr.flags.writeable:
-            raise ValueError(f"out.{name}: expected a writeable C-contiguous array")
-    return out
 
 
 def check_composite_cotangents(dimage, ddepth, dalpha, cache: CompositeCache,
                                finite: bool = True):
-    """Shape-check the cotangents (and that they are finite, unless ``finite`` is False:
-    render_backward has checked all its cameras' at once) and cast them to the
-    forward's dtype."""
+    """Shape-check the cotangents (and that they are finite, unless ``finite`` is False)
+    and cast them to the forward's dtype."""
     h, w, c = cache.height, cache.width, cache.colors.shape[1]
     check_array("dimage", dimage, (h, w, c), finite=finite)
     check_array("ddepth", ddepth, (h, w), finite=finite)
@@ -200,66 +187,6 @@ def _tile_pixels(bins: TileBins, t: int, width: int, height: int, dtype):
     return (slice(y0, y1), slice(x0, x1)), px.ravel().astype(dtype), py.ravel().astype(dtype)
 
 
-# exp(-s) on [0, 6] (see exp_neg): exp(-s) = 2^-k exp(r), r = k ln2 - s, |r| <= ln2 / 2.
-_INV_LN2 = 1.4426950408889634
-_LN2_HI = 6.93147180369123816490e-01     # ln 2 split in two (Cody-Waite): k * _LN2_HI is exact
-_LN2_LO = 1.90821492927058770002e-10
-EXP_COEFS = tuple(1.0 / float(np.prod(np.arange(1, n + 1, dtype=np.float64))) for n in range(14))
-SIGMA_CLIP = 6.0   # o exp(-6) < 1/255 for every o <= 1: beyond this G is never used
-# The float32 version: ln 2 = _LN2_HI_32 + _LN2_LO_32 with _LN2_HI_32 exact in 9 bits (so
-# k * _LN2_HI_32 is exact for k <= 9), and the Taylor polynomial up to degree 7
-# (truncation < 6e-9 relative for |r| <= 0.35, a tenth of a float32 ulp).
-_INV_LN2_32 = np.float32(_INV_LN2)
-_LN2_HI_32 = np.float32(0.693359375)
-_LN2_LO_32 = np.float32(-2.12194440e-4)
-EXP32_COEFS = tuple(np.float32(c) for c in EXP_COEFS[:8])
-_POW2_STEPS = ((8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 2.0 ** -2), (1.0, 2.0 ** -1))
-_EXP_CONSTANTS = {np.dtype(np.float64): (_INV_LN2, _LN2_HI, _LN2_LO, EXP_COEFS),
-                  np.dtype(np.float32): (_INV_LN2_32, _LN2_HI_32, _LN2_LO_32, EXP32_COEFS)}
-
-
-def exp_neg(s, dtype=np.float64):
-    """exp(-s) for s in [0, 6] in ``dtype``, with plain + and * only: to 1 ulp in
-    float64, to 1.25 ulp in float32 (``tests/splat/test_composite_parity.py``).
-
-    Why not ``np.exp``: NumPy's and Numba's ``exp`` differ in the last bit for
-    a few percent of inputs, and a one-bit difference in alpha can flip a skip
-    or stop decision, or grow by 1/(1 - alpha) <= 1000 in the backward. This
-    function is evaluated with the same operations in both backends, so G is
-    bitwise equal. Method: k = round(s / ln2), r = k ln2 - s (two-part ln2),
-    exp(r) by its Taylor polynomial (float64: degree 13, truncation < 1e-17 for
-    |r| <= 0.35; float32: degree 7, all in float32 arithmetic), times 2^-k built
-    from exact powers of two (k <= 9).
-
-    Why float32 in float32: the Numba forward spends about a tenth of its time on
-    exp, and in float32 a SIMD register holds twice the values and the polynomial
-    is half as long (``rwref bench splat``; docs/performance.md).
-    """
-    dtype = np.dtype(dtype)
-    if dtype not in _EXP_CONSTANTS:
-        raise TypeError(f"exp_neg: dtype must be float32 or float64, got {dtype}")
-    # In float32 every constant is a float32, so that no step is widened to float64.
-    inv_ln2, ln2_hi, ln2_lo, coefs = _EXP_CONSTANTS[dtype]
-    s = np.asarray(s, dtype=dtype)
-    k = np.floor(s * inv_ln2 + dtype.type(0.5))
-    r = (k * ln2_hi - s) + k * ln2_lo
-    p = np.full_like(s, coefs[-1])
-    for c in coefs[-2::-1]:                # Horner, from the highest degree down
-        p = p * r + c
-    return p * _pow2_neg(k)
-
-
-def _pow2_neg(k):
-    """2^-k for integer-valued k in [0, 15], as products of exact powers of two."""
-    dt = k.dtype.type
-    scale = np.ones_like(k)
-    for step, factor in _POW2_STEPS:
-        big = k >= dt(step)
-        scale = np.where(big, scale * dt(factor), scale)
-        k = np.where(big, k - dt(step), k)
-    return scale
-
-
 def _alpha(px, py, mean, conic, opacity, k: _Consts):
     """sigma, G, o*G and alpha of one Gaussian at the pixel centres (px, py)."""
     dx = px - mean[0]
@@ -275,24 +202,16 @@ def _alpha(px, py, mean, conic, opacity, k: _Consts):
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
-                      background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None,
-                      *, check_attributes: bool = True):
+                      background, tile_size: int = TILE_SIZE):
     """Eq. 4-5 front to back, per tile, vectorised over the tile's pixels.
 
     Returns ``(CompositeOutputs(image (H,W,C), depth (H,W), alpha (H,W)), CompositeCache)``.
-    With ``out`` (``check_out``) the images are written into its arrays, which are
-    returned (render() passes one camera's slices of its (V, H, W, ...) outputs).
-    ``check_attributes=False``: opacities and colors were checked by the caller
-    (``prepare_composite``).
     """
     (means2d, conics, opacities, colors, depths, background), bins = prepare_composite(
-        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
-        check_attributes=check_attributes)
+        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size)
     dt = means2d.dtype
     k = _consts(dt)
     C = colors.shape[1]
-    if out is not None:                   # a bad buffer is refused before any work
-        check_out(out, width, height, C, dt)
     image = np.zeros((height, width, C), dt)
     depth = np.zeros((height, width), dt)
     T_final = np.ones((height, width), dt)
@@ -330,11 +249,7 @@ def composite_forward(means2d, conics, opacities, colors, depths, radii, width: 
         last_count[block] = last.reshape(last_count[block].shape)
         n_visited[block] = visited.reshape(n_visited[block].shape)
 
-    alpha = (k.one - T_final).astype(dt)
-    if out is not None:
-        out.image[...], out.depth[...], out.alpha[...] = image, depth, alpha
-    else:
-        out = CompositeOutputs(image, depth, alpha)
+    out = CompositeOutputs(image, depth, (k.one - T_final).astype(dt))
     cache = CompositeCache(means2d, conics, opacities, colors, depths, background, bins,
                            T_final, last_count, n_visited, int(width), int(height))
     return out, cache

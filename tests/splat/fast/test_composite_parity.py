@@ -15,10 +15,11 @@ import numba
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))  # for `import _composite_scenes`
+sys.path.insert(0, os.path.dirname(os.path.dirname(__file__)))  # tests/splat: _composite_scenes
 from _composite_scenes import make_scene, random_covariances, random_scene  # noqa: E402
-from rwref.splat import composite_numba, composite_numpy  # noqa: E402
-from rwref.splat.pixel_box import cut_and_box  # noqa: E402
+from rwref.splat import composite  # noqa: E402
+from rwref.splat.fast import composite_numba  # noqa: E402
+from rwref.splat.fast.pixel_box import cut_and_box  # noqa: E402
 
 TOL = {np.float32: 1e-5, np.float64: 1e-10}
 DTYPES = [pytest.param(np.float32, id="f32"), pytest.param(np.float64, id="f64")]
@@ -94,7 +95,7 @@ def assert_close(name, got, ref, tol):
 
 
 def check_parity(scene, dtype, rng):
-    out_r, cache_r = composite_numpy.composite_forward(**scene)
+    out_r, cache_r = composite.composite_forward(**scene)
     out_n, cache_n = composite_numba.composite_forward(**scene)
     tol = TOL[dtype]
     for name in out_r._fields:
@@ -104,7 +105,7 @@ def check_parity(scene, dtype, rng):
     np.testing.assert_array_equal(cache_n.n_visited, cache_r.n_visited)
     assert_close("T_final", cache_n.T_final, cache_r.T_final, tol)
     cot = [rng.standard_normal(x.shape).astype(dtype) for x in out_r]
-    g_r = composite_numpy.composite_backward(*cot, cache_r)
+    g_r = composite.composite_backward(*cot, cache_r)
     g_n = composite_numba.composite_backward(*cot, cache_n)
     g_x = composite_numba.composite_backward(*cot, cache_r)   # caches are interchangeable
     for name in g_r._fields:
@@ -157,36 +158,6 @@ def test_numba_is_independent_of_the_thread_count():
         numba.set_num_threads(old)
     for a, b in zip(results[0], results[-1]):
         np.testing.assert_array_equal(a, b)     # per-entry rows + serial reduce: bitwise
-
-
-@pytest.mark.parametrize("dtype, max_ulp", [(np.float64, 1.0), (np.float32, 1.25)])
-def test_exp_neg_twins_are_bitwise_equal_and_accurate(dtype, max_ulp):
-    """Both twins compute exp(-s) in the dtype itself, bit for bit alike, and within
-    max_ulp of the exact value (np.exp in float64, then measured in the dtype's ulps)."""
-    rng = np.random.default_rng(5)
-    s = np.concatenate([rng.uniform(0, 6, 20000), [0.0, 6.0, np.log(2.0), 5.5425, 1e-300],
-                        np.arange(10) * np.log(2.0)]).astype(dtype)   # k steps in 2^-k
-    ref = composite_numpy.exp_neg(s, dtype)
-    assert ref.dtype == dtype
-    np.testing.assert_array_equal(composite_numba.exp_neg_numba(s), ref)
-    exact = np.exp(-s.astype(np.float64))
-    ulps = np.abs(ref - exact) / np.spacing(exact.astype(dtype)).astype(np.float64)
-    assert ulps.max() <= max_ulp
-
-
-def test_exp_neg_float32_is_computed_in_float32():
-    """Not float64 rounded to float32: for about a tenth of the inputs the float32
-    polynomial's last bit differs from the correctly rounded value (a float64 exp
-    rounded down would agree everywhere)."""
-    s = np.linspace(0.0, 6.0, 10001).astype(np.float32)
-    got = composite_numpy.exp_neg(s, np.float32)
-    rounded = np.exp(-s.astype(np.float64)).astype(np.float32)
-    assert 0.02 < np.mean(got != rounded) < 0.3
-
-
-def test_exp_neg_rejects_other_dtypes():
-    with pytest.raises(TypeError, match="float32 or float64"):
-        composite_numpy.exp_neg(np.zeros(3), np.float16)
 
 
 def test_serial_and_parallel_drivers_agree_bitwise(monkeypatch):

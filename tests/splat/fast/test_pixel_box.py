@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rwref.splat.pixel_box import cut_and_box, cut_and_box_numba
+from rwref.splat.fast.pixel_box import cut_and_box, cut_and_box_numba
 
 
 def _conics_and_opacities(rng, n):

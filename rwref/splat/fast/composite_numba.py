@@ -1,10 +1,13 @@
 """Alpha compositing, Eq. 4-5: the parallel Numba kernel.
 
-Same contract as :mod:`rwref.splat.composite_numpy` (the reference a reader
-studies; its docstring has the maths and the non-differentiable points): the
-same signature, the same ``CompositeCache`` (a cache from either backend feeds
-either backward) and the same numbers up to the order of floating-point sums
-(the discrete decisions agree exactly, see ``exp_neg``).
+Same contract as :mod:`rwref.splat.composite` (the reference a reader studies; its
+docstring has the maths and the non-differentiable points): the same signature, a
+cache with the fields of ``CompositeCache`` (a cache from either backend feeds either
+backward) and the same numbers up to the order of floating-point sums (the discrete
+decisions agree exactly, see ``exp_neg``). Only the fast path has: ``out=`` (write the
+images into given arrays, render()'s slices), ``check_attributes=False`` (render() has
+checked opacities and colors once for the scene) and the composited pairs in its
+:class:`CompositeNumbaCache`.
 
 Layout (what makes it fast, none of it changes a result)
 --------------------------------------------------------
@@ -39,32 +42,96 @@ Layout (what makes it fast, none of it changes a result)
 * The colour channels are padded with zeros to a multiple of 8 inside each tile
   (C = 18 -> 24), so the colour loops run in whole SIMD vectors. In the forward the
   depth is one more channel of that padding (column C), accumulated by the same loop.
+* The kernels take their arrays in a few named tuples (:class:`Splats`,
+  :class:`PixelBoxes`, :class:`Images`, :class:`Workers`, ``tiles_numba.TileLists``,
+  ``pair_list.PairList``; the backward's ``Cotangents`` and ``GradientRows``), unpacked
+  once at the top of a function: unpacked inside a hot loop they cost reference
+  counting there. Each kernel has one body (a worker's tiles; one tile) that a
+  ``prange`` driver runs on all threads and a serial call runs on this one.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from numba import njit, prange
 
-from .composite_numpy import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeCache, CompositeGrads,
-                              CompositeOutputs, check_composite_cotangents, check_out,
-                              prepare_composite)
-from .composite_numba_backward import backward_kernel_parallel, backward_kernel_serial
+from ...nn.checks import check_array, check_shape
+from ..composite import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeGrads, CompositeOutputs,
+                         binned_radii, check_composite_cotangents, check_composite_inputs,
+                         working_arrays)
+from ..tiles import TILE_SIZE, TileBins
+from .composite_numba_backward import (Cotangents, GradientRows, backward_kernel_parallel,
+                                       backward_kernel_serial)
 from .entry_rows import reduce_rows
-from .exp_neg_numba import exp_neg_batch, exp_neg_numba
-from .pair_list import allocate_pairs, compact_pairs
+from .exp_neg_numba import exp_neg_batch
+from .pair_list import PairList, allocate_pairs, compact_pairs
 from .pixel_box import cut_and_box_numba
 from .pixel_box import pixel_range as _pixel_range
-from .tiles import TILE_SIZE
-from .tiles_numba import bin_gaussians_numba
+from .tiles_numba import bin_gaussians_numba, tile_lists
 
-__all__ = ["composite_forward", "composite_backward", "exp_neg_numba"]
+__all__ = ["CompositeNumbaCache", "Splats", "PixelBoxes", "Images", "Workers", "check_out",
+           "composite_forward", "composite_backward"]
 
 # Columns of the gathered per-entry parameters.
 _MX, _MY, _CA, _CB, _CC, _OP, _CUT, _HX, _HY = range(9)
 _NPARAM = 9
 GATHER_BLOCK = 32   # tile-list entries gathered at a time by the forward
+
+
+class CompositeNumbaCache(NamedTuple):
+    """The cache of this forward: the fields of ``CompositeCache`` in its order (so that
+    ``composite.composite_backward`` reads it too), then the composited pairs."""
+    means2d: np.ndarray
+    conics: np.ndarray
+    opacities: np.ndarray
+    colors: np.ndarray
+    depths: np.ndarray
+    background: np.ndarray
+    bins: TileBins
+    T_final: np.ndarray
+    last_count: np.ndarray
+    n_visited: np.ndarray
+    width: int
+    height: int
+    pairs: PairList       # what the forward composited, for the backward (``pair_list``)
+
+
+class Splats(NamedTuple):
+    """The compositor's inputs in the working dtype, as the kernels read them."""
+    means2d: np.ndarray     # (N, 2)
+    conics: np.ndarray      # (N, 3)
+    opacities: np.ndarray   # (N,)
+    colors: np.ndarray      # (N, C)
+    depths: np.ndarray      # (N,)
+    background: np.ndarray  # (C,)
+    consts: np.ndarray      # (5,) 0.5, 1, ALPHA_MAX, ALPHA_MIN, T_MIN in the working dtype
+
+
+class PixelBoxes(NamedTuple):
+    """Per Gaussian, the sigma cut and the pixel box's half-sizes (``pixel_box``)."""
+    cut: np.ndarray   # (N,)
+    hx: np.ndarray    # (N,)
+    hy: np.ndarray    # (N,)
+
+
+class Images(NamedTuple):
+    """What the forward kernel writes per pixel."""
+    image: np.ndarray       # (H, W, C)
+    depth: np.ndarray       # (H, W)
+    T_final: np.ndarray     # (H, W)
+    last_count: np.ndarray  # (H, W) int32
+    n_visited: np.ndarray   # (H, W) int32
+
+
+class Workers(NamedTuple):
+    """The forward's shares: worker w composites tiles tile_order[chunks[w]:chunks[w + 1]]
+    into its own pair arrays and writes how many pairs it stored to ends[w]."""
+    tile_order: np.ndarray  # (tiles,) int64, interleaved (_interleaved_tile_order)
+    chunks: np.ndarray      # (workers + 1,) int64
+    ends: np.ndarray        # (workers,) int64
 
 
 def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
@@ -77,7 +144,9 @@ def _interleaved_tile_order(num_tiles: int, k: int | None = None) -> np.ndarray:
 @njit(cache=True, inline="always")
 def _gather(par, col, ids, start, end, means2d, conics, opacities, cut, depths, hx, hy, colors):
     """Entries start..end-1 of the tile list into rows 0.. of par and col (the colours,
-    then the depth, then zeros up to col's padded width)."""
+    then the depth, then zeros up to col's padded width). It takes the arrays one by one,
+    unpacked once per tile: unpacking the named tuples here, inside the tile's entry
+    loop, made the forward ~9 % slower (reference counting in the loop)."""
     for m in range(end - start):
         g = ids[start + m]
         par[m, _MX] = means2d[g, 0]
@@ -144,11 +213,14 @@ def _candidates(par, m, act_x, n_act, ra, rb, xa, xb, cx, cy, tw, half, cand_p, 
 
 
 @njit(cache=True)
-def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, conics,
-                  opacities, cut, hx, hy, colors, depths, background, consts,
-                  image, depth_img, T_final, last_count, n_visited, slot, pair_start,
-                  pair_pixel, pair_G, entry_end, tile_rows):
-    """One tile of Eq. 4-5; its composited pairs go to ``slot`` on. Returns the next free slot."""
+def _forward_tile(t, slot, pair_pixel, pair_G, tiles, splats, boxes, images, pairs):
+    """One tile of Eq. 4-5; its composited pairs go to the worker's ``pair_pixel`` and
+    ``pair_G`` from ``slot`` on. Returns the next free slot."""
+    offsets, ids, tiles_x, tile_size, width, height = tiles
+    means2d, conics, opacities, colors, depths, background, consts = splats
+    cut, hx, hy = boxes
+    image, depth_img, T_final, last_count, n_visited = images
+    pair_start, entry_end, tile_rows = pairs.pair_start, pairs.entry_end, pairs.tile_rows
     half, one, alpha_max, alpha_min, t_min = consts[0], consts[1], consts[2], consts[3], consts[4]
     C = colors.shape[1]
     ty = t // tiles_x
@@ -263,40 +335,32 @@ def _forward_tile(t, offsets, ids, tiles_x, tile_size, width, height, means2d, c
 
 
 @njit(cache=True)
-def _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size, width,
-                    height, means2d, conics, opacities, cut, hx, hy, colors, depths, background,
-                    consts, image, depth_img, T_final, last_count, n_visited, pair_start,
-                    pair_pixel, pair_G, entry_end, tile_worker, tile_rows, ends):
-    """One worker's share of the tiles, its pairs filling its own arrays front to back."""
-    pixel_w, G_w = pair_pixel[worker], pair_G[worker]
+def _forward_worker(worker, workers, tiles, splats, boxes, images, pairs):
+    """One worker's share of the tiles, its pairs filling its own arrays front to back.
+    Called directly, worker 0 of one does all the tiles: the serial driver for tiny
+    workloads, where waking the thread pool costs more than the work."""
+    tile_order, chunks, ends = workers
+    pixel_w, G_w = pairs.pixel[worker], pairs.G[worker]
     slot = 0
     for k in range(chunks[worker], chunks[worker + 1]):
-        slot = _forward_tile(tile_order[k], offsets, ids, tiles_x, tile_size, width, height,
-                             means2d, conics, opacities, cut, hx, hy, colors, depths,
-                             background, consts, image, depth_img, T_final, last_count,
-                             n_visited, slot, pair_start, pixel_w, G_w, entry_end, tile_rows)
+        slot = _forward_tile(tile_order[k], slot, pixel_w, G_w, tiles, splats, boxes, images,
+                             pairs)
     ends[worker] = slot
 
 
-# Two drivers per kernel: a prange over workers (the forward: each a fixed, interleaved
-# share of the tiles with its own pair arrays) or over tiles (the backward, in
-# ``composite_numba_backward``), and a serial one for tiny workloads, where waking the
-# thread pool costs more than the work (the forward's: one ``_forward_worker`` with all
-# the tiles).
 @njit(parallel=True, cache=True)
-def _forward_kernel_parallel(tile_order, chunks, offsets, ids, tiles_x, tile_size,
-                             width, height, means2d, conics, opacities, cut, hx, hy, colors,
-                             depths, background, consts, image, depth_img, T_final, last_count,
-                             n_visited, pair_start, pair_pixel, pair_G, entry_end, tile_worker,
-                             tile_rows, ends):
-    for worker in prange(chunks.shape[0] - 1):
-        _forward_worker(worker, tile_order, chunks, offsets, ids, tiles_x, tile_size,
-                        width, height, means2d, conics, opacities, cut, hx, hy, colors, depths,
-                        background, consts, image, depth_img, T_final, last_count, n_visited,
-                        pair_start, pair_pixel, pair_G, entry_end, tile_worker, tile_rows, ends)
+def _forward_parallel(workers, tiles, splats, boxes, images, pairs):
+    """The parallel driver: each worker a fixed, interleaved share of the tiles, with its
+    own pair arrays (no two threads write one place)."""
+    # Numba cannot pass a tuple inside a named tuple (PairList.pixel, .G) into a prange
+    # body: the fields go in one by one and the PairList is rebuilt inside.
+    pair_start, pixel, G, entry_end, tile_worker, tile_rows = pairs
+    for worker in prange(workers.chunks.shape[0] - 1):
+        _forward_worker(worker, workers, tiles, splats, boxes, images,
+                        PairList(pair_start, pixel, G, entry_end, tile_worker, tile_rows))
 
 
-PARALLEL_MIN_INTERSECTIONS = 2048   # below this, the serial driver is faster
+PARALLEL_MIN_INTERSECTIONS = 2048   # below this, one worker on this thread is faster
 
 
 def _use_threads(bins) -> bool:
@@ -308,64 +372,101 @@ def _consts_array(dtype) -> np.ndarray:
     return np.array([0.5, 1.0, ALPHA_MAX, ALPHA_MIN, T_MIN], dtype=dtype)
 
 
-def _forward_pass(means2d, conics, opacities, colors, depths, background, bins, width, height,
-                  image=None, depth=None):
-    """Run the forward kernel on prepared arrays: (image, depth, T_final, last_count,
-    n_visited, PairList); image and depth are written into the arrays given, if any."""
-    dt = means2d.dtype
-    C = colors.shape[1]
-    image = np.empty((height, width, C), dt) if image is None else image
-    depth = np.empty((height, width), dt) if depth is None else depth
-    T_final = np.empty((height, width), dt)
-    last_count = np.empty((height, width), np.int32)
-    n_visited = np.empty((height, width), np.int32)
-    cut, hx, hy = cut_and_box_numba(conics, opacities, dt)
+def _splats(means2d, conics, opacities, colors, depths, background) -> Splats:
+    return Splats(means2d, conics, opacities, colors, depths, background,
+                  _consts_array(means2d.dtype))
+
+
+def _forward_pass(splats: Splats, bins, width, height, image=None, depth=None):
+    """Run the forward kernel on prepared arrays: (Images, PairList); image and depth
+    are written into the arrays given, if any."""
+    dt = splats.means2d.dtype
+    C = splats.colors.shape[1]
+    images = Images(np.empty((height, width, C), dt) if image is None else image,
+                    np.empty((height, width), dt) if depth is None else depth,
+                    np.empty((height, width), dt), np.empty((height, width), np.int32),
+                    np.empty((height, width), np.int32))
+    boxes = PixelBoxes(*cut_and_box_numba(splats.conics, splats.opacities, dt))
     threads = _use_threads(bins)
-    workers = numba.get_num_threads() if threads else 1
-    tile_order = _interleaved_tile_order(bins.num_tiles, workers)
-    pairs, chunks = allocate_pairs(bins, means2d, hx, hy, width, height, dt, tile_order,
-                                   workers)
-    ends = np.empty(workers, np.int64)
-    args = (tile_order, chunks, bins.tile_offsets, bins.flatten_ids, bins.tiles_x,
-            bins.tile_size, int(width), int(height), means2d, conics, opacities, cut, hx, hy,
-            colors, depths, background, _consts_array(dt), image, depth, T_final, last_count,
-            n_visited, *pairs, ends)
+    n_workers = numba.get_num_threads() if threads else 1
+    tile_order = _interleaved_tile_order(bins.num_tiles, n_workers)
+    pairs, chunks = allocate_pairs(bins, splats.means2d, boxes.hx, boxes.hy, width, height, dt,
+                                   tile_order, n_workers)
+    workers = Workers(tile_order, chunks, np.empty(n_workers, np.int64))
+    args = (workers, tile_lists(bins, width, height), splats, boxes, images, pairs)
     if threads:
-        _forward_kernel_parallel(*args)
+        _forward_parallel(*args)
     else:
         _forward_worker(0, *args)
-    pairs = compact_pairs(pairs, ends)
-    return image, depth, T_final, last_count, n_visited, pairs
+    return images, compact_pairs(pairs, workers.ends)
+
+
+def _check_shapes(means2d, conics, opacities, colors, depths, radii, background) -> None:
+    """``composite.check_composite_inputs`` without the value checks of opacities and
+    colors, which render() has made once for the whole scene."""
+    dims = check_array("means2d", means2d, ("N", 2))
+    check_array("conics", conics, ("N", 3), dims)
+    check_array("opacities", opacities, ("N",), dims, finite=False)
+    check_array("colors", colors, ("N", "C"), dims, finite=False)
+    check_array("depths", depths, ("N",), dims)
+    check_shape("radii", radii, ("N", 2), dims)
+    if radii.dtype.kind not in "iu":
+        raise TypeError(f"radii: expected an integer array, got {radii.dtype}")
+    check_array("background", np.asarray(background), ("C",), dims)
+
+
+def check_out(out, width: int, height: int, channels: int, dtype):
+    """Validate the ``out=`` buffers of composite_forward: a CompositeOutputs of
+    C-contiguous arrays, image (H, W, C), depth and alpha (H, W), in the forward's dtype."""
+    if not isinstance(out, CompositeOutputs):
+        raise TypeError(f"out: expected CompositeOutputs, got {type(out).__name__}")
+    for name, arr, shape in (("image", out.image, (height, width, channels)),
+                             ("depth", out.depth, (height, width)),
+                             ("alpha", out.alpha, (height, width))):
+        if not isinstance(arr, np.ndarray) or arr.shape != shape or arr.dtype != dtype:
+            got = (arr.shape, arr.dtype) if isinstance(arr, np.ndarray) else type(arr).__name__
+            raise ValueError(f"out.{name}: expected a {np.dtype(dtype)} array of shape {shape}, "
+                             f"got {got}")
+        if not arr.flags.c_contiguous or not arr.flags.writeable:
+            raise ValueError(f"out.{name}: expected a writeable C-contiguous array")
+    return out
 
 
 def composite_forward(means2d, conics, opacities, colors, depths, radii, width: int, height: int,
                       background, tile_size: int = TILE_SIZE, out: CompositeOutputs | None = None,
                       *, check_attributes: bool = True):
-    """Eq. 4-5, parallel over tiles. Same contract as composite_numpy.composite_forward
-    (``out``: write the images into these arrays; ``check_attributes``); the cache also
-    holds the composited pairs (``pair_list``) for the backward."""
-    arrays, bins = prepare_composite(
-        means2d, conics, opacities, colors, depths, radii, width, height, background, tile_size,
-        binner=bin_gaussians_numba, check_attributes=check_attributes)
+    """Eq. 4-5, parallel over tiles: ``composite.composite_forward``'s contract, binned by
+    ``tiles_numba``. Returns ``(CompositeOutputs, CompositeNumbaCache)``.
+
+    ``out``: write the images into these arrays (``check_out``) and return them: render()
+    passes camera v's slices of its (V, H, W, ...) outputs. ``check_attributes=False``:
+    the caller has checked the values of opacities and colors (only their shapes are
+    checked here); means2d, conics and depths are always checked in full.
+    """
+    check = check_composite_inputs if check_attributes else _check_shapes
+    check(means2d, conics, opacities, colors, depths, radii, background)
+    arrays = working_arrays(means2d, conics, opacities, colors, depths, background)
+    bins = bin_gaussians_numba(arrays[0], binned_radii(arrays[2], radii), arrays[4], width,
+                               height, tile_size)
     dt = arrays[0].dtype
     if out is not None:         # the kernel writes the image and depth in place
         check_out(out, width, height, arrays[3].shape[1], dt)
     into = () if out is None else (out.image, out.depth)
-    image, depth, T_final, last_count, n_visited, pairs = _forward_pass(
-        *arrays, bins, int(width), int(height), *into)
+    images, pairs = _forward_pass(_splats(*arrays), bins, int(width), int(height), *into)
     if out is None:
-        out = CompositeOutputs(image, depth, np.empty_like(T_final))
-    np.subtract(dt.type(1.0), T_final, out=out.alpha)
-    cache = CompositeCache(*arrays, bins, T_final, last_count, n_visited, int(width),
-                           int(height), pairs)
+        out = CompositeOutputs(images.image, images.depth, np.empty_like(images.T_final))
+    np.subtract(dt.type(1.0), images.T_final, out=out.alpha)
+    cache = CompositeNumbaCache(*arrays, bins, images.T_final, images.last_count,
+                                images.n_visited, int(width), int(height), pairs)
     return out, cache
 
 
-def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
+def composite_backward(dimage, ddepth, dalpha, cache, *,
                        check_finite: bool = True) -> CompositeGrads:
     """Back to front from T_final over the recorded pairs, parallel over tiles, race-free
-    (per-entry rows). A cache without pairs (from ``composite_numpy``) gets them from one
-    run of the forward kernel on its inputs: the same bins give the same pairs.
+    (per-entry rows). ``cache``: a CompositeNumbaCache, or a ``CompositeCache`` of the
+    reference, which has no pairs: they come from one run of the forward kernel on its
+    inputs (the same bins give the same pairs).
 
     The cotangents' finiteness (``check_finite``) is checked inside the kernel, on both
     threads, as each tile reads them; only if a tile saw a non-finite value (or an
@@ -373,24 +474,23 @@ def composite_backward(dimage, ddepth, dalpha, cache: CompositeCache, *,
     serial pass it cost ~0.5 ms per camera of ``rwref bench splat`` (b).
     """
     originals = (dimage, ddepth, dalpha)
-    dimage, ddepth, dalpha = check_composite_cotangents(dimage, ddepth, dalpha, cache, False)
-    bins, dt = cache.bins, cache.means2d.dtype
-    pairs = cache.pairs
-    if pairs is None:
-        pairs = _forward_pass(cache.means2d, cache.conics, cache.opacities, cache.colors,
-                              cache.depths, cache.background, bins, cache.width,
-                              cache.height)[-1]
+    cots = Cotangents(*check_composite_cotangents(dimage, ddepth, dalpha, cache, False))
+    bins = cache.bins
+    splats = _splats(cache.means2d, cache.conics, cache.opacities, cache.colors, cache.depths,
+                     cache.background)
+    if isinstance(cache, CompositeNumbaCache):
+        pairs = cache.pairs
+    else:
+        pairs = _forward_pass(splats, bins, cache.width, cache.height)[1]
     N, C = cache.colors.shape
     row_start = np.concatenate([[0], np.cumsum(pairs.tile_rows)]).astype(np.int64)
-    rows = np.empty((row_start[-1], 7 + C), dt)        # every row is written once,
-    row_ids = np.empty(row_start[-1], np.int64)        # with the Gaussian it belongs to
-    tile_bad = np.zeros(bins.num_tiles, np.bool_)     # set by a tile with a non-finite value
+    grads = GradientRows(row_start,
+                         np.empty((row_start[-1], 7 + C), splats.means2d.dtype),  # each row
+                         np.empty(row_start[-1], np.int64),     # written once, with its Gaussian
+                         np.zeros(bins.num_tiles, np.bool_))    # set by a tile with a bad value
     kernel = backward_kernel_parallel if _use_threads(bins) else backward_kernel_serial
-    kernel(_interleaved_tile_order(bins.num_tiles), bins.tile_offsets, bins.flatten_ids,
-           bins.tiles_x, bins.tile_size, cache.width, cache.height, cache.means2d, cache.conics,
-           cache.opacities, cache.colors, cache.depths, cache.background, _consts_array(dt),
-           cache.T_final, cache.last_count, *pairs, dimage, ddepth, dalpha, row_start, rows,
-           row_ids, tile_bad)
-    if check_finite and tile_bad.any():
+    kernel(_interleaved_tile_order(bins.num_tiles), tile_lists(bins, cache.width, cache.height),
+           splats, cache.T_final, cache.last_count, pairs, cots, grads)
+    if check_finite and grads.tile_bad.any():
         check_composite_cotangents(*originals, cache, True)    # raises, naming the index
-    return reduce_rows(row_ids, rows, N)
+    return reduce_rows(grads.row_ids, grads.rows, N)

@@ -1,7 +1,7 @@
 """Tile binning as a Numba counting sort: the fast twin of ``tiles.bin_gaussians``.
 
 Same contract and the same :class:`~rwref.splat.tiles.TileBins`, entry for entry
-(``tests/splat/test_tiles_numba.py``). The NumPy reference emits one row per
+(``tests/splat/fast/test_tiles_numba.py``). The NumPy reference emits one row per
 (tile, Gaussian) intersection with ``np.repeat`` and then sorts the rows by tile;
 here the tiles are the buckets of a counting sort, which needs no sort at all:
 
@@ -32,13 +32,30 @@ two-thread compositor forward, and it limits how well that forward scales.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from numba import njit, prange
 
-from .tiles import TILE_SIZE, TileBins, check_bin_inputs, tile_grid
+from ..tiles import TILE_SIZE, TileBins, check_bin_inputs, tile_grid
 
-__all__ = ["bin_gaussians_numba", "depth_order"]
+__all__ = ["bin_gaussians_numba", "depth_order", "TileLists", "tile_lists"]
+
+
+class TileLists(NamedTuple):
+    """The bins and the image size, as the compositor's kernels read them (one argument)."""
+    offsets: np.ndarray      # (tiles + 1,) int64: TileBins.tile_offsets
+    ids: np.ndarray          # (M,) int64: TileBins.flatten_ids
+    tiles_x: int
+    tile_size: int
+    width: int
+    height: int
+
+
+def tile_lists(bins: TileBins, width: int, height: int) -> TileLists:
+    return TileLists(bins.tile_offsets, bins.flatten_ids, int(bins.tiles_x), int(bins.tile_size),
+                     int(width), int(height))
 
 
 @njit(cache=True, inline="always")
