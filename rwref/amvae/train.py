@@ -26,7 +26,7 @@ import numpy as np
 from rwref.config import get_preset
 from rwref.nn.atomic import atomic_write_json
 from rwref.nn.checkpoint import load_checkpoint
-from rwref.nn.optim import AdamW, CosineSchedule
+from rwref.nn.optim import AdamW, CosineSchedule, decays_weight
 from rwref.nn.training import TrainLoop
 
 from .codebooks import codebook_stats, init_codebooks_from_latents
@@ -36,18 +36,13 @@ from .quantizer import codebook_usage, restart_dead_codes
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant
 
-__all__ = ["weight_decay_applies", "train_tokenizer", "load_tokenizer", "CHECKPOINT_NAME",
+__all__ = ["train_tokenizer", "load_tokenizer", "CHECKPOINT_NAME",
            "METRICS_NAME", "DEFAULT_BATCH"]
 
 CHECKPOINT_NAME = "checkpoint.npz"
 METRICS_NAME = "metrics.json"
 DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
 MODEL_TAG = "vae"
-
-
-def weight_decay_applies(name: str) -> bool:
-    """Weight decay on conv / linear weights only (not on norms, embeddings, codebooks)."""
-    return name.rsplit(".", 1)[-1].startswith("W")
 
 
 def load_tokenizer(path, expect_variant: str | None = None):
@@ -117,7 +112,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     model = SceneTokenizer(np.random.default_rng(seed), cfg, variant)
     os.makedirs(out_dir, exist_ok=True)
     peak = preset.vae.lr if lr is None else float(lr)
-    opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=weight_decay_applies)
+    opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=decays_weight)
     sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)
     meta = {"model": MODEL_TAG, "variant": variant, "preset": preset_name,
             "tokenizer": cfg.to_dict(), "seed": seed, "batch": batch, "lr": peak}

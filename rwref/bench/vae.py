@@ -64,13 +64,12 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
     from rwref.amvae.class_embedding import embed_fold_forward
     from rwref.amvae.model import SceneTokenizer
     from rwref.amvae.tokenizer_config import TokenizerConfig
-    from rwref.amvae.train import weight_decay_applies
     from rwref.config import get_preset
-    from rwref.nn.optim import AdamW
+    from rwref.nn.optim import AdamW, decays_weight
 
     preset = get_preset(preset_name)
     model = SceneTokenizer(np.random.default_rng(0), TokenizerConfig.from_preset(preset), variant)
-    opt = AdamW(model.params, lr=1e-4, decay=weight_decay_applies)
+    opt = AdamW(model.params, lr=1e-4, decay=decays_weight)
     occ = _batch(preset, batch)
 
     def iteration():

@@ -57,7 +57,7 @@ from ..config import OCC3D_GRID, get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..nn.atomic import atomic_write_json
 from ..nn.checkpoint import load_checkpoint
-from ..nn.optim import AdamW, CosineSchedule
+from ..nn.optim import AdamW, CosineSchedule, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
 from .model import Img2Occ, Img2OccObjective, spec_from_preset
@@ -117,10 +117,6 @@ def options_from_meta(meta: dict) -> TrainOptions:
     for k, old in _OLD_RUN_VALUES.items():
         values.setdefault(k, old)
     return TrainOptions(**values)
-
-
-def _decays(name: str) -> bool:
-    return name.rsplit(".", 1)[-1] == "W"
 
 
 def class_weights_from_labels(dataset, max_samples: int = 32, num_channels: int = 18):
@@ -235,8 +231,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         raise ValueError(f"encoder_steps must be >= 0, got {enc_steps}")
     if enc_steps and not os.path.isfile(ckpt):   # a resumed run has its encoder in ckpt
         warmup_encoder(model, train, out_dir, int(enc_steps), peak, opt_.seed, weights,
-                       opt_.weight_decay, progress, decay=_decays)
-    optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=_decays)
+                       opt_.weight_decay, progress, decay=decays_weight)
+    optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=decays_weight)
     warmup = min(opt_.warmup, steps - 1)
     sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
                            min_lr=peak * 0.05)

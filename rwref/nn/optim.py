@@ -29,7 +29,14 @@ import numpy as np
 
 from .checks import check_finite
 
-__all__ = ["AdamW", "CosineSchedule", "clip_grad_norm"]
+__all__ = ["AdamW", "CosineSchedule", "clip_grad_norm", "decays_weight"]
+
+
+def decays_weight(name: str) -> bool:
+    """The one weight-decay rule of every stage: decay the weight matrices and kernels of
+    linear, convolution and attention layers (a parameter whose last name part is W, or
+    Wq / Wk / Wv / Wo), not biases, norms, embeddings, codebooks or time embeddings."""
+    return name.rsplit(".", 1)[-1].startswith("W")
 
 
 def _check_same_keys(what: str, got, want) -> None:

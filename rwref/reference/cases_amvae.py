@@ -37,9 +37,8 @@ from rwref.amvae.codebooks import init_codebooks_from_latents
 from rwref.amvae.model import SceneTokenizer
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.amvae.toy import toy_scene
-from rwref.amvae.train import weight_decay_applies
 from rwref.config import get_preset
-from rwref.nn.optim import AdamW
+from rwref.nn.optim import AdamW, decays_weight
 
 from .registry import case_arrays, register
 
@@ -79,7 +78,7 @@ def _case(rng: np.random.Generator, variant: str, nair_target: str = "non_air") 
     inter += [(f"loss_{k}", np.array(float(v))) for k, v in cache.terms.items()]
     reconstruction = model.predict_from_logits(cache.logits).astype(np.float64)
 
-    opt = AdamW(model.params, lr=1e-3, weight_decay=0.01, decay=weight_decay_applies)
+    opt = AdamW(model.params, lr=1e-3, weight_decay=0.01, decay=decays_weight)
     losses = []
     for _ in range(3):
         step_loss, step_cache = model.forward(occ)

@@ -42,7 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from rwref.img2occ.model import Img2OccObjective
-from rwref.nn.optim import AdamW, clip_grad_norm
+from rwref.nn.optim import AdamW, clip_grad_norm, decays_weight
 
 from .cases_img2occ_eq7 import YAW0, eq7_margins, toy_model_turned
 from .cases_render import MIN_MARGIN
@@ -92,7 +92,7 @@ def img2occ_smoke_case(rng):
 
     # three optimiser steps from the same start
     opt = AdamW(model.params, lr=1e-3, weight_decay=0.01,
-                decay=lambda n: n.rsplit(".", 1)[-1] == "W")
+                decay=decays_weight)
     traj = []
     for _ in range(3):
         loss, c = obj.forward(inputs, targets)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.optim import AdamW, clip_grad_norm
+from rwref.nn.optim import AdamW, clip_grad_norm, decays_weight
 from rwref.world.loss import teacher_forcing, world_loss_backward, world_loss_forward
 from rwref.world.model import WorldModel, WorldModelSpec
 from rwref.world.rollout import rollout
@@ -68,7 +68,7 @@ def world_smoke_case(rng: np.random.Generator) -> dict:
     r = rollout(model, indices[:, :2], prev_disp[:, :2], steps=2)
     params0 = {k: np.array(v) for k, v in model.params.items()}
 
-    opt = AdamW(model.params, lr=1e-2, weight_decay=0.01, decay=lambda n: n.endswith(".W"))
+    opt = AdamW(model.params, lr=1e-2, weight_decay=0.01, decay=decays_weight)
     losses = []
     for _ in range(3):
         _, _, step_parts, _, _, _, step_grads = _step(model, indices, prev_disp)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rwref.nn.optim import AdamW, CosineSchedule
+from rwref.nn.optim import AdamW, CosineSchedule, decays_weight
 from rwref.nn.training import TrainLoop
 
 from .loss import teacher_forcing, world_loss_backward, world_loss_forward
@@ -71,9 +71,7 @@ def loss_and_grads(model, batch: dict, lambda_ego: float):
 
 
 def make_optimizer(model, lr: float, weight_decay: float = 0.01) -> AdamW:
-    # Decay the weight matrices and kernels only: not biases, norms or time embeddings.
-    return AdamW(model.params, lr=lr, weight_decay=weight_decay,
-                 decay=lambda name: name.endswith(".W"))
+    return AdamW(model.params, lr=lr, weight_decay=weight_decay, decay=decays_weight)
 
 
 def train_world(model, windows: TrainingWindows, steps: int, lr: float, lambda_ego: float,

@@ -119,3 +119,13 @@ def test_clip_grad_norm():
     assert small["a"][0] == 0.3 and small["b"][0] == 0.4     # below max_norm: untouched
     with pytest.raises(ValueError, match="grad 'a'"):
         clip_grad_norm({"a": np.array([np.inf])}, 1.0)
+
+
+def test_one_weight_decay_rule_for_every_stage():
+    from rwref.nn.optim import decays_weight
+    for name in ("W", "enc.res0.conv1.W", "scale0.block1.attn.qkv.W", "enc.attn.attn.Wq",
+                 "dec.attn.attn.Wo"):
+        assert decays_weight(name), name
+    for name in ("head.b", "embed.table", "ln1.gamma", "ln1.beta", "time", "codebook_air.table",
+                 "ego.time", "pre1.norm.gamma", "opacity.bias", "Wfoo.b"):
+        assert not decays_weight(name), name
