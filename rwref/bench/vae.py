@@ -13,6 +13,11 @@ The full run adds the tiny AM-VAE and the paper preset (200 x 200 x 16, batch 1)
 rows time a single iteration without warm-up and report no traced peak (a second,
 traced iteration would double the run time): read ``rss_mb`` there, the process's peak
 resident size so far (it only grows from row to row, and the paper rows come last).
+
+``--trunk-options``: the tiny AM-VAE iteration with the 3D-convolution stem (``--encoder
+3d``) and with two trunks (``--trunks separate``), each as a ratio to the default (2d,
+shared) timed in the same run. ``--against REV``: the tiny VQ-VAE iteration of commit REV
+beside this checkout (``against.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +36,9 @@ def add_arguments(parser) -> None:
                         help="time the tiny VQ-VAE iteration of commit REV against this "
                              "checkout, alternating subprocesses, same run")
     parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+    parser.add_argument("--trunk-options", action="store_true",
+                        help="the tiny AM-VAE iteration with --encoder 3d and with --trunks "
+                             "separate, each against the default 2d shared one, same run")
 
 
 # The tiny VQ-VAE iteration (B=1) as a program both this checkout and an older commit run.
@@ -60,7 +68,12 @@ def _batch(preset, batch: int) -> np.ndarray:
     return np.stack([toy_scene(rng, preset.grid.shape) for _ in range(batch)])
 
 
-def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1) -> dict:
+def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1,
+                    encoder: str = "2d", trunks: str = "shared") -> dict:
+    """One training iteration's time and memory; the trunk throughput for 2d shared only
+    (``trunk_s`` and ``trunk_gflops`` are None otherwise)."""
+    import dataclasses
+
     from rwref.amvae.class_embedding import embed_fold_forward
     from rwref.amvae.model import SceneTokenizer
     from rwref.amvae.tokenizer_config import TokenizerConfig
@@ -68,7 +81,8 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
     from rwref.nn.optim import AdamW, decays_weight
 
     preset = get_preset(preset_name)
-    model = SceneTokenizer(np.random.default_rng(0), TokenizerConfig.from_preset(preset), variant)
+    cfg = dataclasses.replace(TokenizerConfig.from_preset(preset), encoder=encoder, trunks=trunks)
+    model = SceneTokenizer(np.random.default_rng(0), cfg, variant)
     opt = AdamW(model.params, lr=1e-4, decay=decays_weight)
     occ = _batch(preset, batch)
 
@@ -84,6 +98,9 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
         iteration()
         times.append(time.perf_counter() - t0)
     peak = peak_traced_mb(iteration) if preset_name != "paper" else None
+    if (encoder, trunks) != ("2d", "shared"):
+        return {"iter_s": min(times), "peak_mb": peak, "trunk_s": None, "trunk_gflops": None,
+                "params": model.num_params()}
 
     # The trunk alone (encoder + decoder, forward + backward), for the throughput ratio.
     x = np.concatenate([embed_fold_forward(grid, model.params[f"{p.embedding}.table"])[0]
@@ -108,6 +125,16 @@ def run(args) -> int:
         print(format_row(f"vae tiny vqvae B=1 train iter [{args.against}]", iter_s=r["old_s"]))
         print(format_row("vae tiny vqvae B=1 train iter [this checkout]", iter_s=r["new_s"]))
         print(format_row(f"vae tiny vqvae ratio vs {args.against}", old_over_new=r["speedup"]))
+        return 0
+    if args.trunk_options:
+        base = bench_iteration("tiny", "amvae", 2, repeats)
+        print(format_row("vae tiny amvae B=2 2d shared", iter_s=base["iter_s"],
+                         peak_mb=base["peak_mb"], params=base["params"]))
+        for encoder, trunks in (("3d", "shared"), ("2d", "separate")):
+            r = bench_iteration("tiny", "amvae", 2, repeats, encoder, trunks)
+            print(format_row(f"vae tiny amvae B=2 {encoder} {trunks}", iter_s=r["iter_s"],
+                             peak_mb=r["peak_mb"], params=r["params"],
+                             over_2d_shared=r["iter_s"] / base["iter_s"]))
         return 0
     yard = matmul_gflops(1024 if args.quick else 2048)
     print(format_row("matmul float32 (yardstick)", gflops=yard))
