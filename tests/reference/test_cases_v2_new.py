@@ -16,6 +16,7 @@ MODULES = {
     "cases_tokenizer_ops": ("vq_quantizer", "air_mask_split_merge"),
     "cases_world_ops": ("temporal_attention_block", "attention_kernel_masked", "world_loss"),
     "cases_img2occ_eq7": ("img2occ_eq7",),
+    "cases_img2occ_multiframe": ("img2occ_multiframe",),
 }
 NAMES = [n for names in MODULES.values() for n in names]
 _RUNS: dict = {}
