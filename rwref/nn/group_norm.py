@@ -33,7 +33,7 @@ from .checks import check_array
 from .module import Module
 
 __all__ = ["group_norm_forward", "group_norm_backward", "GroupNormCache", "GroupNormGrads",
-           "GroupNorm", "check_groups"]
+           "GroupNorm", "check_groups", "check_group_norm_inputs"]
 
 
 class GroupNormCache(NamedTuple):
@@ -68,9 +68,8 @@ def _grouped(a: np.ndarray, groups: int) -> np.ndarray:
     return a.reshape(a.shape[0], groups, -1)
 
 
-def group_norm_forward(x: np.ndarray, gamma: np.ndarray, beta: np.ndarray, groups: int,
-                       eps: float = 1e-5):
-    """GroupNorm. x (B, C, *spatial), gamma (C,), beta (C,), G = groups -> y like x."""
+def check_group_norm_inputs(x, gamma, beta, groups, eps) -> None:
+    """The entry checks of GroupNorm (shared with its Numba twin)."""
     if not isinstance(x, np.ndarray) or x.ndim < 2:
         raise ValueError(f"x: expected shape (B, C, *spatial), got "
                          f"{getattr(x, 'shape', type(x).__name__)}")
@@ -80,6 +79,12 @@ def group_norm_forward(x: np.ndarray, gamma: np.ndarray, beta: np.ndarray, group
     check_groups(dims["C"], groups)
     if not eps > 0:
         raise ValueError(f"group_norm: eps must be > 0, got {eps}")
+
+
+def group_norm_forward(x: np.ndarray, gamma: np.ndarray, beta: np.ndarray, groups: int,
+                       eps: float = 1e-5):
+    """GroupNorm. x (B, C, *spatial), gamma (C,), beta (C,), G = groups -> y like x."""
+    check_group_norm_inputs(x, gamma, beta, groups, eps)
     xg = _grouped(x, groups)                         # (B, G, M)
     if xg.shape[-1] == 0:
         raise ValueError(f"x: group_norm needs a non-empty spatial extent, got shape {x.shape}")

@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from ..checks import check_array
-from ..group_norm import GroupNormCache, GroupNormGrads, check_groups
+from ..group_norm import GroupNormCache, GroupNormGrads, check_group_norm_inputs
 
 __all__ = ["group_norm_forward", "group_norm_backward"]
 
@@ -91,15 +91,7 @@ def _backward_kernel(dy, xhat, rstd, gamma, groups, dx, dgamma_b, dbeta_b):
 def group_norm_forward(x: np.ndarray, gamma: np.ndarray, beta: np.ndarray, groups: int,
                        eps: float = 1e-5):
     """GroupNorm. x (B, C, *spatial), gamma (C,), beta (C,) -> (y like x, GroupNormCache)."""
-    if not isinstance(x, np.ndarray) or x.ndim < 2:
-        raise ValueError(f"x: expected shape (B, C, *spatial), got "
-                         f"{getattr(x, 'shape', type(x).__name__)}")
-    dims = check_array("x", x, ("B", "C") + (None,) * (x.ndim - 2))
-    check_array("gamma", gamma, ("C",), dims)
-    check_array("beta", beta, ("C",), dims)
-    check_groups(dims["C"], groups)
-    if not eps > 0:
-        raise ValueError(f"group_norm: eps must be > 0, got {eps}")
+    check_group_norm_inputs(x, gamma, beta, groups, eps)
     if x.dtype not in (np.float32, np.float64) or gamma.dtype != x.dtype or beta.dtype != x.dtype:
         raise TypeError(f"group_norm (numba): x, gamma, beta must share a float32/float64 "
                         f"dtype, got {x.dtype}, {gamma.dtype}, {beta.dtype}")
