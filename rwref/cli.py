@@ -6,6 +6,8 @@ Each sub-package that has commands provides a module ``rwref.<pkg>.cli`` with
 to their sub-parser objects, so ``rwref train vae`` and ``rwref train world`` can
 live in different packages. (A module's ``register`` may also take only
 ``subparsers``.) This file only discovers those modules; components never edit it.
+Every module listed in ``COMMAND_MODULES`` must exist: a missing one is an
+``ImportError`` that names it, never a command silently left out of ``rwref --help``.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ COMMAND_MODULES = [
     "rwref.img2occ.cli",
     "rwref.amvae.cli",
     "rwref.world.cli",
-    "rwref.eval.cli",
     "rwref.viz.cli",
     "rwref.export.cli",
     "rwref.occ_render.cli",
@@ -35,6 +36,20 @@ COMMAND_MODULES = [
     "rwref.bench.cli",
     "rwref.notebook_export",
 ]
+
+
+def _command_module(name: str):
+    """Import a listed command module; a missing one is an error that names it."""
+    try:
+        found = importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError as e:   # a parent package is missing too (or a dependency of it)
+        if not (name == e.name or name.startswith(f"{e.name}.")):
+            raise
+        found = False
+    if not found:
+        raise ImportError(f"rwref.cli: command module {name!r} (COMMAND_MODULES) does not exist",
+                          name=name)
+    return importlib.import_module(name)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,9 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
         g.set_defaults(func=lambda args, g=g: (g.print_help(), 0)[1])
         groups[verb] = g.add_subparsers(dest=f"{verb}_target", metavar="WHAT")
     for name in COMMAND_MODULES:
-        if importlib.util.find_spec(name) is None:
-            continue
-        register = importlib.import_module(name).register
+        register = _command_module(name).register
         if len(inspect.signature(register).parameters) >= 2:
             register(sub, groups)
         else:

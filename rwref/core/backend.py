@@ -5,7 +5,7 @@ its public functions take ``backend=`` to choose. "auto" chooses the Numba kerne
 unless the JIT is disabled (``NUMBA_DISABLE_JIT=1``): a kernel is then a pure-Python
 loop, and the vectorised NumPy twin is faster. A package maps the resolved name to its
 own functions (``rwref.splat.backend.resolve_backend``, ``rwref.nn.backend.resolve_ops``,
-the ray casting, voxelising and visibility kernels of ``rwref.data.world``).
+the ray casting, voxelising and visibility kernels of ``rwref.data.synth``).
 """
 
 from __future__ import annotations

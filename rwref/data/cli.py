@@ -86,7 +86,7 @@ def cmd_synth(args) -> int:
     from tqdm import tqdm
     from .writers import write_dataset
     try:
-        from .world.generate import generate_scene
+        from .synth.generate import generate_scene
     except ImportError as e:
         print(f"rwref data synth: the synthetic world is not available ({e})", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ Two parts of NumPy pick their code at run time by CPU:
   for the CPU (SkylakeX, Haswell/Zen, ...), with different blocking and FMA use.
 
 Both are accurate, but they do not agree in the last bit, and the synthetic world
-(``rwref.data.world``) feeds such values into camera rotations, agent headings, ego
+(``rwref.data.synth``) feeds such values into camera rotations, agent headings, ego
 paths and ray casting: a data set generated on one CPU differed in its bytes from one
 generated on the other (issue 18). Everything the generator computes with these
 operations goes through this module instead.

@@ -1,5 +1,5 @@
 """In-memory recording of one synthetic scene: the contract between the
-synthetic world (``rwref.data.world``) and the format writers (``rwref.data.writers``).
+synthetic world (``rwref.data.synth``) and the format writers (``rwref.data.writers``).
 
 All poses are 4x4 float64 rigid transforms. Frames:
   * global: the world (x east-ish, z up)

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rwref.config import GridConfig
 from rwref.data.classes import FREE, NUM_OCC3D_CLASSES
 
 __all__ = ["ConfusionMatrix", "iou_from_confusion", "occ3d_miou", "ForecastCounter",
@@ -47,18 +48,30 @@ FORECAST_CLASS_SETS = {"0-16": tuple(range(0, FREE)), "1-16": tuple(range(1, FRE
 FORECAST_MASKS = ("none", "camera")
 
 
-def check_occupancy(name: str, occ: np.ndarray, shape: tuple | None = None) -> None:
-    """Class grids are integer arrays with values in 0..17."""
+def check_occupancy(name: str, occ, shape: tuple | GridConfig | None = None) -> np.ndarray:
+    """Validate a class grid: an integer NumPy array of Occ3D class ids 0..17 (17 = free).
+
+    ``shape`` (optional) is the shape it must have: a tuple, or a ``GridConfig`` (then its
+    (X, Y, Z), and the message names the voxel size). Every message starts with ``name``.
+    Returns ``occ`` unchanged.
+    """
     if not isinstance(occ, np.ndarray):
         raise TypeError(f"{name}: expected a numpy array, got {type(occ).__name__}")
     if occ.dtype.kind not in "iu":
-        raise TypeError(f"{name}: expected an integer class grid, got dtype {occ.dtype}")
-    if shape is not None and occ.shape != tuple(shape):
-        raise ValueError(f"{name}: shape {occ.shape} != {tuple(shape)}")
+        raise TypeError(f"{name}: expected integer class ids (uint8), got dtype {occ.dtype}")
+    if shape is not None:
+        grid = shape if isinstance(shape, GridConfig) else None
+        want = tuple(grid.shape) if grid is not None else tuple(shape)
+        if occ.shape != want:
+            what = (f"(X, Y, Z) = {want} for a grid of {grid.voxel_size} m voxels"
+                    if grid is not None else f"{want}")
+            raise ValueError(f"{name}: expected shape {what}, got {occ.shape}")
     if occ.size and (occ.min() < 0 or occ.max() >= NUM_OCC3D_CLASSES):
         bad = np.argwhere((occ < 0) | (occ >= NUM_OCC3D_CLASSES))[0]
-        raise ValueError(f"{name}: label {occ[tuple(bad)]} at {tuple(int(i) for i in bad)} "
-                         f"outside 0..{NUM_OCC3D_CLASSES - 1}")
+        raise ValueError(f"{name}: class ids must lie in [0, {NUM_OCC3D_CLASSES - 1}] "
+                         f"({FREE} = free), got label {occ[tuple(bad)]} at "
+                         f"{tuple(int(i) for i in bad)} (range [{occ.min()}, {occ.max()}])")
+    return occ
 
 
 @dataclass

@@ -48,9 +48,10 @@ import numpy as np
 
 from ..config import GridConfig
 from ..data.classes import FREE, NUM_OCC3D_CLASSES
+from ..eval.occupancy_metrics import check_occupancy
 from ..img2occ.anchors import SCALE_INIT
 from ..splat.composite import ALPHA_MAX
-from ..viz.voxels import check_mask, check_occupancy
+from ..viz.voxels import check_mask
 
 __all__ = ["VoxelGaussians", "voxel_gaussians", "background", "HARD_OPACITY", "SCALE_VOXELS",
            "NUM_CHANNELS"]

@@ -9,7 +9,8 @@ captions), ``cameras.py`` (overview / bev / chase presets), ``legend.py`` (legen
 the page script: legend, ``#hide=``, ``#camera=``), ``commands.py`` (meshcat command dicts
 and their msgpack form), ``scene.py`` (panels, animation), ``html_export.py`` (offline
 page), ``server.py`` (+ the child ``_loopback_server.py``), ``occ_files.py`` (reading
-.npz), ``cli.py`` (``rwref view occ``).
+.npz), ``cli.py`` (``rwref view occ``), ``bev.py`` (bird's-eye pictures of class grids,
+for notebooks and reports).
 """
 
 from .colors import colorize_depth, colorize_semantics, overlay_sparse, palette_colors

@@ -24,8 +24,9 @@ import numpy as np
 
 from rwref.config import GridConfig
 from rwref.data.classes import FREE
+from rwref.eval.occupancy_metrics import check_occupancy
 
-from .voxels import check_mask, check_occupancy, instanced_cubes_object
+from .voxels import check_mask, instanced_cubes_object
 
 __all__ = ["OUTCOMES", "OUTCOME_COLORS", "difference_codes", "difference_layers",
            "difference_counts", "NONE", "TRUE_POSITIVE", "FALSE_POSITIVE", "FALSE_NEGATIVE",

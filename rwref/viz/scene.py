@@ -45,6 +45,7 @@ import numpy as np
 
 from rwref.config import GridConfig
 from rwref.data.classes import OCC3D_CLASSES, OCC3D_PALETTE
+from rwref.eval.occupancy_metrics import check_occupancy
 
 from . import commands as mc
 from .cameras import CAMERA_PRESETS, camera_presets
@@ -53,7 +54,7 @@ from .legend import DIFF_NOTE, legend_entries
 from .objects import (EGO_FORWARD_SHIFT, EGO_HEIGHT, EGO_LENGTH, EGO_WIDTH, directional_light,
                       ego_box_object, frustum_segments, line_segments_object, text_object,
                       translation)
-from .voxels import check_mask, check_occupancy, class_layers
+from .voxels import check_mask, class_layers
 
 __all__ = ["OccupancyScene", "ego_box_object", "frustum_segments", "EGO_LENGTH", "EGO_WIDTH",
            "EGO_FORWARD_SHIFT", "EGO_HEIGHT", "ROOT", "CAMERA_PATH", "format_time"]

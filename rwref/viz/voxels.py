@@ -34,12 +34,13 @@ from __future__ import annotations
 import numpy as np
 
 from rwref.config import GridConfig
-from rwref.data.classes import FREE, NUM_OCC3D_CLASSES, OCC3D_PALETTE
+from rwref.data.classes import FREE, OCC3D_PALETTE
+from rwref.eval.occupancy_metrics import check_occupancy
 
 from .commands import stable_uuid
 
 __all__ = ["voxel_centers", "occupied_voxels", "voxel_colors", "instanced_cubes_object",
-           "occupancy_object", "class_layers", "check_occupancy", "check_mask"]
+           "occupancy_object", "class_layers", "check_mask"]
 
 
 def voxel_centers(grid: GridConfig) -> np.ndarray:
@@ -47,21 +48,6 @@ def voxel_centers(grid: GridConfig) -> np.ndarray:
     axes = [lo + (np.arange(n) + 0.5) * grid.voxel_size
             for lo, n in zip(grid.range_min, grid.shape)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-
-
-def check_occupancy(name: str, occ, grid: GridConfig) -> np.ndarray:
-    """Validate an occupancy grid O (X, Y, Z) of class ids 0..17 against ``grid``."""
-    if not isinstance(occ, np.ndarray):
-        raise TypeError(f"{name}: expected a numpy array, got {type(occ).__name__}")
-    if occ.shape != tuple(grid.shape):
-        raise ValueError(f"{name}: expected shape (X, Y, Z) = {tuple(grid.shape)} for a grid of "
-                         f"{grid.voxel_size} m voxels, got {occ.shape}")
-    if occ.dtype.kind not in "iu":
-        raise TypeError(f"{name}: expected integer class ids (uint8), got dtype {occ.dtype}")
-    if occ.size and (occ.min() < 0 or occ.max() >= NUM_OCC3D_CLASSES):
-        raise ValueError(f"{name}: class ids must lie in [0, {NUM_OCC3D_CLASSES - 1}] "
-                         f"({FREE} = free), got range [{occ.min()}, {occ.max()}]")
-    return occ
 
 
 def check_mask(name: str, mask, shape: tuple) -> np.ndarray:

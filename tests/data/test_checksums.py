@@ -18,7 +18,7 @@ from rwref.data.portable import digest_path_for, machine_signature, read_digest,
 
 CHECKSUMS = os.path.join(os.path.dirname(__file__), "..", "..", "tiny_data", "checksums",
                          "smoke_seed0.sha256")
-HAVE_WORLD = importlib.util.find_spec("rwref.data.world.generate") is not None
+HAVE_WORLD = importlib.util.find_spec("rwref.data.synth.generate") is not None
 
 
 def _published():

@@ -103,7 +103,7 @@ def test_synth_split():
 
 
 def _fake_world(monkeypatch, fail_at=None):
-    mod = types.ModuleType("rwref.data.world.generate")
+    mod = types.ModuleType("rwref.data.synth.generate")
 
     def generate_scene(preset, seed, scene_index):
         if scene_index == fail_at:
@@ -112,7 +112,7 @@ def _fake_world(monkeypatch, fail_at=None):
         return make_recording(f"scene-{scene_index + 1:04d}", 2, rng, hw=preset.images.hw,
                               n_points=50)
     mod.generate_scene = generate_scene
-    monkeypatch.setitem(sys.modules, "rwref.data.world.generate", mod)
+    monkeypatch.setitem(sys.modules, "rwref.data.synth.generate", mod)
 
 
 def test_synth_with_a_stand_in_world(tmp_path, monkeypatch, capsys):

@@ -68,13 +68,13 @@ def test_devkit_reads_our_dataset(handmade_root, tmp_path):
 
 
 @needs_devkit
-@pytest.mark.skipif(importlib.util.find_spec("rwref.data.world.generate") is None,
+@pytest.mark.skipif(importlib.util.find_spec("rwref.data.synth.generate") is None,
                     reason="the synthetic world is not available")
 def test_devkit_reads_the_synthetic_world(tmp_path):
     from dataclasses import replace
 
     from rwref.config import get_preset
-    from rwref.data.world.generate import generate_scene
+    from rwref.data.synth.generate import generate_scene
     from rwref.data.writers import write_dataset
     preset = get_preset("smoke")
     preset = replace(preset, data=replace(preset.data, keyframes_per_scene=3))

@@ -172,13 +172,13 @@ def _neighbourhood_agreement(lab, cameras):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(importlib.util.find_spec("rwref.data.world.generate") is None,
-                    reason="the synthetic world (rwref.data.world.generate) is not there yet")
+@pytest.mark.skipif(importlib.util.find_spec("rwref.data.synth.generate") is None,
+                    reason="the synthetic world (rwref.data.synth.generate) is not there yet")
 def test_agrees_with_the_renderers_dense_ground_truth(tmp_path):
     from dataclasses import replace
 
     from rwref.config import get_preset
-    from rwref.data.world.generate import generate_scene
+    from rwref.data.synth.generate import generate_scene
     from rwref.data.writers import write_dataset
     preset = get_preset("smoke")
     preset = replace(preset, data=replace(preset.data, keyframes_per_scene=2))

@@ -12,7 +12,7 @@ from rwref.data.nuscenes_tables import NuScenesDB
 from rwref.data.table_precision import (as_written_matrix, as_written_pose, round_significant,
                                         table_float, table_quat)
 from rwref.data.transforms import quat_from_yaw, quat_to_rotmat, transform_from_quat, transform_to_quat
-from rwref.data.world.rig import LIDAR_TO_EGO, camera_rig
+from rwref.data.synth.rig import LIDAR_TO_EGO, camera_rig
 
 SMOKE = os.path.join(os.path.dirname(__file__), "..", "..", "tiny_data", "smoke")
 

@@ -34,7 +34,7 @@ SMOKE_TEST_DATA = DataConfig(num_scenes=2, keyframes_per_scene=3, val_scenes=1, 
 def smoke_data(tmp_path_factory):
     """A smoke-preset data set: 2 scenes x 3 keyframes (one train, one val). Read-only!"""
     from rwref.data.cli import synth_split
-    from rwref.data.world.generate import generate_scene
+    from rwref.data.synth.generate import generate_scene
     from rwref.data.writers import write_dataset
     preset = get_preset("smoke", data=SMOKE_TEST_DATA)
     root = tmp_path_factory.mktemp("img2occ_data") / "smoke"

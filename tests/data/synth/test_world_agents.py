@@ -5,10 +5,10 @@ import pytest
 
 from rwref.config import get_preset
 from rwref.data.classes import LIDARSEG_CATEGORIES
-from rwref.data.world.agents import agents_at, boxes_overlap_bev
-from rwref.data.world.ego import EGO_FOOTPRINT
-from rwref.data.world.generate import plan_scene
-from rwref.data.world.shapes import CATEGORY_SIZES
+from rwref.data.synth.agents import agents_at, boxes_overlap_bev
+from rwref.data.synth.ego import EGO_FOOTPRINT
+from rwref.data.synth.generate import plan_scene
+from rwref.data.synth.shapes import CATEGORY_SIZES
 
 
 def test_separating_axis_overlap_by_hand():

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from rwref.data.world.camera_render import render_camera, value_noise
-from rwref.data.world.ego import pose_matrix
-from rwref.data.world.primitives import PrimitiveBuilder
-from rwref.data.world.raycast import cast_rays
-from rwref.data.world.rig import camera_rig, scaled_intrinsics
+from rwref.data.synth.camera_render import render_camera, value_noise
+from rwref.data.synth.ego import pose_matrix
+from rwref.data.synth.primitives import PrimitiveBuilder
+from rwref.data.synth.raycast import cast_rays
+from rwref.data.synth.rig import camera_rig, scaled_intrinsics
 
 
 def _wall_world(x_face=21.7):

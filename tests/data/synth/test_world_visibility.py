@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from rwref.config import OCC3D_GRID, GridConfig
-from rwref.data.world.occupancy import voxelize_world
-from rwref.data.world.primitives import PrimitiveBuilder
-from rwref.data.world.rig import camera_rig
-from rwref.data.world.visibility import (camera_mask, camera_mask_rays, dda_mark_numba,
+from rwref.data.synth.occupancy import voxelize_world
+from rwref.data.synth.primitives import PrimitiveBuilder
+from rwref.data.synth.rig import camera_rig
+from rwref.data.synth.visibility import (camera_mask, camera_mask_rays, dda_mark_numba,
                                          dda_mark_numpy, lidar_mask, mask_from_rays)
 
 SMALL = GridConfig(range_min=(-4.0, -4.0, -1.0), range_max=(4.0, 4.0, 1.0), voxel_size=1.0)  # 8x8x2

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from rwref.data.classes import LIDARSEG_CATEGORIES
-from rwref.data.world.ego import pose_matrix
-from rwref.data.world.lidar import MIN_RANGE, scan_lidar
-from rwref.data.world.primitives import PrimitiveBuilder
-from rwref.data.world.rig import LIDAR_MAX_RANGE, LIDAR_TO_EGO, lidar_elevations_deg, lidar_ray_dirs
+from rwref.data.synth.ego import pose_matrix
+from rwref.data.synth.lidar import MIN_RANGE, scan_lidar
+from rwref.data.synth.primitives import PrimitiveBuilder
+from rwref.data.synth.rig import LIDAR_MAX_RANGE, LIDAR_TO_EGO, lidar_elevations_deg, lidar_ray_dirs
 
 
 def _flat_world():

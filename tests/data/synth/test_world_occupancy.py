@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from rwref.config import OCC3D_GRID, GridConfig
-from rwref.data.world.ego import pose_matrix
-from rwref.data.world.occupancy import (PRIORITY, ground_layer_index, object_voxel_ranges,
+from rwref.data.synth.ego import pose_matrix
+from rwref.data.synth.occupancy import (PRIORITY, ground_layer_index, object_voxel_ranges,
                                         voxelize_numba, voxelize_numpy, voxelize_world)
-from rwref.data.world.primitives import PrimitiveBuilder
+from rwref.data.synth.primitives import PrimitiveBuilder
 
 
 def _road_world():

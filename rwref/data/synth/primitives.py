@@ -18,7 +18,7 @@ Every primitive has a global index p in the order
 so P = Nb + Nc + Ns + Ng + 1, and four attribute arrays of length P:
 ``raw`` (uint8 lidarseg index, ``rwref.data.classes``), ``inst`` (int64 annotated
 instance id, -1 for scenery), ``rgb`` (float32 albedo 0..1) and ``pattern``
-(int16 procedural texture id, see ``rwref.data.world.camera_render``).
+(int16 procedural texture id, see ``rwref.data.synth.camera_render``).
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rwref.data.world.primitives import PrimitiveBuilder
-from rwref.data.world.raycast import cast_rays, raycast_numba, raycast_numpy, visit_lists
+from rwref.data.synth.primitives import PrimitiveBuilder
+from rwref.data.synth.raycast import cast_rays, raycast_numba, raycast_numpy, visit_lists
 
 
 def _one_ray(origin, direction, prims, **kw):

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from rwref.config import get_preset
-from rwref.data.world.ego import plan_ego
-from rwref.data.world.layout import TownGeometry
-from rwref.data.world.path import Path, closed_loop_path, grid_route
-from rwref.data.world.speed import simulate_speed
+from rwref.data.synth.ego import plan_ego
+from rwref.data.synth.layout import TownGeometry
+from rwref.data.synth.path import Path, closed_loop_path, grid_route
+from rwref.data.synth.speed import simulate_speed
 
 
 def test_fillet_path_geometry():

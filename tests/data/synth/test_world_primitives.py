@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rwref.data.world.ego import pose_matrix
-from rwref.data.world.primitives import PATTERNS, PrimitiveBuilder, PrimitiveSet
+from rwref.data.synth.ego import pose_matrix
+from rwref.data.synth.primitives import PATTERNS, PrimitiveBuilder, PrimitiveSet
 
 
 def _set(offset=0.0, with_rect=True):

@@ -9,11 +9,11 @@ import pytest
 from rwref.config import get_preset
 from rwref.data.classes import DEFAULT_MERGE_LUT, LIDARSEG_CATEGORIES
 from rwref.data.recording import CAMERA_NAMES, SceneRecording
-from rwref.data.world import generate_scene
-from rwref.data.world.ego import plan_ego
-from rwref.data.world.generate import KEYFRAME_DT_US, plan_scene
-from rwref.data.world.layout import TownGeometry
-from rwref.data.world.rig import camera_rig
+from rwref.data.synth import generate_scene
+from rwref.data.synth.ego import plan_ego
+from rwref.data.synth.generate import KEYFRAME_DT_US, plan_scene
+from rwref.data.synth.layout import TownGeometry
+from rwref.data.synth.rig import camera_rig
 
 
 def _smoke(keyframes):

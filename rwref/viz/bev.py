@@ -15,7 +15,8 @@ import numpy as np
 
 from rwref.data.classes import FREE
 from rwref.eval.occupancy_metrics import check_occupancy
-from rwref.viz.colors import colorize_semantics
+
+from .colors import colorize_semantics
 
 __all__ = ["bev_top_class", "bev_image"]
 
