@@ -22,8 +22,8 @@ from typing import NamedTuple
 import numpy as np
 
 from rwref.nn.attention import MultiHeadAttention
-from rwref.nn.checks import check_array
 from rwref.nn.backend import resolve_ops
+from rwref.nn.checks import check_array
 from rwref.nn.group_norm import GroupNorm
 from rwref.nn.module import Module, prefix_grads
 

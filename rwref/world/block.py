@@ -13,7 +13,8 @@ Backward, in reverse (the residual adds the identity to each branch's Jacobian):
 
 Everything except TA acts per token (per frame), and TA is causal, so the output
 at frame t depends on the inputs at frames <= t only. Shapes: x (S, T, C) -> y
-(S, T, C), or x (B, T, P, C) -> y (B, T, P, C): time is axis 1 either way. No non-differentiable points (GELU is the smooth erf form).
+(S, T, C), or x (B, T, P, C) -> y (B, T, P, C): time is axis 1 either way. No
+non-differentiable points (GELU is the smooth erf form).
 """
 
 from __future__ import annotations
@@ -23,12 +24,12 @@ from typing import NamedTuple
 import numpy as np
 
 from rwref.nn.activations import GeluCache
+from rwref.nn.backend import resolve_ops
 from rwref.nn.checks import check_array
 from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from rwref.nn.backend import resolve_ops
 from .temporal_mha import TemporalSelfAttention, TemporalSelfAttentionCache
 
 __all__ = ["FeedForward", "FeedForwardCache", "TemporalBlock", "TemporalBlockCache"]

@@ -40,12 +40,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rwref.nn.backend import resolve_ops
 from rwref.nn.checks import check_array
 from rwref.nn.layer_norm import LayerNorm, LayerNormCache
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from rwref.nn.backend import resolve_ops
 from .ego import EgoBranch, EgoBranchCache
 from .embedding import (EgoInput, EgoInputCache, TokenEmbedding, TokenEmbeddingCache,
                         check_codebooks)
