@@ -62,9 +62,10 @@ class ImageConfig:
 @dataclass(frozen=True)
 class DataConfig:
     """The synthetic world and the sequence windows."""
-    num_scenes: int = 10
+    num_scenes: int = 12      # 8 train, 2 val, 2 test
     keyframes_per_scene: int = 40
-    val_scenes: int = 2
+    val_scenes: int = 2       # settings are chosen here
+    test_scenes: int = 2      # held out: the tables are reported here (rwref/data/splits.py)
     history: int = 5          # frames of history, the current one included (2 s at 2 Hz)
     future: int = 6           # frames to forecast (3 s at 2 Hz)
     lidar_beams: int = 32
@@ -127,7 +128,7 @@ PRESETS: dict[str, Preset] = {
         name="smoke",
         grid=GridConfig(voxel_size=1.6),            # 50 x 50 x 4
         images=ImageConfig(height=36, width=64),
-        data=DataConfig(num_scenes=2, keyframes_per_scene=14, val_scenes=1,
+        data=DataConfig(num_scenes=2, keyframes_per_scene=14, val_scenes=1, test_scenes=0,
                         lidar_beams=16, lidar_azimuth_steps=256),
         img2occ=Img2OccConfig(feat_channels=8, vox_channels=8, mlp_hidden=8, steps=20,
                               encoder_steps=10),

@@ -218,31 +218,6 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
     quiet = [] if progress else ["--no-progress"]
     tables = run / "tables"
     tables.mkdir(exist_ok=True)
-    d, s = str(data), str(seed)
-    commands = {
-        "data": None,
-        "img2occ": ["train", "img2occ", "--data", d, "--preset", preset, "--out",
-                    str(run / "img2occ"), "--seed", s] + quiet,
-        "labels": ["labels", "generate", "--checkpoint", str(run / "img2occ" / "checkpoint.npz"),
-                   "--data", d, "--out", str(run / "labels")] + quiet,
-        "occ": ["eval", "occ", "--pred", str(run / "labels"), "--data", d, "--split", "val",
-                "--method", "RenderWorld (rwref, Img2Occ)", "--out-md",
-                str(tables / "table1_occupancy.md")],
-        "vae": ["train", "vae", "--data", d, "--preset", preset, "--variant", "amvae", "--out",
-                str(run / "vae"), "--seed", s] + quiet,
-        "vae_eval": ["eval", "vae", "--checkpoint", str(run / "vae" / "checkpoint.npz"), "--data", d,
-                     "--split", "val", "--out", str(tables / "vae_reconstruction.json")],
-        "tokens": ["tokens", "export", "--checkpoint", str(run / "vae" / "checkpoint.npz"),
-                   "--data", d, "--out", str(run / "tokens"), "--overwrite"],
-        "camtok": ["tokens", "export", "--checkpoint", str(run / "vae" / "checkpoint.npz"),
-                   "--data", str(run / "camera_data"), "--out", str(run / "tokens_camera"),
-                   "--overwrite"],
-        "world": ["train", "world", "--tokens", str(run / "tokens"), "--data", d, "--preset", preset,
-                  "--out", str(run / "world"), "--seed", s] + quiet,
-        "tables": ["eval", "world", "--checkpoint", str(run / "world"), "--tokens",
-                   str(run / "tokens"), "--tokens-camera", str(run / "tokens_camera"), "--data", d,
-                   "--split", "val", "--out-md", str(tables / "tables2_3_forecast_plan.md")] + quiet,
-    }
     timings = {}
     wall0 = time.perf_counter()
     if not (marks / "data.done").exists():
@@ -252,6 +227,35 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
         (marks / "data.done").write_text(json.dumps({"seconds": timings["data"]}) + "\n")
     else:
         print(f"[pipeline] data: done earlier, skipped ({marks / 'data.done'})")
+    d, s = str(data), str(seed)
+    # Tables on the held-out test split when the data set has one (nothing is tuned there)
+    from rwref.data.occ3d import read_annotations
+    from rwref.data.splits import report_split
+    split = report_split(read_annotations(data / "annotations.json"))
+    commands = {
+        "data": None,
+        "img2occ": ["train", "img2occ", "--data", d, "--preset", preset, "--out",
+                    str(run / "img2occ"), "--seed", s] + quiet,
+        "labels": ["labels", "generate", "--checkpoint", str(run / "img2occ" / "checkpoint.npz"),
+                   "--data", d, "--out", str(run / "labels")] + quiet,
+        "occ": ["eval", "occ", "--pred", str(run / "labels"), "--data", d, "--split", split,
+                "--method", "RenderWorld (rwref, Img2Occ)", "--out-md",
+                str(tables / "table1_occupancy.md")],
+        "vae": ["train", "vae", "--data", d, "--preset", preset, "--variant", "amvae", "--out",
+                str(run / "vae"), "--seed", s] + quiet,
+        "vae_eval": ["eval", "vae", "--checkpoint", str(run / "vae" / "checkpoint.npz"), "--data", d,
+                     "--split", split, "--out", str(tables / "vae_reconstruction.json")],
+        "tokens": ["tokens", "export", "--checkpoint", str(run / "vae" / "checkpoint.npz"),
+                   "--data", d, "--out", str(run / "tokens"), "--overwrite"],
+        "camtok": ["tokens", "export", "--checkpoint", str(run / "vae" / "checkpoint.npz"),
+                   "--data", str(run / "camera_data"), "--out", str(run / "tokens_camera"),
+                   "--overwrite"],
+        "world": ["train", "world", "--tokens", str(run / "tokens"), "--data", d, "--preset", preset,
+                  "--out", str(run / "world"), "--seed", s] + quiet,
+        "tables": ["eval", "world", "--checkpoint", str(run / "world"), "--tokens",
+                   str(run / "tokens"), "--tokens-camera", str(run / "tokens_camera"), "--data", d,
+                   "--split", split, "--out-md", str(tables / "tables2_3_forecast_plan.md")] + quiet,
+    }
     done = {name for name in DEPENDS if (marks / f"{name}.done").exists()}
     for name in sorted(done & wanted, key=STAGES.index):
         print(f"[pipeline] {name}: done earlier, skipped ({marks / f'{name}.done'})")
@@ -280,7 +284,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
     recorded = {name: json.loads((marks / f"{name}.done").read_text())["seconds"]
                 for name in STAGES if (marks / f"{name}.done").exists()}
     summary = {"preset": preset, "data": str(data), "run": str(run), "seed": seed,
-               "jobs": jobs,
+               "jobs": jobs, "table_split": split,
                # the sum of the stage times; with jobs > 1 stages overlap, and the
                # time this invocation took is wall_seconds
                "stage_seconds": recorded, "total_seconds": round(sum(recorded.values()), 1),
@@ -288,7 +292,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
                "tables": sorted(str(p) for p in tables.iterdir())}
     from rwref.nn.atomic import atomic_write_json
     atomic_write_json(run / "pipeline_summary.json", summary)
-    print(f"[pipeline] finished; tables in {tables}")
+    print(f"[pipeline] finished; tables in {tables} ({split} split)")
     for path in sorted(tables.glob("*.md")):
         print(f"\n## {path.name}\n{path.read_text()}")
     return summary

@@ -19,6 +19,7 @@ import sys
 from rwref.config import PRESETS
 
 from ..cli_args import nonneg_int, positive_float, positive_int
+from ..data.splits import SPLIT_CHOICES
 from .tokenizer_config import ENCODERS, TRUNKS
 from .variants import VARIANTS
 
@@ -63,7 +64,7 @@ def register(subparsers, groups) -> None:
     e = groups["eval"].add_parser("vae", help="tokenizer reconstruction mIoU (Occ3D and OccWorld)")
     e.add_argument("--checkpoint", required=True, nargs="+")
     e.add_argument("--data", required=True)
-    e.add_argument("--split", default="val", choices=("train", "val", "all"))
+    e.add_argument("--split", default="val", choices=SPLIT_CHOICES)
     e.add_argument("--variant", default=None, choices=sorted(VARIANTS),
                    help="fail unless the checkpoint is this variant")
     e.add_argument("--out", default=None, help="write the metrics (a list, one per checkpoint) as JSON")
@@ -75,7 +76,7 @@ def register(subparsers, groups) -> None:
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--data", required=True)
     x.add_argument("--out", required=True)
-    x.add_argument("--split", default="all", choices=("train", "val", "all"))
+    x.add_argument("--split", default="all", choices=SPLIT_CHOICES)
     x.add_argument("--variant", default=None, choices=sorted(VARIANTS),
                    help="fail unless the checkpoint is this variant")
     x.add_argument("--overwrite", action="store_true")

@@ -8,7 +8,7 @@
 
 The tokenizer needs neither images nor 2D labels, so this reads only the Occ3D
 labels (``TinyDataset.occupancy``), down-sampled to the preset grid. A tiny data set
-(10 scenes x 40 samples at 100 x 100 x 8) is ~30 MB in memory.
+(12 scenes x 40 samples at 100 x 100 x 8) is ~36 MB in memory.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def check_occupancy_set(where: str, occ: np.ndarray, grid: tuple) -> None:
 
 
 def load_occupancy(root, preset: Preset, split: str) -> OccupancySet:
-    """All samples of ``split`` ("train", "val", "all") of the data set at ``root``."""
+    """All samples of ``split`` ("train", "val", "test", "all") of the data set at ``root``."""
     from rwref.data.dataset import TinyDataset
 
     root = os.fspath(root)

@@ -76,10 +76,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
 
 
-def synth_split(names: list, val_scenes: int) -> dict:
-    """The last ``val_scenes`` scenes are validation (at least one scene stays train)."""
-    n_val = min(max(val_scenes, 0), max(len(names) - 1, 0))
-    return {"train": names[:len(names) - n_val], "val": names[len(names) - n_val:]}
+def synth_split(names: list, val_scenes: int, test_scenes: int = 0) -> dict:
+    """The last ``test_scenes`` scenes are test, the ``val_scenes`` before them validation.
+
+    At least one scene stays train. Scenes are generated one by one from (preset, seed,
+    index), so adding test scenes at the end leaves the train and val scenes as they were.
+    """
+    n = len(names)
+    n_test = min(max(test_scenes, 0), max(n - 1, 0))
+    n_val = min(max(val_scenes, 0), max(n - 1 - n_test, 0))
+    split = {"train": names[:n - n_val - n_test], "val": names[n - n_val - n_test:n - n_test]}
+    if n_test:
+        split["test"] = names[n - n_test:]
+    return split
 
 
 def cmd_synth(args) -> int:
@@ -104,7 +113,7 @@ def cmd_synth(args) -> int:
 
     # The split needs the scene names, known only once generated: pass a function of them.
     def split(all_names):
-        return synth_split(all_names, preset.data.val_scenes)
+        return synth_split(all_names, preset.data.val_scenes, preset.data.test_scenes)
 
     try:
         out = write_dataset(recordings(), args.out, version=args.version, split=split,
@@ -222,22 +231,25 @@ def dataset_summary(root) -> dict:
     from .dataset import detect_version
     from .nuscenes_tables import NuScenesDB
     from .occ3d import read_annotations, read_labels_npz
+    from .splits import split_lists
     version = detect_version(root)
     db = NuScenesDB(root, version)
     ann = read_annotations(os.path.join(root, "annotations.json"))
     hist = np.zeros(NUM_OCC3D_CLASSES, np.int64)
     hist_cam = np.zeros(NUM_OCC3D_CLASSES, np.int64)
     per_split = {}
-    for split in ("train_split", "val_split"):
+    for split, names in split_lists(ann).items():
+        if split == "test" and not names:
+            continue
         samples = 0
-        for name in ann[split]:
+        for name in names:
             for tok, info in ann["scene_infos"][name].items():
                 lab = read_labels_npz(os.path.join(root, info["gt_path"]))
                 hist += np.bincount(lab.semantics.ravel(), minlength=NUM_OCC3D_CLASSES)
                 hist_cam += np.bincount(lab.semantics[lab.mask_camera != 0],
                                         minlength=NUM_OCC3D_CLASSES)
                 samples += 1
-        per_split[split[:-6]] = {"scenes": len(ann[split]), "samples": samples}
+        per_split[split] = {"scenes": len(names), "samples": samples}
     return {"version": version, "scenes": len(db.scenes), "samples": len(db.tables["sample"]),
             "annotations": len(db.tables["sample_annotation"]), "split": per_split,
             "hist": hist, "hist_camera": hist_cam}

@@ -30,6 +30,7 @@ from .labels2d import labelled_keyframe_points, precompute_labels2d
 from .nuscenes_tables import NuScenesDB, NuScenesFormatError
 from .occ3d import read_annotations, read_labels_npz
 from .recording import CAMERA_NAMES
+from .splits import annotation_split_fields, split_lists, split_scenes
 from .writers import finalize_dir, link_imgs, write_manifest
 
 __all__ = ["convert_dataset", "LINK_MODES"]
@@ -84,14 +85,15 @@ def convert_dataset(nuscenes_root, occ3d_root, out_dir, preset: Preset,
     ann = read_annotations(ann_path)
     known = {sc.name for sc in db.scenes}
     if skip_missing_scenes:
-        dropped = [n for n in ann["train_split"] + ann["val_split"] if n not in known]
+        dropped = [n for n in split_scenes(ann, "all") if n not in known]
         if dropped:
             say(f"skipping {len(dropped)} scenes not in {db.table_root}: {dropped[:5]}...")
-        ann = {**ann, "train_split": [n for n in ann["train_split"] if n in known],
-               "val_split": [n for n in ann["val_split"] if n in known]}
-        ann["scene_infos"] = {n: ann["scene_infos"][n]
-                              for n in ann["train_split"] + ann["val_split"]}
-    scenes = list(ann["train_split"]) + list(ann["val_split"])
+        kept = {s: [n for n in names if n in known] for s, names in split_lists(ann).items()}
+        ann = {**ann, **annotation_split_fields(kept)}   # same keys, same order
+        if not kept["test"]:
+            ann.pop("test_split", None)
+        ann["scene_infos"] = {n: ann["scene_infos"][n] for n in split_scenes(ann, "all")}
+    scenes = split_scenes(ann, "all")
     if not scenes:
         raise ValueError(f"{ann_path}: no scenes in train_split/val_split (that the tables know)")
 
@@ -154,7 +156,7 @@ def convert_dataset(nuscenes_root, occ3d_root, out_dir, preset: Preset,
         hw = tuple(preset.images.hw)
         say(f"2D labels at {hw[0]}x{hw[1]}")
         precompute_labels2d(tmp, version, hw, db=NuScenesDB(tmp, version), scenes=scenes)
-        split = {"train": list(ann["train_split"]), "val": list(ann["val_split"])}
+        split = {s: names for s, names in split_lists(ann).items() if s != "test" or names}
         write_manifest(tmp, version, scenes, split, num_samples, [hw],
                        {"kind": "converted", "nuscenes": os.path.abspath(nuscenes_root),
                         "occ3d": os.path.abspath(occ3d_root), "mode": mode,

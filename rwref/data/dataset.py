@@ -35,6 +35,7 @@ from .labels2d import labels_for_sample, labels2d_path, load_labels2d, scale_int
 from .nuscenes_tables import NuScenesDB
 from .occ3d import labels_at_preset, read_annotations, read_labels_npz
 from .recording import CAMERA_NAMES
+from .splits import check_split_name, split_scenes
 from .transforms import compose, invert_transform
 from .writers import MANIFEST_NAME
 
@@ -92,12 +93,11 @@ def read_image(path: str, expected_hw: tuple | None = None) -> np.ndarray:
 
 
 class TinyDataset:
-    """Samples of one split ("train", "val" or "all"), scene by scene in time order."""
+    """Samples of one split ("train", "val", "test" or "all"), scene by scene in time order."""
 
     def __init__(self, root, preset: Preset, split: str = "train", labels2d: str = "auto",
                  version: str | None = None):
-        if split not in ("train", "val", "all"):
-            raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+        check_split_name(split)
         if labels2d not in ("auto", "cache", "compute"):
             raise ValueError(f"labels2d must be 'auto', 'cache' or 'compute', got {labels2d!r}")
         if preset.num_cameras != len(CAMERA_NAMES):
@@ -110,8 +110,7 @@ class TinyDataset:
         self.version = version or detect_version(self.root)
         self.db = NuScenesDB(self.root, self.version)
         self.annotations = read_annotations(os.path.join(self.root, "annotations.json"))
-        names = {"train": self.annotations["train_split"], "val": self.annotations["val_split"],
-                 "all": self.annotations["train_split"] + self.annotations["val_split"]}[split]
+        names = split_scenes(self.annotations, split, os.path.join(self.root, "annotations.json"))
         self.split = split
         self.scene_names = list(names)
         self.index = []   # (scene name, position in scene, Sample record)

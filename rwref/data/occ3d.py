@@ -15,6 +15,7 @@ the 0/1 visibility masks ``mask_lidar`` and ``mask_camera``.
 ``annotations.json`` (keys as used by loaders of the real file)::
 
     {"train_split": [scene_name, ...], "val_split": [scene_name, ...],
+     "test_split": [scene_name, ...],        # only in our synthetic sets (rwref/data/splits.py)
      "scene_infos": {scene_name: {sample_token: {             # samples in time order
          "timestamp": str,                                    # the sample's microseconds
          "camera_sensor": {channel: {                         # "CAM_FRONT", ...
@@ -139,8 +140,10 @@ def validate_annotations(ann, where: str = "annotations.json") -> None:
         if key not in ann:
             raise ValueError(f"{where}: missing top-level key '{key}'")
     infos = ann["scene_infos"]
-    for split in ("train_split", "val_split"):
-        for name in ann[split]:
+    if not isinstance(ann.get("test_split", []), list):
+        raise ValueError(f"{where}: test_split must be a list of scene names")
+    for split in ("train_split", "val_split", "test_split"):
+        for name in ann.get(split, []):
             if name not in infos:
                 raise ValueError(f"{where}: {split} lists scene '{name}' that has no scene_infos entry")
     for scene, samples in infos.items():

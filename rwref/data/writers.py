@@ -50,6 +50,7 @@ from .classes import LIDARSEG_CATEGORIES
 from .occ3d import gt_relpath, validate_labels, write_labels_npz
 from .pointcloud import write_lidar_bin, write_lidarseg_bin
 from .recording import CAMERA_NAMES, SceneRecording
+from .splits import SPLITS, annotation_split_fields
 from .table_precision import table_floats as _table_floats, table_quat as _table_quat
 from .transforms import check_rigid, quat_from_yaw, transform_to_quat
 
@@ -290,10 +291,10 @@ def _check_split(split, names: list) -> dict:
         split = split(list(names))
     if split is None:
         return {"train": list(names), "val": []}
-    if set(split) - {"train", "val"}:
-        raise ValueError(f"split: unknown keys {sorted(set(split) - {'train', 'val'})}")
-    train, val = list(split.get("train", [])), list(split.get("val", []))
-    listed = train + val
+    if set(split) - set(SPLITS):
+        raise ValueError(f"split: unknown keys {sorted(set(split) - set(SPLITS))}")
+    lists = {s: list(split.get(s, [])) for s in SPLITS}
+    listed = lists["train"] + lists["val"] + lists["test"]
     unknown = sorted(set(listed) - set(names))
     if unknown:
         raise ValueError(f"split: scenes {unknown} are not among the recordings")
@@ -301,8 +302,10 @@ def _check_split(split, names: list) -> dict:
         raise ValueError("split: a scene is listed twice")
     missing = sorted(set(names) - set(listed))
     if missing:
-        raise ValueError(f"split: scenes {missing} are in neither train nor val")
-    return {"train": train, "val": val}
+        raise ValueError(f"split: scenes {missing} are in none of train, val and test")
+    if not lists["test"]:
+        del lists["test"]   # the manifest and annotations.json of a train/val set stay as they were
+    return lists
 
 
 def write_dataset(recordings, out_dir, version: str = "v1.0-mini", split: dict | None = None,
@@ -311,8 +314,8 @@ def write_dataset(recordings, out_dir, version: str = "v1.0-mini", split: dict |
     """Write ``recordings`` (an iterable of SceneRecording) to ``out_dir`` atomically.
 
     The recordings are consumed one at a time (a generator keeps memory flat).
-    ``split``: {"train": names, "val": names} (default: all train), or a function of the
-    list of scene names returning one; every scene must be in exactly one. ``labels2d_hw``: image sizes (H, W) at which to precompute the 2D labels.
+    ``split``: {"train": names, "val": names[, "test": names]} (default: all train), or a
+    function of the list of scene names returning one; every scene must be in exactly one. ``labels2d_hw``: image sizes (H, W) at which to precompute the 2D labels.
     ``source``: free-form provenance stored in the manifest. ``overwrite``: replace an
     existing ``out_dir`` (atomically: the old one is moved away only after the new one
     is complete). ``progress``: optional callable(str) for status lines.
@@ -353,7 +356,7 @@ def write_dataset(recordings, out_dir, version: str = "v1.0-mini", split: dict |
                                     "category": "semantic_prior", "filename": fname})
         for name, records in tables.t.items():
             _write_bytes(os.path.join(tmp, version, name + ".json"), dump_json(records).encode())
-        ann = {"train_split": split["train"], "val_split": split["val"], "scene_infos": scene_infos}
+        ann = {**annotation_split_fields(split), "scene_infos": scene_infos}
         # not dump_json: the samples of a scene must stay in time order (the Occ3D layout);
         # every dict here is built in a fixed order, so the bytes are deterministic anyway
         _write_bytes(os.path.join(tmp, "annotations.json"),

@@ -27,7 +27,7 @@ WHY_DIFFERENT = (
     "Why the paper's rows differ: they come from real nuScenes (700 training scenes, "
     "150 val scenes, real cameras and LiDAR), the 200x200x16 Occ3D grid, a pretrained "
     "BEVStereo4D/Swin image backbone and GPU-length training. rwref's rows come from the "
-    "synthetic town (10 scenes at the tiny preset, a coarser grid than 200x200x16 for "
+    "synthetic town (12 scenes at the tiny preset: 8 train, 2 val, 2 test; a coarser grid than 200x200x16 for "
     "the tokenizer and world model below the paper preset), a small CNN trained from scratch and a few hundred "
     "steps per stage on 2 CPU cores. The metrics follow the same conventions; compare "
     "orderings (against "

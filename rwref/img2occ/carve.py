@@ -32,6 +32,7 @@ import numpy as np
 
 from ..config import GridConfig
 from ..data.classes import FREE
+from ..data.splits import check_split_name
 from ..nn.checks import check_array
 
 __all__ = ["backproject", "vote_classes", "carve", "source_study", "SOURCES"]
@@ -112,8 +113,7 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     from .labels import occ3d_factor, run_threshold, to_occ3d_grid
     from .predict import load_img2occ, occupancy_from_volume
     from .train import read_surface_layers
-    if split not in ("train", "val", "all"):
-        raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+    check_split_name(split)
     model, meta = load_img2occ(checkpoint)
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))
     layers = read_surface_layers(run_dir)

@@ -27,6 +27,7 @@ import sys
 import numpy as np
 
 from ..cli_args import nonneg_float, nonneg_int, positive_float, positive_int, unit_float
+from ..data.splits import SPLIT_CHOICES
 from ..config import PRESETS
 
 __all__ = ["register"]
@@ -77,7 +78,7 @@ def register(subparsers, groups) -> None:
     g.add_argument("--checkpoint", required=True)
     g.add_argument("--data", required=True)
     g.add_argument("--out", required=True)
-    g.add_argument("--split", default="all", choices=("train", "val", "all"))
+    g.add_argument("--split", default="all", choices=SPLIT_CHOICES)
     g.add_argument("--threshold", type=unit_float, default=None,
                    help="occupancy threshold (default: the run's calibration.json, else 0.5)")
     g.add_argument("--full-blocks", action="store_true",
@@ -90,7 +91,7 @@ def register(subparsers, groups) -> None:
     e = groups["eval"].add_parser("occ", help="Occ3D mIoU of predicted labels (Table 1 layout)")
     e.add_argument("--pred", required=True, help="folder with gts/<scene>/<token>/labels.npz")
     e.add_argument("--data", required=True)
-    e.add_argument("--split", default="val", choices=("train", "val", "all"))
+    e.add_argument("--split", default="val", choices=SPLIT_CHOICES)
     e.add_argument("--grid", default="occ3d", choices=("occ3d", "preset"),
                    help="compare at 0.4 m (occ3d) or down-sampled to --preset's grid")
     e.add_argument("--preset", default=None, choices=sorted(PRESETS))
@@ -103,7 +104,7 @@ def register(subparsers, groups) -> None:
         "occ-sources", help="split Img2Occ's 3D error into depth and classes (carving study)")
     c.add_argument("--checkpoint", required=True, help="RUN_DIR/checkpoint.npz of Img2Occ")
     c.add_argument("--data", required=True)
-    c.add_argument("--split", default="val", choices=("train", "val", "all"))
+    c.add_argument("--split", default="val", choices=SPLIT_CHOICES)
     c.add_argument("--out", default=None, help="also write the numbers to this .json")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_eval_sources)
@@ -113,7 +114,7 @@ def register(subparsers, groups) -> None:
     lc.add_argument("--checkpoint", required=True,
                     help="RUN_DIR/checkpoint.npz of Img2Occ (its grid and surface layers)")
     lc.add_argument("--data", required=True)
-    lc.add_argument("--split", default="val", choices=("train", "val", "all"))
+    lc.add_argument("--split", default="val", choices=SPLIT_CHOICES)
     lc.add_argument("--frames", default="0,2,5",
                     help="comma-separated k: carve frames t-k..t+k (static classes from t +- k)")
     lc.add_argument("--out", default=None, help="also write the numbers to this .json")

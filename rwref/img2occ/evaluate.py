@@ -23,6 +23,7 @@ import os
 from ..config import get_preset
 from ..data.axis_order import AxisOrderTally
 from ..data.occ3d import gt_relpath, labels_at_preset, read_annotations, read_labels_npz
+from ..data.splits import check_split_name, split_scenes
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..eval.paper_tables import WHY_DIFFERENT, paper_occupancy_rows
 from ..eval.tables import occupancy_table
@@ -33,8 +34,7 @@ __all__ = ["evaluate_occ", "table_markdown"]
 def evaluate_occ(pred_root, data_root, split: str = "val", grid: str = "occ3d",
                  preset: str | None = None) -> dict:
     """-> {"miou", "ious" (18,), "conf" (18, 18), "samples", "grid"}."""
-    if split not in ("train", "val", "all"):
-        raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+    check_split_name(split)
     if grid not in ("occ3d", "preset"):
         raise ValueError(f"grid must be 'occ3d' or 'preset', got {grid!r}")
     if grid == "preset" and preset is None:
@@ -45,8 +45,7 @@ def evaluate_occ(pred_root, data_root, split: str = "val", grid: str = "occ3d",
         raise FileNotFoundError(f"prediction folder not found: {pred_root}")
     check_label_set(pred_root)
     ann = read_annotations(os.path.join(data_root, "annotations.json"))
-    scenes = {"train": ann["train_split"], "val": ann["val_split"],
-              "all": ann["train_split"] + ann["val_split"]}[split]
+    scenes = split_scenes(ann, split, os.path.join(data_root, "annotations.json"))
     conf = ConfusionMatrix()
     axes = AxisOrderTally()   # a set written [y, x, z] has the same shape (axis_order.py)
     n = 0

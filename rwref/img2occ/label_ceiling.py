@@ -33,6 +33,7 @@ import os
 import numpy as np
 
 from ..data.classes import OCC3D_CLASSES
+from ..data.splits import check_split_name
 from .carve import carve
 
 __all__ = ["STATIC_CLASSES", "neighbour_frames", "frames_to_frame", "label_ceiling"]
@@ -81,8 +82,7 @@ def label_ceiling(checkpoint, data_root, split: str = "val", frames=(0, 2), prog
     from .labels import occ3d_factor, to_occ3d_grid
     from .predict import load_img2occ
     from .train import read_surface_layers
-    if split not in ("train", "val", "all"):
-        raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
+    check_split_name(split)
     frames = sorted({int(k) for k in frames})
     if not frames or frames[0] < 0:
         raise ValueError(f"frames: expected k >= 0 values, got {frames}")

@@ -49,6 +49,7 @@ import numpy as np
 
 from ..config import OCC3D_GRID, get_preset
 from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
+from ..data.splits import annotation_split_fields, split_lists
 from ..data.writers import finalize_dir
 from ..nn.atomic import atomic_write_json, check_replaceable_dir, is_inside
 from .geometry import project_points, voxel_centres
@@ -184,8 +185,8 @@ def _write_label_set(model, meta, ds, ann, thr, factor, layers, checkpoint, spli
         write_labels_npz(os.path.join(out_dir, gt_relpath(name, rec.token)), sem, mask, mask)
         written += 1
     scenes = set(ds.scene_names)
-    out_ann = {"train_split": [s for s in ann["train_split"] if s in scenes],
-               "val_split": [s for s in ann["val_split"] if s in scenes],
+    kept = {name: [s for s in names if s in scenes] for name, names in split_lists(ann).items()}
+    out_ann = {**annotation_split_fields(kept),
                "scene_infos": {s: v for s, v in ann["scene_infos"].items() if s in scenes}}
     atomic_write_json(os.path.join(out_dir, MANIFEST),
                       {"checkpoint": os.path.abspath(os.fspath(checkpoint)),

@@ -23,6 +23,7 @@ import sys
 
 from rwref.cli_args import nonneg_int, positive_float, positive_int
 from rwref.config import PRESETS
+from rwref.data.splits import SPLIT_CHOICES
 
 __all__ = ["register", "cmd_train", "cmd_eval"]
 
@@ -49,7 +50,7 @@ def register(subparsers, groups) -> None:
     e.add_argument("--data", required=True)
     e.add_argument("--vae", default=None,
                    help="tokenizer checkpoint (default: the one named in the token folder)")
-    e.add_argument("--split", default="val", choices=("train", "val", "all"))
+    e.add_argument("--split", default="val", choices=SPLIT_CHOICES)
     e.add_argument("--max-windows", type=positive_int, default=None)
     e.add_argument("--forecast-classes", default="0-16", choices=("0-16", "1-16"),
                    help="classes averaged by the OccWorld-style forecast mIoU (default 0-16, "

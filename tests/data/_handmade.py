@@ -38,7 +38,7 @@ TABLE_HEADING_ATOL = 3e-8
 def handmade_preset(hw=HW, history=2, future=1):
     """The smoke grid (1.6 m) with a tiny image size and short windows."""
     return get_preset("smoke", images=ImageConfig(height=hw[0], width=hw[1]),
-                      data=DataConfig(num_scenes=2, keyframes_per_scene=4, val_scenes=1,
+                      data=DataConfig(num_scenes=2, keyframes_per_scene=4, val_scenes=1, test_scenes=0,
                                       history=history, future=future))
 
 

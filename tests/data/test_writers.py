@@ -159,7 +159,7 @@ def test_crash_leaves_nothing(tmp_path, monkeypatch):
 
 def test_split_and_recording_errors(tmp_path):
     recs = make_recordings(seed=1, n_scenes=2, n_keyframes=2)
-    with pytest.raises(ValueError, match=r"in neither train nor val"):
+    with pytest.raises(ValueError, match=r"in none of train, val and test"):
         write_dataset(recs, tmp_path / "a", split={"train": [recs[0].name]})
     with pytest.raises(ValueError, match=r"scenes \['scene-9999'\] are not among"):
         write_dataset(recs, tmp_path / "a", split={"train": [r.name for r in recs],

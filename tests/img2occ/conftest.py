@@ -26,8 +26,8 @@ def toy():
     return toy_model()
 
 
-SMOKE_TEST_DATA = DataConfig(num_scenes=2, keyframes_per_scene=3, val_scenes=1, lidar_beams=16,
-                             lidar_azimuth_steps=256)
+SMOKE_TEST_DATA = DataConfig(num_scenes=2, keyframes_per_scene=3, val_scenes=1, test_scenes=0,
+                             lidar_beams=16, lidar_azimuth_steps=256)
 
 
 @pytest.fixture(scope="session")
