@@ -9,6 +9,8 @@
     model.py      the whole forward/backward, rendering through rwref.splat; the objective
     losses.py     Eq. 6-7 and rwref's auxiliary terms
     multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
+    stereo_cost.py the temporal stereo matching cost (BEVStereo4D's idea; fast/ has its twin),
+                  an op with its gradcheck: not yet an input of the depth head
     inputs.py     sample -> inputs and 2D targets (with checks)
     train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
     calibrate.py  the occupancy threshold from 2D labels
