@@ -24,7 +24,7 @@ GROUPS = {"train": "train a model (img2occ, vae, world)",
 
 # Order is the order of `rwref --help`.
 COMMAND_MODULES = [
-    "rwref.pipeline_cli",
+    "rwref.pipeline.cli",
     "rwref.data.cli",
     "rwref.img2occ.cli",
     "rwref.amvae.cli",

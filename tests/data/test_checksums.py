@@ -71,7 +71,7 @@ def _perturb_by_one_ulp(monkeypatch, seed):
 @pytest.mark.skipif(not os.path.isfile(CHECKSUMS), reason="no committed smoke_seed0.sha256")
 def test_one_ulp_perturbation_fails_strict_and_passes_portable(regenerated, tmp_path, monkeypatch,
                                                                capsys):
-    from rwref.pipeline_cli import _data_stage
+    from rwref.pipeline.cli import _data_stage
     # `regenerated` first: the unperturbed run compiles the Numba kernels
     _perturb_by_one_ulp(monkeypatch, seed=1)
     out = tmp_path / "perturbed"

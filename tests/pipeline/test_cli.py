@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from rwref.cli import main
-from rwref.pipeline_cli import STAGES
+from rwref.pipeline.cli import STAGES
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE_DATA = ROOT / "tiny_data" / "smoke"
 COMMITTED = ROOT / "docs" / "results" / "smoke"
 

@@ -21,7 +21,7 @@ With ``--jobs 2`` (the default on a machine with two or more cores) the camera
 branch (img2occ, labels, occ) and the tokenizer branch (vae, tokens, world) run
 side by side, one thread each, as separate ``rwref`` processes whose output
 goes to ``RUN/logs/<stage>.log`` (``tail -f`` one to follow its progress bar);
-``rwref/pipeline_schedule.py`` explains the graph and the thread plan.
+``rwref/pipeline/schedule.py`` explains the graph and the thread plan.
 ``--jobs 1`` runs the stages one after another in this process, with every
 core each.
 """
@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 from rwref.cli_args import nonneg_int, positive_int
-from rwref.pipeline_schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
+from rwref.pipeline.schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
                                      descendants, threads_for)
 
 __all__ = ["STAGES", "register", "run_pipeline", "camera_view"]
@@ -122,7 +122,7 @@ def _tail(path: Path, lines: int) -> str:
 def _run_side_by_side(todo: set, done: set, jobs: int, cores: int, commands: dict, logs: Path,
                       before, finished, progress: bool) -> None:
     """Run ``todo`` as separate ``rwref`` processes, ``jobs`` at a time (see
-    rwref/pipeline_schedule.py); each writes its output to ``logs/<stage>.log``."""
+    rwref/pipeline/schedule.py); each writes its output to ``logs/<stage>.log``."""
     from tqdm import tqdm
     logs.mkdir(parents=True, exist_ok=True)
     procs = {}                                   # stage -> (Popen, log file, t0, threads)
@@ -294,7 +294,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
     return summary
 
 
-_TINY_DATA = Path(__file__).resolve().parents[1] / "tiny_data"
+_TINY_DATA = Path(__file__).resolve().parents[2] / "tiny_data"
 _CHECKSUMS = _TINY_DATA / "checksums"
 
 

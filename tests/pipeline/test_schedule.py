@@ -4,8 +4,8 @@ import heapq
 
 import pytest
 
-from rwref.pipeline_cli import STAGES
-from rwref.pipeline_schedule import (ALONE, DEPENDS, PRIORITY, StageScheduler, ancestors,
+from rwref.pipeline.cli import STAGES
+from rwref.pipeline.schedule import (ALONE, DEPENDS, PRIORITY, StageScheduler, ancestors,
                                      descendants, threads_for)
 
 # Rough stage lengths (minutes) of the tiny preset; only their order matters here.
