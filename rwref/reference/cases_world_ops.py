@@ -66,9 +66,9 @@ import numpy as np
 from rwref.nn.attention import split_heads
 from rwref.nn.linear import linear_forward
 from rwref.world.block import TemporalBlock
+from rwref.world.fast.temporal_attention_numba import (temporal_attention_backward,
+                                                       temporal_attention_forward)
 from rwref.world.loss import world_loss_backward, world_loss_forward
-from rwref.world.temporal_attention import (temporal_attention_backward,
-                                            temporal_attention_forward)
 
 from .registry import case_arrays, register
 

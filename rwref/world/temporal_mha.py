@@ -41,10 +41,12 @@ from rwref.nn.checks import check_array
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from .temporal_attention import (PackedAttentionCache, TemporalAttentionCache,
-                                 packed_attention_backward, packed_attention_forward,
-                                 temporal_attention_backward, temporal_attention_backward_numpy,
-                                 temporal_attention_forward, temporal_attention_forward_numpy)
+from .fast.temporal_attention_numba import (PackedAttentionCache, TemporalAttentionCache,
+                                            packed_attention_backward, packed_attention_forward,
+                                            temporal_attention_backward,
+                                            temporal_attention_backward_numpy,
+                                            temporal_attention_forward,
+                                            temporal_attention_forward_numpy)
 
 __all__ = ["TemporalSelfAttention", "TemporalSelfAttentionCache", "KERNELS"]
 

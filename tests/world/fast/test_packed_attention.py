@@ -6,7 +6,8 @@ import pytest
 
 from rwref.nn.attention import attention_backward, attention_forward, merge_heads, split_heads
 from rwref.nn.gradcheck import assert_gradcheck
-from rwref.world.temporal_attention import packed_attention_backward, packed_attention_forward
+from rwref.world.fast.temporal_attention_numba import (packed_attention_backward,
+                                                       packed_attention_forward)
 
 
 def _reference(qkv, heads):
