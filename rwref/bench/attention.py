@@ -22,9 +22,9 @@ def add_arguments(parser) -> None:
 
 def measure(positions, heads, frames, dim, repeats) -> dict:
     from rwref.world.fast.temporal_attention_numba import (temporal_attention_backward,
-                                                           temporal_attention_backward_numpy,
-                                                           temporal_attention_forward,
-                                                           temporal_attention_forward_numpy)
+                                                           temporal_attention_forward)
+    from rwref.world.temporal_attention import (temporal_attention_backward_numpy,
+                                                temporal_attention_forward_numpy)
     rng = np.random.default_rng(0)
     shape = (positions, heads, frames, dim)
     q, k, v, dout = (rng.standard_normal(shape, dtype=np.float32) for _ in range(4))

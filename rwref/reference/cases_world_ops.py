@@ -20,8 +20,8 @@ last changes), scale 1/d or 1/sqrt(C) instead of 1/sqrt(d), heads split as c = j
 GELU (errors ~1e-3), LayerNorm with the unbiased variance, post-norm instead of pre-norm.
 
 ``attention_kernel_masked``: the Numba kernel
-:func:`rwref.world.temporal_attention.temporal_attention_forward/backward` alone (NumPy
-twin: ``rwref.nn.attention.attention_forward(causal=True)``) on q, k, v (B=2 positions,
+:func:`rwref.world.fast.temporal_attention_numba.temporal_attention_forward/backward` alone
+(NumPy reference: ``rwref.world.temporal_attention``) on q, k, v (B=2 positions,
 Hd=2, T=6, d=16: the world model's head width, the kernel's 16-lane path), scale
 1/sqrt(d). Intermediates: scores (B, Hd, T, T) = q k^T / sqrt(d) *before* the mask (all
 entries finite; the mask replaces those with b > a by -inf), allowed (T, T) (1 where key b

@@ -5,10 +5,10 @@ z_{j,i}^0 .. z_{j,i}^{T-1}. Eq. 18 lets each position look back along time only:
 
     z^_{j,i}^{t} = TA(z_{j,i}^{t}, ..., z_{j,i}^{0})       (frame t sees frames <= t)
 
-This module is the multi-head wrapper around the causal kernel
-``rwref.world.temporal_attention`` (Numba; its NumPy twin is
-``rwref.nn.attention.attention_forward(causal=True)``). With S sequences (one per
-position and batch element), C = Hd * d channels:
+This module is the multi-head wrapper around the causal attention: the NumPy
+reference ``rwref.world.temporal_attention`` or its Numba twin
+``rwref.world.fast.temporal_attention_numba``. With S sequences (one per position and
+batch element), C = Hd * d channels:
 
     [q | k | v] = x W_qkv^T + b_qkv                        (S, T, 3C), one GEMM
     q_h, k_h, v_h = split_heads(.)                          (S, Hd, T, d), c = h d + j
@@ -41,12 +41,11 @@ from rwref.nn.checks import check_array
 from rwref.nn.linear import Linear, LinearCache
 from rwref.nn.module import Module, prefix_grads
 
-from .fast.temporal_attention_numba import (PackedAttentionCache, TemporalAttentionCache,
-                                            packed_attention_backward, packed_attention_forward,
-                                            temporal_attention_backward,
-                                            temporal_attention_backward_numpy,
-                                            temporal_attention_forward,
-                                            temporal_attention_forward_numpy)
+from .fast.temporal_attention_numba import (PackedAttentionCache, packed_attention_backward,
+                                            packed_attention_forward, temporal_attention_backward,
+                                            temporal_attention_forward)
+from .temporal_attention import (TemporalAttentionCache, temporal_attention_backward_numpy,
+                                 temporal_attention_forward_numpy)
 
 __all__ = ["TemporalSelfAttention", "TemporalSelfAttentionCache", "KERNELS"]
 

@@ -1,25 +1,14 @@
-"""Masked (causal) temporal attention, Eq. 18, as a Numba kernel.
+"""Masked (causal) temporal attention, Eq. 18, as Numba kernels: the fast twin of
+``rwref.world.temporal_attention``.
 
-At every spatial position j of scale i the world model attends along time only:
-
-    z^_{j,i}^{T+1} = TA(z_{j,i}^T, ..., z_{j,i}^{T-t})
-
-which is scaled dot-product attention with a causal mask over the T frames of
-one position, for every (position, head) pair independently:
-
-    S[a, b] = q_a . k_b / sqrt(d)   for b <= a   (frame a sees frames 0..a)
-    P[a, :] = softmax(S[a, :]),     out[a] = sum_b P[a, b] v_b
-
-Backward (docs/derivations/attention.md):
-
-    dv_b = sum_a P[a, b] dout_a,  dP[a, b] = dout_a . v_b
-    dS[a, b] = P[a, b] (dP[a, b] - sum_c P[a, c] dP[a, c])
-    dq_a = sum_b dS[a, b] k_b / sqrt(d),  dk_b = sum_a dS[a, b] q_a / sqrt(d)
+The maths, the entry checks and :class:`TemporalAttentionCache` are the reference's
+(``rwref/world/temporal_attention.py``, its backward in docs/derivations/attention.md);
+``tests/world/fast/`` holds the parity tests that tie the two together.
 
 Two layouts, one kernel:
 
 * heads apart: q, k, v (B, Hd, T, d) with B = positions -> out (B, Hd, T, d)
-  (``temporal_attention_forward/backward``, the layout of the NumPy twin);
+  (``temporal_attention_forward/backward``, the layout of the NumPy reference);
 * packed: the qkv linear's output as it comes, (B, T, P, 3 C) with C = Hd d and
   [q | k | v] along the last axis, P positions per sample -> out (B, T, P, C)
   (``packed_attention_forward/backward``). The world model uses this one: reading
@@ -28,10 +17,9 @@ Two layouts, one kernel:
 
 The kernels take each array's layout as a ``RowLayout`` (offset and strides of the
 row of frame a, head h, position p, sample b), so both layouts run the same code.
-The NumPy twin is ``rwref.nn.attention.attention_forward(q, k, v, causal=True)``
-(the one a reader studies); this file only makes it fast: T is small (<= 16),
-so one (position, head) pair is a tiny dense problem, and the kernel runs them
-in parallel with ``prange`` over B * Hd, without BLAS (not allowed in prange).
+T is small (<= 16), so one (position, head) pair is a tiny dense problem, and the
+kernel runs them in parallel with ``prange`` over B * Hd, without BLAS (not allowed
+in prange).
 
 What makes it fast (docs/performance.md has the measurements): rows of d = 16
 features go through the explicit 16-lane dot and AXPY of ``rwref.nn.simd_rows``
@@ -50,22 +38,14 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from rwref.nn.attention import AttentionCache, AttentionGrads, attention_backward, attention_forward
+from rwref.nn.attention import AttentionGrads
 from rwref.nn.checks import check_array
 from rwref.nn.simd_rows import exp32_inplace, row_axpy, row_dot
 
+from ..temporal_attention import TemporalAttentionCache, check_temporal_attention_inputs
+
 __all__ = ["temporal_attention_forward", "temporal_attention_backward",
-           "temporal_attention_forward_numpy", "temporal_attention_backward_numpy",
-           "packed_attention_forward", "packed_attention_backward",
-           "TemporalAttentionCache", "PackedAttentionCache"]
-
-
-class TemporalAttentionCache(NamedTuple):
-    q: np.ndarray
-    k: np.ndarray
-    v: np.ndarray
-    P: np.ndarray      # (B, Hd, T, T) causal weights, 0 above the diagonal
-    scale: float
+           "packed_attention_forward", "packed_attention_backward", "PackedAttentionCache"]
 
 
 class PackedAttentionCache(NamedTuple):
@@ -243,17 +223,9 @@ def _backward_kernel(gf, qf, kf, vf, lg, lq, lk, lv, dims, P, scale, zero, dqf, 
                 row_axpy(pac, gf, g0 + a * lg.frame, dvf, v0 + c * lv.frame, d)   # dv_c += P dout_a
 
 
-def _check(q, k, v, finite):
-    dims = check_array("q", q, ("B", "Hd", "T", "d"), finite=finite)
-    check_array("k", k, ("B", "Hd", "T", "d"), dims, finite=finite)
-    check_array("v", v, ("B", "Hd", "T", "d"), dims, finite=finite)
-    if q.dtype != k.dtype or q.dtype != v.dtype:
-        raise TypeError(f"q, k, v must share a dtype, got {q.dtype}, {k.dtype}, {v.dtype}")
-
-
 def temporal_attention_forward(q, k, v):
     """Causal attention over T per (position, head); Numba. Returns (out, cache)."""
-    _check(q, k, v, finite=False)        # shapes here; finiteness inside the kernel
+    check_temporal_attention_inputs(q, k, v, finite=False)   # finiteness: in the kernel
     q, k, v = (np.ascontiguousarray(a) for a in (q, k, v))
     B, H, T, d = q.shape
     out = np.empty_like(q)
@@ -267,7 +239,7 @@ def temporal_attention_forward(q, k, v):
                     Dims(B, 1, H, T, d), t(scale), t(0), t(1), q.dtype == np.float32,
                     out.reshape(-1), P, finite, qb, kb, vb, exponent)
     if not np.all(finite == 3 * T * d):  # some input was not finite
-        _check(q, k, v, finite=True)     # raises, naming the array and the first bad index
+        check_temporal_attention_inputs(q, k, v, finite=True)   # raises, naming the entry
         raise ValueError("temporal attention: non-finite input")  # pragma: no cover
     return out, TemporalAttentionCache(q, k, v, P, scale)
 
@@ -335,14 +307,3 @@ def packed_attention_backward(dout, cache: PackedAttentionCache):
                      Dims(B, NP, heads, T, d), P, qkv.dtype.type(scale),
                      qkv.dtype.type(0), dflat, dflat, dflat)
     return dqkv
-
-
-# The NumPy twins: the library's reference attention with the causal mask.
-def temporal_attention_forward_numpy(q, k, v):
-    _check(q, k, v, finite=True)
-    out, c = attention_forward(q, k, v, causal=True)
-    return out, TemporalAttentionCache(c.q, c.k, c.v, c.P, c.scale)
-
-
-def temporal_attention_backward_numpy(dout, cache: TemporalAttentionCache) -> AttentionGrads:
-    return attention_backward(dout, AttentionCache(cache.q, cache.k, cache.v, cache.P, cache.scale))

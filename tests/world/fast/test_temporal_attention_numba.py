@@ -3,9 +3,9 @@ import pytest
 
 from rwref.nn.gradcheck import assert_gradcheck
 from rwref.world.fast.temporal_attention_numba import (temporal_attention_backward,
-                                                       temporal_attention_backward_numpy,
-                                                       temporal_attention_forward,
-                                                       temporal_attention_forward_numpy)
+                                                       temporal_attention_forward)
+from rwref.world.temporal_attention import (temporal_attention_backward_numpy,
+                                            temporal_attention_forward_numpy)
 
 
 def _qkv(rng, shape, dtype=np.float64):
