@@ -10,19 +10,23 @@ and changes D. ``downsample`` must be a power of two (one stride-2 level each).
 "2d" folds the height into channels at once (OccWorld), "3d" first runs a 3D-convolution
 stem over (X, Y, Z) (``stem3d.py``); "shared" runs both passes of an air-mask variant
 through one trunk, "separate" gives each pass its own (``variants.trunk_layout``).
-The whole config goes into the checkpoint's meta, so a checkpoint rebuilds its model.
+The whole config goes into the checkpoint's meta (``to_meta`` / ``from_meta``, the checks of
+``rwref.core.spec``), so a checkpoint rebuilds its model.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
-from rwref.config import Preset
+from rwref.core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 
-__all__ = ["TokenizerConfig", "ENCODERS", "TRUNKS"]
+__all__ = ["TokenizerConfig", "ENCODERS", "TRUNKS", "LEGACY_VALUES"]
 
 ENCODERS = ("2d", "3d")
 TRUNKS = ("shared", "separate")
+# Options checkpoints were written without before the option existed, and the behaviour
+# those checkpoints were trained with (``from_meta`` fills them in).
+LEGACY_VALUES = {"nair_target": "all", "encoder": "2d", "trunks": "shared"}
 
 
 @dataclass(frozen=True)
@@ -87,12 +91,15 @@ class TokenizerConfig:
         return self.groups * self.code_dim
 
     @classmethod
-    def from_preset(cls, preset: Preset, latent_channels: int | None = None, **overrides):
-        v = preset.vae
-        cfg = cls(grid=tuple(preset.grid.shape), embed_dim=v.embed_dim, channels=tuple(v.channels),
+    def from_preset(cls, preset, latent_channels: int | None = None, **overrides):
+        """The preset's ``VAEConfig`` at its grid (``preset``: a ``Preset`` or its name);
+        ``overrides`` replace fields, ``latent_channels`` sets G D (keeping G)."""
+        p = resolve_preset(preset)
+        v = p.vae
+        cfg = cls(grid=tuple(p.grid.shape), embed_dim=v.embed_dim, channels=tuple(v.channels),
                   downsample=v.downsample, code_dim=v.code_dim, codebook_size=v.codebook_size,
                   groups=v.groups, beta=v.beta, lambda_lovasz=v.lambda_lovasz)
-        cfg = replace(cfg, **overrides) if overrides else cfg
+        cfg = spec_with_overrides(cfg, overrides, "tokenizer config")
         if latent_channels is not None:
             if latent_channels % cfg.groups:
                 raise ValueError(f"latent_channels={latent_channels} is not divisible by "
@@ -100,17 +107,9 @@ class TokenizerConfig:
             cfg = replace(cfg, code_dim=latent_channels // cfg.groups)
         return cfg
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["grid"], d["channels"] = list(self.grid), list(self.channels)
-        return d
+    def to_meta(self) -> dict:
+        return spec_to_meta(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TokenizerConfig":
-        d = dict(d)
-        # checkpoints written before an option existed: the behaviour they were trained with
-        d.setdefault("nair_target", "all")
-        d.setdefault("encoder", "2d")
-        d.setdefault("trunks", "shared")
-        d["grid"], d["channels"] = tuple(d["grid"]), tuple(d["channels"])
-        return cls(**d)
+    def from_meta(cls, d: dict) -> "TokenizerConfig":
+        return spec_from_meta(cls, d, "tokenizer config", legacy=LEGACY_VALUES)

@@ -9,7 +9,7 @@ does progress, periodic checkpoints (RUN_DIR/checkpoint.npz) and exact resume;
 the checkpoint's meta carries the variant, preset and the full TokenizerConfig (the
 encoder and trunk options included), so ``load_tokenizer`` rebuilds the model from the
 file alone; a checkpoint written before an option existed loads with the behaviour it
-was trained with (``TokenizerConfig.from_dict``). metrics.json also records the
+was trained with (``TokenizerConfig.from_meta``). metrics.json also records the
 parameter counts (``model.parameter_counts``). Codebook usage
 (perplexity, dead codes) is shown on the progress bar and, over the whole training
 set, written to RUN_DIR/metrics.json at the end. Dead-code restart (move unused
@@ -55,7 +55,7 @@ def load_tokenizer(path, expect_variant: str | None = None):
     if expect_variant is not None and variant != expect_variant:
         raise ValueError(f"checkpoint {path} was trained as variant {variant!r}, but variant "
                          f"{expect_variant!r} was asked for")
-    cfg = TokenizerConfig.from_dict(meta["tokenizer"])
+    cfg = TokenizerConfig.from_meta(meta["tokenizer"])
     model = SceneTokenizer(np.random.default_rng(0), cfg, variant)
     params, _, _ = load_checkpoint(path, dict(model.params))
     for name, value in params.items():
@@ -75,8 +75,8 @@ def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerCo
                              f"for {key}={want!r}; choose another --out to start a new run")
     old = meta.get("tokenizer", {})
     if old:                                  # read it as a checkpoint load would
-        old = TokenizerConfig.from_dict(old).to_dict()
-    diff = {k: (old.get(k), v) for k, v in cfg.to_dict().items() if old.get(k) != v}
+        old = TokenizerConfig.from_meta(old).to_meta()
+    diff = {k: (old.get(k), v) for k, v in cfg.to_meta().items() if old.get(k) != v}
     if diff:
         raise ValueError(f"{ckpt} was trained with other tokenizer sizes "
                          + ", ".join(f"{k}={a} (this run: {b})" for k, (a, b) in diff.items())
@@ -115,7 +115,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=decays_weight)
     sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)
     meta = {"model": MODEL_TAG, "variant": variant, "preset": preset_name,
-            "tokenizer": cfg.to_dict(), "seed": seed, "batch": batch, "lr": peak}
+            "tokenizer": cfg.to_meta(), "seed": seed, "batch": batch, "lr": peak}
     loop = TrainLoop(model.params, opt, sched.lr_at, ckpt, steps,
                      checkpoint_every=checkpoint_every, meta=meta, progress=progress)
     usage_log = []
@@ -145,7 +145,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     done = max(len(usage_log), 1)            # steps taken by this process
 
     full = model.tokens_batched(train.occ)
-    metrics = {"variant": variant, "preset": preset_name, "tokenizer": cfg.to_dict(),
+    metrics = {"variant": variant, "preset": preset_name, "tokenizer": cfg.to_meta(),
                "parameter_counts": parameter_counts(model),
                "seed": seed, "batch": batch, "steps": loop.step, "total_steps": steps,
                "loss_history": history, "final_loss": history[-1] if history else None,

@@ -129,8 +129,8 @@ def _rig(preset):
 def random_batch(preset, rng, label_fraction: float = 0.1):
     """Random images and sparse labels (depths inside the grid) for a model of ``preset``."""
     from ..img2occ.inputs import prepare_inputs, prepare_targets
-    from ..img2occ.model import spec_from_preset
-    spec = spec_from_preset(preset)
+    from ..img2occ.model import ModelSpec
+    spec = ModelSpec.from_preset(preset)
     K, c2e = _rig(preset)
     V, (H, W) = preset.num_cameras, preset.images.hw
     images = rng.integers(0, 256, (V, H, W, 3), dtype=np.uint8)
@@ -184,12 +184,12 @@ def splat_volume(preset_name: str, seed: int) -> int:
     from ..config import get_preset
     from ..img2occ.anchors import FREE_CHANNEL, NUM_CHANNELS
     from ..img2occ.inputs import build_geometry
-    from ..img2occ.model import spec_from_preset
+    from ..img2occ.model import ModelSpec
     from ..nn.activations import stable_sigmoid
     from ..nn.softmax import stable_softmax
     from ..splat.render import render, render_backward
     preset = get_preset(preset_name)
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
     K, c2e = _rig(preset)
     geom = build_geometry(spec, K, c2e)
     density, sem, _ = volume_scene(spec.grid, np.random.default_rng(seed))
@@ -217,11 +217,11 @@ def splat_volume(preset_name: str, seed: int) -> int:
 def raymarch_volume(preset_name: str, seed: int, samples: int, row_fraction: float = 1.0) -> int:
     """Ray-march the same volume into the same cameras, forward + backward; returns the rows."""
     from ..config import get_preset
-    from ..img2occ.model import spec_from_preset
+    from ..img2occ.model import ModelSpec
     from ..img2occ.geometry import viewmats_from_cam_to_ego
     from ..img2occ.raymarch import density_from_logit, raymarch_backward, raymarch_forward
     preset = get_preset(preset_name)
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
     K, c2e = _rig(preset)
     vm = viewmats_from_cam_to_ego(c2e)
     density, sem, _ = volume_scene(spec.grid, np.random.default_rng(seed))

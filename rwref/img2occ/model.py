@@ -43,13 +43,13 @@ are the fixed voxel centres. The frustum and lifting masks are geometry only.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from ..config import GridConfig, Preset
+from ..config import GridConfig
+from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 from ..nn.checks import check_array
 from ..nn.conv2d import Conv2d
 from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
@@ -73,12 +73,12 @@ from .losses import (depth_distribution_loss_backward, depth_distribution_loss_f
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
-           "spec_from_preset", "Z2_SCALE"]
+           "Z2_SCALE"]
 
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """Everything needed to rebuild a model (stored in checkpoints' meta)."""
+    """Everything needed to rebuild a model (stored in checkpoints' meta, ``rwref.core.spec``)."""
     feat_channels: int
     vox_channels: int
     mlp_hidden: int
@@ -91,6 +91,22 @@ class ModelSpec:
     depth_min: float = 1.0        # m, camera z of the first bin centre
     depth_max: float = 60.0       # m, camera z of the last bin centre
 
+    def __post_init__(self):
+        for name in ("feat_channels", "vox_channels", "mlp_hidden", "num_cameras", "depth_bins"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        lo, hi = tuple(self.range_min), tuple(self.range_max)
+        if len(lo) != 3 or len(hi) != 3 or not all(a < b for a, b in zip(lo, hi)):
+            raise ValueError(f"range_min / range_max must be (x, y, z) with min < max, got "
+                             f"{self.range_min} / {self.range_max}")
+        if not self.voxel_size > 0:
+            raise ValueError(f"voxel_size must be > 0, got {self.voxel_size}")
+        if len(self.image_hw) != 2 or min(self.image_hw) < 1:
+            raise ValueError(f"image_hw must be (H, W) with positive sizes, got {self.image_hw}")
+        if not 0 < self.depth_min < self.depth_max:
+            raise ValueError(f"need 0 < depth_min < depth_max, got {self.depth_min}, "
+                             f"{self.depth_max}")
+
     @property
     def bins(self) -> DepthBins:
         return DepthBins(float(self.depth_min), float(self.depth_max), int(self.depth_bins))
@@ -99,25 +115,22 @@ class ModelSpec:
     def grid(self) -> GridConfig:
         return GridConfig(tuple(self.range_min), tuple(self.range_max), float(self.voxel_size))
 
+    @classmethod
+    def from_preset(cls, preset, **overrides) -> "ModelSpec":
+        """The preset's image encoder, head and MLP widths, grid, image size and rig
+        (``preset``: a ``Preset`` or its name); ``overrides`` replace fields."""
+        p = resolve_preset(preset)
+        c, g = p.img2occ, p.grid
+        spec = cls(c.feat_channels, c.vox_channels, c.mlp_hidden, tuple(g.range_min),
+                   tuple(g.range_max), float(g.voxel_size), tuple(p.images.hw), p.num_cameras)
+        return spec_with_overrides(spec, overrides, "img2occ model spec")
+
     def to_meta(self) -> dict:
-        d = asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return spec_to_meta(self)
 
     @classmethod
     def from_meta(cls, d: dict) -> "ModelSpec":
-        keys = cls.__dataclass_fields__
-        missing = [k for k, f in keys.items() if k not in d and f.default is dataclasses.MISSING]
-        if missing:
-            raise ValueError(f"checkpoint meta: model spec lacks {missing}")
-        return cls(**{k: tuple(d[k]) if isinstance(d[k], list) else d[k] for k in keys if k in d})
-
-
-def spec_from_preset(preset: Preset) -> ModelSpec:
-    c = preset.img2occ
-    g = preset.grid
-    return ModelSpec(c.feat_channels, c.vox_channels, c.mlp_hidden, tuple(g.range_min),
-                     tuple(g.range_max), float(g.voxel_size), tuple(preset.images.hw),
-                     preset.num_cameras)
+        return spec_from_meta(cls, d, "img2occ model spec")
 
 
 class VolumeOutputs(NamedTuple):

@@ -60,7 +60,7 @@ from ..nn.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, CosineSchedule, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
-from .model import Img2Occ, Img2OccObjective, spec_from_preset
+from .model import Img2Occ, Img2OccObjective, ModelSpec
 from .multiframe import load_neighbours
 from .calibrate import calibrate_threshold
 from .pretrain import warmup_encoder
@@ -204,7 +204,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
     if len(train) == 0:
         raise ValueError(f"{data_root}: the train split has no samples")
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
     if os.path.isfile(ckpt):               # a clear message before the shape comparison

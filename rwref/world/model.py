@@ -35,11 +35,13 @@ or None -> logits (B, T, H0, W0, G, K), disp (B, T, 2).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from rwref.core.backend import BACKEND_NAMES
+from rwref.core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 from rwref.nn.backend import resolve_ops
 from rwref.nn.checks import check_array
 from rwref.nn.layer_norm import LayerNorm, LayerNormCache
@@ -57,7 +59,7 @@ __all__ = ["WorldModelSpec", "WorldModel", "WorldModelCache"]
 
 @dataclass(frozen=True)
 class WorldModelSpec:
-    """Everything that fixes the parameter shapes (stored in checkpoints)."""
+    """Everything that fixes the parameter shapes (stored in checkpoints, ``rwref.core.spec``)."""
     dim: int = 64                 # C at every scale
     heads: int = 4
     blocks_per_scale: int = 2     # L
@@ -67,13 +69,34 @@ class WorldModelSpec:
     num_commands: int = 0         # 0: no command one-hot
     kernel: str = "numba"         # "numba" or "numpy" (the twin)
 
-    def to_dict(self) -> dict:
-        return asdict(self)
+    def __post_init__(self):
+        for name in ("dim", "heads", "blocks_per_scale", "num_scales", "ffn_mult", "max_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_commands < 0:
+            raise ValueError(f"num_commands must be >= 0, got {self.num_commands}")
+        if self.dim % self.heads:
+            raise ValueError(f"dim={self.dim} is not divisible by heads={self.heads}")
+        if self.kernel not in BACKEND_NAMES:
+            raise ValueError(f"kernel must be one of {', '.join(map(repr, BACKEND_NAMES))}, "
+                             f"got {self.kernel!r}")
 
     @classmethod
-    def from_world_config(cls, cfg, max_frames: int, **kw) -> "WorldModelSpec":
-        return cls(dim=cfg.dim, heads=cfg.heads, blocks_per_scale=cfg.blocks_per_scale,
-                   num_scales=cfg.num_scales, max_frames=max_frames, **kw)
+    def from_preset(cls, preset, **overrides) -> "WorldModelSpec":
+        """The preset's ``WorldConfig`` sizes, with ``max_frames`` the T - 1 input frames of
+        its windows (history + future - 1); ``preset``: a ``Preset`` or its name."""
+        p = resolve_preset(preset)
+        c = p.world
+        spec = cls(dim=c.dim, heads=c.heads, blocks_per_scale=c.blocks_per_scale,
+                   num_scales=c.num_scales, max_frames=p.data.history + p.data.future - 1)
+        return spec_with_overrides(spec, overrides, "world model spec")
+
+    def to_meta(self) -> dict:
+        return spec_to_meta(self)
+
+    @classmethod
+    def from_meta(cls, d: dict) -> "WorldModelSpec":
+        return spec_from_meta(cls, d, "world model spec")
 
 
 class WorldModelCache(NamedTuple):

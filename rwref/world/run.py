@@ -54,7 +54,7 @@ def run_meta(tokens: TokenSet, preset_name: str, spec: WorldModelSpec, **extra) 
     """The checkpoint meta of a world-model run (what resume and evaluation check)."""
     preset = get_preset(preset_name)
     return {"model": MODEL_TAG, "preset": preset_name, "variant": tokens.variant,
-            "tokenizer": tokens.fingerprint(), "spec": spec.to_dict(),
+            "tokenizer": tokens.fingerprint(), "spec": spec.to_meta(),
             # (not "history": TrainLoop stores the loss history under that key)
             "window_history": preset.data.history, "window_future": preset.data.future,
             "lambda_ego": preset.world.lambda_ego, **extra}
@@ -70,7 +70,7 @@ def train_run(tokens_dir, data_dir, preset_name: str, run_dir, steps: int | None
     tokens.check_preset(preset_name)
     seqs = load_sequences(_dataset(data_dir, preset, "train"), H, F)
     windows = token_windows(tokens, seqs)
-    spec = WorldModelSpec.from_world_config(preset.world, max_frames=H + F - 1)
+    spec = WorldModelSpec.from_preset(preset)
     cfg = preset.world
     steps = cfg.steps if steps is None else steps
     lr = cfg.lr if lr is None else lr
@@ -116,7 +116,7 @@ def load_world_model(checkpoint, tokens: TokenSet):
     meta = _read_meta(path)
     check_same_tokenizer(meta["tokenizer"], tokens.fingerprint(), f"the world model {path}",
                          f"token folder {tokens.root}")
-    model = WorldModel(np.random.default_rng(0), tokens.codebooks, WorldModelSpec(**meta["spec"]))
+    model = WorldModel(np.random.default_rng(0), tokens.codebooks, WorldModelSpec.from_meta(meta["spec"]))
     params, _, _ = load_checkpoint(path, dict(model.params))
     for name, value in params.items():
         model.params[name][...] = value

@@ -1,5 +1,7 @@
 """The whole tokenizer: end-to-end float64 gradchecks of all four variants, layout, merge, errors."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -101,8 +103,7 @@ def test_loss_decreases_when_overfitting_one_grid(nair_target, steps):
     # which takes longer to fit: 5.16 -> 3.11 in 60 steps (the earlier reading, every
     # voxel: 5.36 -> 2.99 in 30).
     from rwref.nn.optim import AdamW
-    cfg = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid, "channels": SMALL.channels,
-                             "nair_target": nair_target})
+    cfg = replace(SMALL, nair_target=nair_target)
     model = SceneTokenizer(np.random.default_rng(0), cfg, "amvae")
     opt = AdamW(model.params, lr=2e-2, weight_decay=0.0)
     occ = _occ()
@@ -132,8 +133,7 @@ def test_bad_grids_are_named():
 
 # --- Eq. 14's two readings: non-air voxels only (the default), every voxel (earlier) ------
 SMALL_NON_AIR = SMALL
-SMALL_ALL = TokenizerConfig(**{**SMALL.to_dict(), "grid": SMALL.grid,
-                               "channels": SMALL.channels, "nair_target": "all"})
+SMALL_ALL = replace(SMALL, nair_target="all")
 
 
 @pytest.mark.parametrize("variant", ["amvae", "airmask_only"])
@@ -175,6 +175,6 @@ def test_non_air_target_scores_only_non_air_voxels():
 def test_nair_target_is_checked_and_old_configs_load():
     with pytest.raises(ValueError, match="nair_target"):
         TokenizerConfig(grid=(8, 8, 2), nair_target="air")
-    d = SMALL.to_dict()
+    d = SMALL.to_meta()
     del d["nair_target"]                      # a checkpoint written before the switch
-    assert TokenizerConfig.from_dict(d).nair_target == "all"
+    assert TokenizerConfig.from_meta(d).nair_target == "all"

@@ -35,7 +35,7 @@ def _occ():
 def test_checkpoint_round_trip_keeps_encoder_and_trunks(tmp_path):
     cfg = replace(SMALL, encoder="3d", trunks="separate")
     model = SceneTokenizer(np.random.default_rng(5), cfg, "amvae")
-    _save(tmp_path / "ckpt.npz", model, cfg.to_dict())
+    _save(tmp_path / "ckpt.npz", model, cfg.to_meta())
     loaded, meta = load_tokenizer(tmp_path / "ckpt.npz")
     assert meta["tokenizer"]["encoder"] == "3d" and meta["tokenizer"]["trunks"] == "separate"
     assert loaded.cfg == cfg
@@ -51,7 +51,7 @@ def test_checkpoint_round_trip_keeps_encoder_and_trunks(tmp_path):
 def test_checkpoint_without_the_options_loads_as_2d_shared(tmp_path):
     """A checkpoint written before the options existed was a 2D encoder with one trunk."""
     model = SceneTokenizer(np.random.default_rng(6), SMALL, "amvae")
-    old = SMALL.to_dict()
+    old = SMALL.to_meta()
     del old["encoder"], old["trunks"]
     _save(tmp_path / "old.npz", model, old)
     loaded, _ = load_tokenizer(tmp_path / "old.npz")

@@ -13,7 +13,7 @@ from rwref.export.gaussians_command import export_gaussians, load_sample_inputs
 from rwref.export.gaussians_ply import (C0, PLY_PROPERTIES, log_to_scale, logit_to_opacity,
                                         opacity_to_logit, read_gaussians_ply, rgb_to_sh_dc,
                                         scale_to_log, sh_dc_to_rgb, write_gaussians_ply)
-from rwref.img2occ.model import Img2Occ, spec_from_preset
+from rwref.img2occ.model import Img2Occ, ModelSpec
 from rwref.img2occ.predict import MODEL_TAG, load_img2occ
 from rwref.nn.activations import stable_sigmoid
 from rwref.nn.checkpoint import save_checkpoint
@@ -217,7 +217,7 @@ def smoke_checkpoint(tmp_path_factory):
     """A smoke-preset Img2Occ, randomly initialised and then perturbed so that the anchor
     MLP and the per-anchor scales are not at their zero start, saved as training does."""
     rng = np.random.default_rng(7)
-    spec = spec_from_preset(get_preset("smoke"))
+    spec = ModelSpec.from_preset(get_preset("smoke"))
     model = Img2Occ(rng, spec, np.float32)
     for name, p in model.params.items():
         if np.all(p == 0):

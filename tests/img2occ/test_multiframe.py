@@ -262,10 +262,10 @@ def test_neighbours_outside_the_scene_are_skipped():
         pytest.skip("tiny_data/smoke not present")
     from rwref.config import get_preset
     from rwref.data.dataset import TinyDataset
-    from rwref.img2occ.model import spec_from_preset
+    from rwref.img2occ.model import ModelSpec
     preset = get_preset("smoke")
     ds = TinyDataset(SMOKE, preset, "all")
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
     (a, b), (c, d) = sorted(ds.scene_ranges.values())
     assert b == c                            # scene 2 starts right after scene 1's last frame
     last = load_neighbours(ds, b - 1, spec, 1)        # only t-1: t+1 would be scene 2

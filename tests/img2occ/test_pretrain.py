@@ -5,7 +5,7 @@ import pytest
 
 from rwref.config import get_preset
 from rwref.img2occ.inputs import IGNORE
-from rwref.img2occ.model import Img2Occ, spec_from_preset
+from rwref.img2occ.model import Img2Occ, ModelSpec
 from rwref.img2occ.pretrain import (ENCODER_CHECKPOINT, WARMUP_PREFIXES, warmup_encoder,
                                     warmup_loss, warmup_params)
 from rwref.img2occ.toy import toy_spec
@@ -52,7 +52,7 @@ def test_warmup_lowers_the_loss_and_resumes_exactly(smoke_data, tmp_path):
     from rwref.data.dataset import TinyDataset
     preset = get_preset("smoke")
     train = TinyDataset(smoke_data, preset, "train")
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
 
     def fresh():
         return Img2Occ(np.random.default_rng(0), spec, np.float32)

@@ -88,7 +88,6 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
 
 
 def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
-    from rwref.config import get_preset
     from rwref.nn.atomic import atomic_savez
     from rwref.nn.checkpoint import save_checkpoint
     from rwref.world.model import WorldModel, WorldModelSpec
@@ -99,7 +98,7 @@ def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
     run.mkdir()
     # a run made on `tokens` (an untrained model: no need to train for this check)
     ts = TokenSet.load(tokens)
-    spec = WorldModelSpec.from_world_config(get_preset("smoke").world, max_frames=10)
+    spec = WorldModelSpec.from_preset("smoke")
     model = WorldModel(np.random.default_rng(0), ts.codebooks, spec)
     save_checkpoint(str(run / "checkpoint.npz"), dict(model.params), None,
                     run_meta(ts, "smoke", spec))
