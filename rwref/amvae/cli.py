@@ -132,8 +132,8 @@ def cmd_eval(args) -> int:
     from .data import load_occupancy
     from .evaluate import evaluate_reconstruction
     from .model import parameter_counts
+    from .run_files import load_tokenizer
     from .studies import hyper_table
-    from .train import load_tokenizer
     from .variants import get_variant
 
     results, cache = [], {}
@@ -175,8 +175,8 @@ def cmd_tokens_export(args) -> int:
     from rwref.config import get_preset
 
     from .data import load_occupancy
+    from .run_files import load_tokenizer
     from .tokens import export_tokens
-    from .train import load_tokenizer
 
     try:
         model, meta = load_tokenizer(args.checkpoint, args.variant)

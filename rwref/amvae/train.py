@@ -7,9 +7,9 @@ forward, backward, clip the global gradient norm to 1, AdamW (weight decay on
 conv/linear weights only) with a cosine schedule. ``rwref.nn.training.TrainLoop``
 does progress, periodic checkpoints (RUN_DIR/checkpoint.npz) and exact resume;
 the checkpoint's meta carries the variant, preset and the full TokenizerConfig (the
-encoder and trunk options included), so ``load_tokenizer`` rebuilds the model from the
-file alone; a checkpoint written before an option existed loads with the behaviour it
-was trained with (``TokenizerConfig.from_meta``). metrics.json also records the
+encoder and trunk options included), so ``run_files.load_tokenizer`` rebuilds the model
+from the file alone; a checkpoint written before an option existed loads with the
+behaviour it was trained with (``TokenizerConfig.from_meta``). metrics.json also records the
 parameter counts (``model.parameter_counts``). Codebook usage
 (perplexity, dead codes) is shown on the progress bar and, over the whole training
 set, written to RUN_DIR/metrics.json at the end. Dead-code restart (move unused
@@ -33,34 +33,14 @@ from .codebooks import codebook_stats, init_codebooks_from_latents
 from .data import load_occupancy
 from .model import SceneTokenizer, parameter_counts
 from .quantizer import codebook_usage, restart_dead_codes
+# The checkpoint's loader lives in run_files.py; it is importable from here too.
+from .run_files import CHECKPOINT_NAME, METRICS_NAME, MODEL_TAG, load_tokenizer
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant
 
-__all__ = ["train_tokenizer", "load_tokenizer", "CHECKPOINT_NAME",
-           "METRICS_NAME", "DEFAULT_BATCH"]
+__all__ = ["train_tokenizer", "load_tokenizer", "DEFAULT_BATCH"]
 
-CHECKPOINT_NAME = "checkpoint.npz"
-METRICS_NAME = "metrics.json"
 DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
-MODEL_TAG = "vae"
-
-
-def load_tokenizer(path, expect_variant: str | None = None):
-    """Rebuild a trained tokenizer from its checkpoint. Returns (model, meta)."""
-    _, _, meta = load_checkpoint(path)
-    if meta.get("model") != MODEL_TAG or "tokenizer" not in meta:
-        raise ValueError(f"checkpoint {path} is not a tokenizer checkpoint (model="
-                         f"{meta.get('model')!r}); make one with `rwref train vae`")
-    variant = meta.get("variant")
-    if expect_variant is not None and variant != expect_variant:
-        raise ValueError(f"checkpoint {path} was trained as variant {variant!r}, but variant "
-                         f"{expect_variant!r} was asked for")
-    cfg = TokenizerConfig.from_meta(meta["tokenizer"])
-    model = SceneTokenizer(np.random.default_rng(0), cfg, variant)
-    params, _, _ = load_checkpoint(path, dict(model.params))
-    for name, value in params.items():
-        model.params[name][...] = value
-    return model, meta
 
 
 def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerConfig) -> None:
@@ -75,7 +55,10 @@ def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerCo
                              f"for {key}={want!r}; choose another --out to start a new run")
     old = meta.get("tokenizer", {})
     if old:                                  # read it as a checkpoint load would
-        old = TokenizerConfig.from_meta(old).to_meta()
+        try:
+            old = TokenizerConfig.from_meta(old).to_meta()
+        except ValueError as exc:
+            raise ValueError(f"checkpoint {ckpt}: {exc}; choose another --out") from None
     diff = {k: (old.get(k), v) for k, v in cfg.to_meta().items() if old.get(k) != v}
     if diff:
         raise ValueError(f"{ckpt} was trained with other tokenizer sizes "

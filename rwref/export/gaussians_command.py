@@ -168,7 +168,7 @@ def export_gaussians(checkpoint, data_root, token: str, out, min_opacity: float 
                      camera: int | None = None, colour: str = "argmax") -> dict:
     """Write sample ``token``'s Gaussians to ``out``; returns a summary dict
     (written, candidates, camera, checkpoint, token, scene)."""
-    from ..img2occ.predict import load_img2occ
+    from ..img2occ.run_files import load_img2occ
     checkpoint, data_root, out = os.fspath(checkpoint), os.fspath(data_root), os.fspath(out)
     if colour not in ("argmax", "blend"):
         raise ValueError(f"--colour: expected 'argmax' or 'blend', got {colour!r}")

@@ -110,8 +110,8 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
     from .inputs import load_2d_sample, prepare_inputs
     from .labels import occ3d_factor, run_threshold, to_occ3d_grid
-    from .predict import load_img2occ, occupancy_from_volume
-    from .train import read_surface_layers
+    from .predict import occupancy_from_volume
+    from .run_files import load_img2occ, read_surface_layers
     if split not in ("train", "val", "all"):
         raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
     model, meta = load_img2occ(checkpoint)

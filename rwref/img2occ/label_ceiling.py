@@ -79,8 +79,7 @@ def label_ceiling(checkpoint, data_root, split: str = "val", frames=(0, 2), prog
     from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
     from .inputs import load_2d_sample
     from .labels import occ3d_factor, to_occ3d_grid
-    from .predict import load_img2occ
-    from .train import read_surface_layers
+    from .run_files import load_img2occ, read_surface_layers
     if split not in ("train", "val", "all"):
         raise ValueError(f"split must be 'train', 'val' or 'all', got {split!r}")
     frames = sorted({int(k) for k in frames})

@@ -53,7 +53,8 @@ from ..data.writers import finalize_dir
 from ..nn.atomic import atomic_write_json, check_replaceable_dir, is_inside
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
-from .predict import DEFAULT_THRESHOLD, load_img2occ, predict_occupancy
+from .predict import DEFAULT_THRESHOLD, predict_occupancy
+from .run_files import load_img2occ, read_surface_layers, read_threshold
 from .surface_layers import apply_surface_layers
 
 __all__ = ["upsample_to_occ3d", "to_occ3d_grid", "occ3d_factor", "run_threshold", "camera_mask",
@@ -100,7 +101,6 @@ def _camera_mask(K, cam_to_ego, image_hw, grid):
 def run_threshold(run_dir, meta: dict, threshold: float | None = None) -> float:
     """The occupancy threshold of a run: ``threshold`` if given, else the run's
     calibration.json, else the one its options name, else DEFAULT_THRESHOLD."""
-    from .train import read_threshold
     thr = threshold
     if thr is None:
         thr = read_threshold(run_dir)
@@ -135,7 +135,6 @@ def generate_labels(checkpoint, data_root, out_dir, split: str = "all",
     ``surface_layers=False`` copies every coarse voxel into its whole block, also
     for the flat classes (the rule before ``surface_layers.py``)."""
     from ..data.dataset import TinyDataset
-    from .train import read_surface_layers
     model, meta = load_img2occ(checkpoint)
     preset = get_preset(meta["preset"])
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))

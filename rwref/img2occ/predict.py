@@ -1,6 +1,6 @@
-"""Occupancy from a trained Img2Occ: density threshold + semantic argmax, and checkpoints.
+"""Occupancy from a trained Img2Occ: density threshold + semantic argmax.
 
-    model, meta = load_img2occ("runs/img2occ/checkpoint.npz")
+    model, meta = load_img2occ("runs/img2occ/checkpoint.npz")   # run_files.py
     pred = predict_occupancy(model, inputs, threshold=0.5)    # (X, Y, Z) uint8, 17 = free
 
 Rule (the paper: "using the well-trained checkpoint, we generate 3D occupancy
@@ -18,13 +18,13 @@ import numpy as np
 
 from ..data.classes import FREE
 from ..nn.activations import stable_sigmoid
-from ..nn.checkpoint import load_checkpoint
-from .model import Img2Occ, ModelSpec
+from .model import Img2Occ
+# The checkpoint's loader and tag live in run_files.py; they are importable from here too.
+from .run_files import MODEL_TAG, load_img2occ
 
 __all__ = ["MODEL_TAG", "DEFAULT_THRESHOLD", "occupancy_from_volume", "predict_occupancy",
            "load_img2occ"]
 
-MODEL_TAG = "img2occ"
 DEFAULT_THRESHOLD = 0.5
 
 
@@ -44,16 +44,3 @@ def predict_occupancy(model: Img2Occ, inputs, threshold: float = DEFAULT_THRESHO
     return occupancy_from_volume(vout.density_logit, vout.sem_logits, vout.count,
                                  threshold), vout
 
-
-def load_img2occ(path, dtype=np.float32):
-    """Rebuild a trained model from its checkpoint. Returns (model, meta)."""
-    _, _, meta = load_checkpoint(path)
-    if meta.get("model") != MODEL_TAG or "spec" not in meta:
-        raise ValueError(f"checkpoint {path} is not an Img2Occ checkpoint (model="
-                         f"{meta.get('model')!r}); make one with `rwref train img2occ`")
-    spec = ModelSpec.from_meta(meta["spec"])
-    model = Img2Occ(np.random.default_rng(0), spec, dtype)
-    params, _, _ = load_checkpoint(path, dict(model.params))
-    for name, value in params.items():
-        model.params[name][...] = value
-    return model, meta

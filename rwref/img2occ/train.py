@@ -35,7 +35,8 @@ The 3D labels are never used for training, for the threshold or for the layers.
 The run is cut into chunks of ``val_every`` steps; each chunk ends with a checkpoint,
 so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
-resumed run overwrites rather than duplicates them).
+resumed run overwrites rather than duplicates them). The run folder's files and their
+readers: ``run_files.py``.
 
 Class weights for L_sem (the default "inv_sqrt": w_c = 1 / sqrt(frequency of class
 c among the labelled pixels of up to 32 training samples), normalised to mean 1
@@ -65,17 +66,12 @@ from .multiframe import load_neighbours
 from .calibrate import calibrate_threshold
 from .pretrain import warmup_encoder
 from .surface_layers import calibrate_surface_layers
-from .predict import MODEL_TAG, predict_occupancy
+from .predict import predict_occupancy
+from .run_files import (CALIBRATION_NAME, CHECKPOINT_NAME, METRICS_NAME, MODEL_TAG, VAL_NAME,
+                        read_threshold)
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME", "CALIBRATION_NAME", "read_threshold",
-           "read_surface_layers", "options_from_meta",
-           "objective_from_options"]
-
-CHECKPOINT_NAME = "checkpoint.npz"
-CALIBRATION_NAME = "calibration.json"
-VAL_NAME = "val_history.json"
-METRICS_NAME = "metrics.json"
+           "options_from_meta", "objective_from_options"]
 
 
 @dataclass
@@ -158,26 +154,6 @@ def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=Non
                             opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight,
                             free_space_weight=opts.free_space_weight,
                             neighbour_weight=opts.neighbour_weight)
-
-
-def read_threshold(run_dir):
-    """The calibrated threshold of a finished run (RUN_DIR/calibration.json), or None."""
-    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        return float(json.load(f)["threshold"])
-
-
-def read_surface_layers(run_dir):
-    """The (17,) surface layers of a finished run (``surface_layers.py``), or None when
-    RUN_DIR/calibration.json has none (runs made before they existed)."""
-    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        entry = json.load(f).get("surface_layers")
-    return None if entry is None else np.asarray(entry["layers"], np.int64)
 
 
 def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,

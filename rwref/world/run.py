@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from rwref.config import get_preset
+from rwref.core.stage_checkpoint import StageCheckpoint, load_stage_model, read_stage_meta
 from rwref.nn.atomic import atomic_write_json, atomic_write_text
-from rwref.nn.checkpoint import load_checkpoint
 
 from .model import WorldModel, WorldModelSpec
 from .tokens_io import TokenSet, check_same_tokenizer
@@ -35,6 +35,8 @@ CHECKPOINT_NAME = "checkpoint.npz"
 METRICS_NAME = "metrics.json"
 MODEL_TAG = "world"
 DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
+CHECKPOINT_KIND = StageCheckpoint(MODEL_TAG, "a world-model", "spec", WorldModelSpec,
+                                  "rwref train world")
 
 
 def _dataset(data_dir, preset, split):
@@ -43,11 +45,7 @@ def _dataset(data_dir, preset, split):
 
 
 def _read_meta(path) -> dict:
-    _, _, meta = load_checkpoint(path)
-    if meta.get("model") != MODEL_TAG or "spec" not in meta:
-        raise ValueError(f"checkpoint {path} is not a world-model checkpoint (model="
-                         f"{meta.get('model')!r}); make one with `rwref train world`")
-    return meta
+    return read_stage_meta(path, CHECKPOINT_KIND)
 
 
 def run_meta(tokens: TokenSet, preset_name: str, spec: WorldModelSpec, **extra) -> dict:
@@ -111,16 +109,21 @@ def train_run(tokens_dir, data_dir, preset_name: str, run_dir, steps: int | None
 
 
 def load_world_model(checkpoint, tokens: TokenSet):
-    """Rebuild a trained world model; its codebooks come from ``tokens`` (checked)."""
+    """Rebuild a trained world model; its codebooks come from ``tokens`` (checked).
+    ``checkpoint``: RUN_DIR or RUN_DIR/checkpoint.npz. Returns (model, meta)."""
     path = os.path.join(checkpoint, CHECKPOINT_NAME) if os.path.isdir(checkpoint) else checkpoint
-    meta = _read_meta(path)
-    check_same_tokenizer(meta["tokenizer"], tokens.fingerprint(), f"the world model {path}",
-                         f"token folder {tokens.root}")
-    model = WorldModel(np.random.default_rng(0), tokens.codebooks, WorldModelSpec.from_meta(meta["spec"]))
-    params, _, _ = load_checkpoint(path, dict(model.params))
-    for name, value in params.items():
-        model.params[name][...] = value
-    return model, meta
+
+    def check_tokenizer(meta):
+        if "tokenizer" not in meta:
+            raise ValueError(f"checkpoint {path}: the meta lacks key 'tokenizer' (the "
+                             f"fingerprint of the tokens it was trained on)")
+        check_same_tokenizer(meta["tokenizer"], tokens.fingerprint(), f"the world model {path}",
+                             f"token folder {tokens.root}")
+
+    return load_stage_model(
+        path, CHECKPOINT_KIND,
+        lambda spec, meta: WorldModel(np.random.default_rng(0), tokens.codebooks, spec),
+        check_tokenizer)
 
 
 def evaluate_run(checkpoint, tokens_dir, data_dir, out_md, camera_tokens_dir=None,

@@ -106,7 +106,7 @@ def test_tokens_export(runs, data_root, tmp_path, capsys):
 
 def test_tokens_decode_back_to_the_reconstruction(runs, data_root, tmp_path):
     from rwref.amvae.data import load_occupancy
-    from rwref.amvae.train import load_tokenizer
+    from rwref.amvae.run_files import load_tokenizer
     from rwref.config import get_preset
     model, meta = load_tokenizer(runs / "amvae" / "checkpoint.npz")
     data = load_occupancy(data_root, get_preset("smoke"), "val")
@@ -143,7 +143,7 @@ def test_bad_inputs_are_named(runs, data_root, tmp_path, capsys):
 
 
 def test_dead_code_restart_is_optional(data_root, tmp_path):
-    from rwref.amvae.train import load_tokenizer
+    from rwref.amvae.run_files import load_tokenizer
     kw = dict(steps=3, seed=5, progress=False)
     train_tokenizer(data_root, "smoke", "vqvae", tmp_path / "plain", **kw)
     m = train_tokenizer(data_root, "smoke", "vqvae", tmp_path / "restart", restart_dead=1, **kw)
@@ -179,7 +179,7 @@ def test_groups_flag_gives_each_pass_more_codes(data_root, tmp_path):
 def test_nair_target_flag_reaches_the_checkpoint(data_root, tmp_path):
     """--nair-target all (the earlier reading, an ablation) is stored in the tokenizer
     config and comes back with the checkpoint; the default is DESIGN.md's non_air."""
-    from rwref.amvae.train import load_tokenizer
+    from rwref.amvae.run_files import load_tokenizer
     rc = main(["train", "vae", "--data", data_root, "--preset", "smoke", "--variant", "amvae",
                "--nair-target", "all", "--out", str(tmp_path / "all"), "--steps", "1",
                "--no-progress"])

@@ -14,7 +14,8 @@ from rwref.amvae.data import OccupancySet
 from rwref.amvae.model import SceneTokenizer
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.amvae.toy import toy_scene
-from rwref.amvae.train import MODEL_TAG, _check_resumable, load_tokenizer
+from rwref.amvae.run_files import MODEL_TAG, load_tokenizer
+from rwref.amvae.train import _check_resumable
 from rwref.config import get_preset
 from rwref.nn.checkpoint import save_checkpoint
 

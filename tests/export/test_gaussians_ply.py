@@ -14,7 +14,7 @@ from rwref.export.gaussians_ply import (C0, PLY_PROPERTIES, log_to_scale, logit_
                                         opacity_to_logit, read_gaussians_ply, rgb_to_sh_dc,
                                         scale_to_log, sh_dc_to_rgb, write_gaussians_ply)
 from rwref.img2occ.model import Img2Occ, ModelSpec
-from rwref.img2occ.predict import MODEL_TAG, load_img2occ
+from rwref.img2occ.run_files import MODEL_TAG, load_img2occ
 from rwref.nn.activations import stable_sigmoid
 from rwref.nn.checkpoint import save_checkpoint
 from rwref.splat.composite import ALPHA_MIN

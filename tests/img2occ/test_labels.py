@@ -13,7 +13,8 @@ from rwref.data.occ3d import (OCC3D_SHAPE, downsample_majority, gt_relpath, read
                               read_labels_npz)
 from rwref.img2occ.evaluate import evaluate_occ
 from rwref.img2occ.labels import MANIFEST, upsample_to_occ3d
-from rwref.img2occ.predict import load_img2occ, predict_occupancy
+from rwref.img2occ.predict import predict_occupancy
+from rwref.img2occ.run_files import load_img2occ
 from rwref.img2occ.inputs import prepare_sample
 
 

@@ -10,7 +10,8 @@ from rwref.cli import main
 
 # Every test here trains on the smoke preset: far too slow without the JIT.
 pytestmark = pytest.mark.slow
-from rwref.img2occ.train import CHECKPOINT_NAME, VAL_NAME, TrainOptions, train_img2occ
+from rwref.img2occ.run_files import CHECKPOINT_NAME, VAL_NAME
+from rwref.img2occ.train import TrainOptions, train_img2occ
 from rwref.nn.checkpoint import load_checkpoint
 
 

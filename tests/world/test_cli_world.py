@@ -32,7 +32,8 @@ def pipeline(tmp_path_factory):
     """(data dir, tokens dir) with a 1-step smoke tokenizer's tokens of every sample."""
     from rwref.amvae.data import load_occupancy
     from rwref.amvae.tokens import export_tokens
-    from rwref.amvae.train import load_tokenizer, train_tokenizer
+    from rwref.amvae.run_files import load_tokenizer
+    from rwref.amvae.train import train_tokenizer
     from rwref.config import get_preset
     base = tmp_path_factory.mktemp("world_cli")
     data = _dataset(base / "data", 12)
