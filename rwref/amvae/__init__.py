@@ -19,6 +19,7 @@ Reading order:
                          parameter counts
     codebooks.py         usage statistics per codebook, data-dependent codebook init
     data.py, train.py, evaluate.py, tokens.py, studies.py, cli.py   training and tools
+    run_files.py         the run folder: file names and the checkpoint loader
     toy.py               a hand-made scene (its bird's-eye pictures: rwref/viz/bev.py)
 
 Derivations: docs/derivations/resblock.md (residual block, height folding, tied head,

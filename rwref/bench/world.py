@@ -43,7 +43,7 @@ def add_arguments(parser) -> None:
 STEP_SNIPPET = """
 import json, time
 from rwref.bench.world import _setup, SHAPES
-from rwref.world.training import loss_and_grads
+from rwref.world.train import loss_and_grads
 model, opt, batch = _setup(SHAPES["tiny"], "numba")
 def step():
     _, grads, _ = loss_and_grads(model, batch, 1.0)
@@ -93,7 +93,7 @@ class _AttentionTimer:
 
 def _setup(shape: dict, kernel: str):
     from rwref.world.model import WorldModel, WorldModelSpec
-    from rwref.world.training import make_optimizer
+    from rwref.world.train import make_optimizer
     rng = np.random.default_rng(0)
     G = 2
     cb = rng.standard_normal((G, shape["K"], shape["D"])).astype(np.float32)
@@ -110,7 +110,7 @@ def _setup(shape: dict, kernel: str):
 def measure(name: str, kernel: str, repeats: int) -> dict:
     """repeats = 1 (quick): one timed step, one traced step; else warm-up + best of repeats."""
     from rwref.world.temporal_mha import KERNELS
-    from rwref.world.training import loss_and_grads
+    from rwref.world.train import loss_and_grads
     model, opt, batch = _setup(SHAPES[name], kernel)
     # load the JIT-compiled kernel (float32) outside the timed step
     fwd, bwd = KERNELS[kernel]
@@ -134,7 +134,7 @@ def profile_rows(steps: int = 3, top: int = 18) -> list:
     import cProfile
     import pstats
 
-    from rwref.world.training import loss_and_grads
+    from rwref.world.train import loss_and_grads
     model, opt, batch = _setup(SHAPES["tiny"], "numba")
 
     def step():

@@ -11,6 +11,7 @@
     multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
     inputs.py     sample -> inputs and 2D targets (with checks)
     train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
+    run_files.py  the run folder: file names, the checkpoint loader, the calibration readers
     calibrate.py  the occupancy threshold from 2D labels
     predict.py    occupancy from a checkpoint;  labels.py  Occ3D labels.npz writer
     evaluate.py   Occ3D-style mIoU (Table 1);  raymarch.py  the NeRF-style baseline (Table 5)

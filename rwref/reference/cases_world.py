@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from rwref.nn.optim import AdamW, clip_grad_norm, decays_weight
-from rwref.world.loss import teacher_forcing, world_loss_backward, world_loss_forward
+from rwref.world.losses import teacher_forcing, world_loss_backward, world_loss_forward
 from rwref.world.model import WorldModel, WorldModelSpec
 from rwref.world.rollout import rollout
 

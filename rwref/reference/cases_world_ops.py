@@ -27,7 +27,7 @@ Hd=2, T=6, d=16: the world model's head width, the kernel's 16-lane path), scale
 entries finite; the mask replaces those with b > a by -inf), allowed (T, T) (1 where key b
 <= query a), P (0 above the diagonal). Output out; grads to q, k, v.
 
-``world_loss``: :func:`rwref.world.loss.world_loss_forward/backward` (Eq. 20, our
+``world_loss``: :func:`rwref.world.losses.world_loss_forward/backward` (Eq. 20, our
 reduction) on logits (B=2, T'=3, H=2, W=2, G=2, K=5) (note: class last, groups before it)
 against target_indices (B, T', G, H, W) (groups *before* the grid), displacements disp and
 target_disp (B, T', 2) in metres, target_valid (B, T') with one missing target, lambda_2
@@ -66,7 +66,7 @@ import numpy as np
 from rwref.nn.attention import split_heads
 from rwref.nn.linear import linear_forward
 from rwref.world.block import TemporalBlock
-from rwref.world.loss import world_loss_backward, world_loss_forward
+from rwref.world.losses import world_loss_backward, world_loss_forward
 from rwref.world.temporal_attention import (temporal_attention_backward,
                                             temporal_attention_forward)
 

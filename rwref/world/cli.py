@@ -68,7 +68,7 @@ def _fail(cmd: str, exc: Exception) -> int:
 
 
 def cmd_train(args) -> int:
-    from .run import train_run
+    from .train import train_run
     if args.steps is not None and args.steps < 1:
         return _fail("train world", ValueError(f"--steps must be >= 1, got {args.steps}"))
     try:
@@ -82,7 +82,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .run import evaluate_run
+    from .evaluate import evaluate_run
     try:
         evaluate_run(args.checkpoint, args.tokens, args.data, args.out_md,
                      camera_tokens_dir=args.tokens_camera, vae_checkpoint=args.vae,

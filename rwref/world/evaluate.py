@@ -28,6 +28,9 @@ model's waypoints are composed the same way (``trajectory.py``), so this row sho
 the model adds beyond extrapolating the last step. An extra row decodes the *true* future tokens: the tokenizer's own ceiling
 for any forecast made in its token space.
 
+``evaluate_run`` (``rwref eval world``) does all of it for a run folder's checkpoint
+(``run_files.load_world_model``) and writes the tables as markdown and JSON.
+
 "1s / 2s / 3s" are future steps 2, 4, 6 at 2 Hz. The conventions used are stored in the
 results (``results["conventions"]``) and named in every table title; results written
 before the switches existed have no such key and used ``LEGACY_CONVENTIONS``.
@@ -35,8 +38,12 @@ before the switches existed have no such key and used ``LEGACY_CONVENTIONS``.
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 
+from rwref.config import get_preset
 from rwref.eval.baselines import constant_velocity
 from rwref.eval.occupancy_metrics import (ConfusionMatrix, ForecastCounter, describe_forecast,
                                           occ3d_miou)
@@ -44,13 +51,17 @@ from rwref.eval.planning_metrics import (COLLISION_BOXES, collision_metrics, des
                                          l2_metrics)
 from rwref.eval.paper_tables import WHY_DIFFERENT, paper_forecasting_rows, paper_planning_rows
 from rwref.eval.tables import forecasting_table, planning_table
+from rwref.nn.atomic import atomic_write_json, atomic_write_text
 
-from .decoding import decode_frames
+from .decoding import decode_frames, load_decoder
 from .rollout import rollout
+from .run_files import load_world_model
+from .tokens_io import TokenSet, check_same_tokenizer
 from .trajectory import rotate_into_next_frame, waypoints_from_steps
+from .windows import load_sequences
 
-__all__ = ["OccupancyScores", "evaluate_world", "format_tables", "conventions_of", "SECONDS",
-           "PAPER_CONVENTIONS", "LEGACY_CONVENTIONS"]
+__all__ = ["OccupancyScores", "evaluate_world", "evaluate_run", "format_tables", "conventions_of",
+           "SECONDS", "PAPER_CONVENTIONS", "LEGACY_CONVENTIONS"]
 
 SECONDS = (1, 2, 3)          # table columns; step = 2 * seconds at 2 Hz
 
@@ -246,3 +257,36 @@ def format_tables(results: dict, input_labels: dict) -> str:
             out += notes["planning"] + [""]
     out += [WHY_DIFFERENT, ""]
     return "\n".join(out)
+
+
+def evaluate_run(checkpoint, tokens_dir, data_dir, out_md, camera_tokens_dir=None,
+                 vae_checkpoint=None, split: str = "val", max_windows: int | None = None,
+                 batch: int = 4, progress: bool = True, decoder=None,
+                 forecast_classes: str = "0-16", collision_box: str = "stp3") -> dict:
+    """Tables 2 and 3 for a trained model; writes ``out_md`` and ``out_md``.json.
+    ``forecast_classes`` / ``collision_box``: the metric switches of ``evaluate_world``."""
+    from rwref.data.dataset import TinyDataset
+    tokens = TokenSet.load(tokens_dir)
+    model, meta = load_world_model(checkpoint, tokens)
+    preset = get_preset(meta["preset"])
+    tokens.check_preset(meta["preset"])
+    dec = decoder if decoder is not None else load_decoder(tokens, vae_checkpoint)
+    sources = {"3d-occ": (tokens, dec)}
+    labels = {"3d-occ": "3D-Occ"}
+    if camera_tokens_dir is not None:
+        cam = TokenSet.load(camera_tokens_dir)
+        check_same_tokenizer(tokens.fingerprint(), cam.fingerprint(), f"token folder {tokens_dir}",
+                             f"camera token folder {camera_tokens_dir}")
+        sources["camera"] = (cam, dec)
+        labels["camera"] = "Camera"
+    seqs = load_sequences(TinyDataset(data_dir, preset, split), meta["window_history"],
+                          meta["window_future"])
+    results = evaluate_world(model, seqs, sources, batch=batch, max_windows=max_windows,
+                             progress=progress, forecast_classes=forecast_classes,
+                             collision_box=collision_box)
+    results["checkpoint"] = os.path.abspath(checkpoint)
+    results["split"] = split
+    text = format_tables(results, labels)
+    atomic_write_text(out_md, text + "\n")
+    atomic_write_json(os.path.splitext(out_md)[0] + ".json", json.loads(json.dumps(results)))
+    return results

@@ -14,14 +14,42 @@ computed once per scene, so building the training set reads no occupancy at all.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from rwref.data.sequences import SceneSequences, step_displacements
 
 from .tokens_io import TokenSet
-from .training import TrainingWindows
 
-__all__ = ["scene_steps", "load_sequences", "token_windows", "window_frames"]
+__all__ = ["TrainingWindows", "scene_steps", "load_sequences", "token_windows", "window_frames"]
+
+
+@dataclass
+class TrainingWindows:
+    """N windows of T frames: the arrays one training step samples from."""
+    indices: np.ndarray          # (N, T, G, h, w) int
+    prev_disp: np.ndarray        # (N, T, 2) displacement into each frame, metres
+    valid: np.ndarray            # (N, T) bool: prev_disp[t] exists (False at a scene start)
+
+    def __post_init__(self):
+        if self.indices.ndim != 5 or self.indices.dtype.kind not in "iu":
+            raise ValueError(f"TrainingWindows.indices: expected (N, T, G, h, w) integers, got "
+                             f"{self.indices.dtype} {self.indices.shape}")
+        N, T = self.indices.shape[:2]
+        if self.prev_disp.shape != (N, T, 2) or self.valid.shape != (N, T):
+            raise ValueError(f"TrainingWindows: prev_disp {self.prev_disp.shape} / valid "
+                             f"{self.valid.shape} do not match indices (N={N}, T={T})")
+        if N < 1 or T < 2:
+            raise ValueError(f"TrainingWindows: need >= 1 window of >= 2 frames, got N={N}, T={T}")
+
+    def __len__(self) -> int:
+        return self.indices.shape[0]
+
+    def batch(self, which) -> dict:
+        which = np.asarray(which)
+        return {"indices": self.indices[which].astype(np.int64),
+                "prev_disp": self.prev_disp[which], "valid": self.valid[which]}
 
 
 def load_sequences(ds, history: int, future: int) -> SceneSequences:

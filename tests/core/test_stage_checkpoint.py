@@ -15,7 +15,7 @@ from rwref.img2occ.run_files import load_img2occ
 from rwref.img2occ.toy import toy_spec
 from rwref.nn.checkpoint import save_checkpoint
 from rwref.world.model import WorldModel, WorldModelSpec
-from rwref.world.run import load_world_model
+from rwref.world.run_files import load_world_model
 from rwref.world.tokens_io import TokenSet
 
 IMG2OCC = toy_spec()

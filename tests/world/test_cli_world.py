@@ -3,7 +3,7 @@
 The data set: the data tests' hand-made recordings (tests/data/_handmade.py), two scenes
 of 12 keyframes (one straight, one turning), 2 windows each. The tokenizer: the smoke
 AM-VAE after one training step (its tokens are poor, but real: the pipeline is what is
-tested here; learning is tested on the synthetic task in test_training.py).
+tested here; learning is tested on the synthetic task in test_train.py).
 """
 
 import json
@@ -92,7 +92,7 @@ def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
     from rwref.nn.atomic import atomic_savez
     from rwref.nn.checkpoint import save_checkpoint
     from rwref.world.model import WorldModel, WorldModelSpec
-    from rwref.world.run import run_meta
+    from rwref.world.run_files import run_meta
     from rwref.world.tokens_io import TokenSet
     data, tokens, _ = pipeline
     run = tmp_path / "run"

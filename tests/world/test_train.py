@@ -6,7 +6,8 @@ import pytest
 from rwref.world.model import WorldModel, WorldModelSpec
 from rwref.world.rollout import rollout
 from rwref.world.synthetic import LookupDecoder, copy_last_accuracy, moving_token_windows
-from rwref.world.training import TrainingWindows, teacher_forced_accuracy, train_world
+from rwref.world.train import teacher_forced_accuracy, train_world
+from rwref.world.windows import TrainingWindows
 
 
 def _task(seed, n):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rwref.nn.gradcheck import assert_gradcheck
-from rwref.world.loss import teacher_forcing, world_loss_backward, world_loss_forward
+from rwref.world.losses import teacher_forcing, world_loss_backward, world_loss_forward
 
 
 def _case(rng, B=2, T=3, H=2, W=3, G=2, K=4):
