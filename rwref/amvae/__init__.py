@@ -12,7 +12,7 @@ Reading order:
     decoder.py           the shared 2D ResNet decoder p_theta (Eq. 10)
     quantizer.py         nearest code + straight-through (Eq. 9), usage stats, dead-code restart
     grouped_vq.py        G groups per latent cell, codebook + commitment terms (Eq. 15-16)
-    recon_loss.py        CE + lambda1 Lovász-softmax per head (Eq. 14, 19)
+    losses.py            CE + lambda1 Lovász-softmax per head (Eq. 14, 19)
     variants.py          the four Table 6 variants, their latent layouts, one trunk or two
     tokenizer_config.py  sizes from a preset (+ the Table 4 overrides)
     model.py             SceneTokenizer: forward, the hand-written backward, inference,

@@ -51,7 +51,7 @@ from .class_embedding import (embed_fold_backward, embed_fold_forward, tied_logi
 from .decoder import Decoder2D
 from .encoder import Encoder2D
 from .grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, merge_groups
-from .recon_loss import recon_loss_backward, recon_loss_forward
+from .losses import recon_loss_backward, recon_loss_forward
 from .stem3d import Stem3D, folded_from_volume, volume_from_folded
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant, layout, trunk_layout

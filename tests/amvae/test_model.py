@@ -7,8 +7,8 @@ import pytest
 
 from rwref.amvae.class_embedding import embed_fold_backward, tied_logits_backward
 from rwref.amvae.grouped_vq import frozen_from_cache
+from rwref.amvae.losses import lovasz_margin, recon_loss_backward
 from rwref.amvae.model import SceneTokenizer, groups_to_passes, passes_to_groups
-from rwref.amvae.recon_loss import lovasz_margin, recon_loss_backward
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.amvae.variants import VARIANTS, get_variant, layout
 from rwref.nn.gradcheck import assert_gradcheck_module
@@ -151,7 +151,7 @@ def test_non_air_target_gradcheck_every_parameter(variant):
 def test_non_air_target_scores_only_non_air_voxels():
     """Same parameters, two readings: the air head's loss is the same, the non-air head's
     is the recon loss of the non-air voxels alone, and air voxels get no gradient."""
-    from rwref.amvae.recon_loss import recon_loss_forward
+    from rwref.amvae.losses import recon_loss_forward
     occ = _occ()
     assert SMALL.nair_target == "non_air"                  # the default
     pinned = SceneTokenizer(np.random.default_rng(3), SMALL_ALL, "amvae", dtype=np.float64)

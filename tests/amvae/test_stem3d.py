@@ -8,8 +8,8 @@ import pytest
 
 from rwref.amvae.class_embedding import embed_fold_forward
 from rwref.amvae.grouped_vq import frozen_from_cache
+from rwref.amvae.losses import lovasz_margin
 from rwref.amvae.model import SceneTokenizer
-from rwref.amvae.recon_loss import lovasz_margin
 from rwref.amvae.stem3d import Stem3D, folded_from_volume, volume_from_folded
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.nn.gradcheck import assert_gradcheck_module

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from rwref.amvae.grouped_vq import frozen_from_cache
+from rwref.amvae.losses import lovasz_margin
 from rwref.amvae.model import SceneTokenizer, parameter_counts
-from rwref.amvae.recon_loss import lovasz_margin
 from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.nn.gradcheck import assert_gradcheck, assert_gradcheck_module
 

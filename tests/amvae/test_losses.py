@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rwref.amvae.recon_loss import lovasz_margin, recon_loss_backward, recon_loss_forward
+from rwref.amvae.losses import lovasz_margin, recon_loss_backward, recon_loss_forward
 from rwref.nn.cross_entropy import cross_entropy_forward
 from rwref.nn.gradcheck import assert_gradcheck
 from rwref.nn.lovasz import lovasz_softmax_forward
