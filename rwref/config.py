@@ -9,14 +9,23 @@
 and notebooks (<= 20 min), ``paper`` has the paper's sizes (runs; slow).
 Each component owns its own section (``vae``, ``world``, ``img2occ``); shared
 geometry (grid, images, rig) lives in ``grid`` and ``images``.
+
+The learning-rate schedules of the stages are the same at every preset: one
+``ScheduleConfig`` per stage below (``IMG2OCC_SCHEDULE`` ...), turned into a schedule by
+``cosine_schedule``, the one every training loop uses.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
+from .nn.optim import CosineSchedule
+
 __all__ = ["GridConfig", "ImageConfig", "DataConfig", "Img2OccConfig", "VAEConfig",
-           "WorldConfig", "Preset", "PRESETS", "get_preset", "OCC3D_GRID"]
+           "WorldConfig", "Preset", "PRESETS", "get_preset", "OCC3D_GRID", "ScheduleConfig",
+           "WARMUP_FRACTION", "WARMUP_START_RATIO", "FINAL_LR_RATIO", "IMG2OCC_SCHEDULE",
+           "IMG2OCC_ENCODER_SCHEDULE", "VAE_SCHEDULE", "WORLD_SCHEDULE", "cosine_schedule"]
 
 
 @dataclass(frozen=True)
@@ -160,3 +169,55 @@ def get_preset(name: str, **overrides) -> Preset:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     preset = PRESETS[name]
     return replace(preset, **overrides) if overrides else preset
+
+
+# ---------------------------------------------------------------- learning-rate schedules
+WARMUP_FRACTION = 0.05     # warm-up steps as a fraction of the run
+WARMUP_START_RATIO = 0.1   # learning rate at step 0, as a fraction of the peak
+FINAL_LR_RATIO = 0.05      # learning rate at the last step, as a fraction of the peak
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """A stage's learning-rate schedule, relative to its peak lr and length, so one setting
+    serves every preset: a linear warm-up from ``start_ratio`` * peak to the peak, then a
+    half cosine down to ``final_ratio`` * peak at the last step
+    (``rwref.nn.optim.CosineSchedule``), with
+
+        warm-up steps = clip(floor(warmup_fraction * total), warmup_min, warmup_max),
+                        and at most total - 1 (the schedule needs one step after it)
+
+    A fixed warm-up of n steps is ``warmup_fraction=0, warmup_min=n``.
+    """
+    warmup_fraction: float = WARMUP_FRACTION
+    warmup_min: int = 1
+    warmup_max: int | None = None
+    start_ratio: float = WARMUP_START_RATIO
+    final_ratio: float = FINAL_LR_RATIO
+
+    def warmup_steps(self, total_steps: int) -> int:
+        n = max(math.floor(self.warmup_fraction * total_steps), self.warmup_min)
+        if self.warmup_max is not None:
+            n = min(n, self.warmup_max)
+        return min(n, total_steps - 1)
+
+
+# Per stage. Img2Occ: 10 steps (TrainOptions.warmup sets it per run); its image encoder's
+# 2D warm-up (img2occ/pretrain.py): 20 steps. The tokenizer: 10 % of the run, at most 20
+# steps, from 0, down to 0.1 of the peak. The world model: the defaults.
+IMG2OCC_SCHEDULE = ScheduleConfig(warmup_fraction=0.0, warmup_min=10)
+IMG2OCC_ENCODER_SCHEDULE = ScheduleConfig(warmup_fraction=0.0, warmup_min=20)
+VAE_SCHEDULE = ScheduleConfig(warmup_fraction=0.1, warmup_min=0, warmup_max=20, start_ratio=0.0,
+                              final_ratio=0.1)
+WORLD_SCHEDULE = ScheduleConfig()
+
+
+def cosine_schedule(peak_lr: float, total_steps: int, schedule: ScheduleConfig,
+                    warmup_steps: int | None = None) -> CosineSchedule:
+    """The learning rate of every step of a run of ``total_steps`` (``.lr_at(step)``).
+    ``warmup_steps`` replaces the schedule's warm-up length (still at most total - 1)."""
+    warmup = (schedule.warmup_steps(total_steps) if warmup_steps is None
+              else min(warmup_steps, total_steps - 1))
+    return CosineSchedule(peak_lr, total_steps, warmup_steps=warmup,
+                          warmup_start_lr=peak_lr * schedule.start_ratio,
+                          min_lr=peak_lr * schedule.final_ratio)

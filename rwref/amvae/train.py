@@ -4,16 +4,17 @@
 
 One step: draw a batch of training samples with the run's ``np.random.Generator``,
 forward, backward, clip the global gradient norm to 1, AdamW (weight decay on
-conv/linear weights only) with a cosine schedule. ``rwref.nn.training.TrainLoop``
-does progress, periodic checkpoints (RUN_DIR/checkpoint.npz) and exact resume;
-the checkpoint's meta carries the variant, preset and the full TokenizerConfig (the
-encoder and trunk options included), so ``run_files.load_tokenizer`` rebuilds the model
-from the file alone; a checkpoint written before an option existed loads with the
-behaviour it was trained with (``TokenizerConfig.from_meta``). metrics.json also records the
-parameter counts (``model.parameter_counts``). Codebook usage
-(perplexity, dead codes) is shown on the progress bar and, over the whole training
-set, written to RUN_DIR/metrics.json at the end. Dead-code restart (move unused
-codes onto random latents of the batch) is optional and off by default.
+conv/linear weights only) with a cosine schedule (``config.VAE_SCHEDULE``).
+``rwref.nn.training.TrainLoop`` does progress, periodic checkpoints
+(RUN_DIR/checkpoint.npz) and exact resume; the checkpoint's meta carries the variant,
+preset and the full TokenizerConfig (the encoder and trunk options included), so
+``run_files.load_tokenizer`` rebuilds the model from the file alone; a checkpoint
+written before an option existed loads with the behaviour it was trained with
+(``TokenizerConfig.from_meta``). metrics.json also records the parameter counts
+(``model.parameter_counts``). Codebook usage (perplexity, dead codes) is shown on the
+progress bar and, over the whole training set, written to RUN_DIR/metrics.json at the
+end. Dead-code restart (move unused codes onto random latents of the batch) is optional
+and off by default.
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ import time
 
 import numpy as np
 
-from rwref.config import get_preset
+from rwref.config import VAE_SCHEDULE, cosine_schedule, get_preset
 from rwref.nn.atomic import atomic_write_json
 from rwref.nn.checkpoint import load_checkpoint
-from rwref.nn.optim import AdamW, CosineSchedule, decays_weight
+from rwref.nn.optim import AdamW, decays_weight
 from rwref.nn.training import TrainLoop
 
 from .codebooks import codebook_stats, init_codebooks_from_latents
@@ -96,7 +97,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     os.makedirs(out_dir, exist_ok=True)
     peak = preset.vae.lr if lr is None else float(lr)
     opt = AdamW(model.params, lr=peak, weight_decay=0.01, decay=decays_weight)
-    sched = CosineSchedule(peak, steps, warmup_steps=min(20, steps // 10), min_lr=peak / 10)
+    sched = cosine_schedule(peak, steps, VAE_SCHEDULE)
     meta = {"model": MODEL_TAG, "variant": variant, "preset": preset_name,
             "tokenizer": cfg.to_meta(), "seed": seed, "batch": batch, "lr": peak}
     loop = TrainLoop(model.params, opt, sched.lr_at, ckpt, steps,

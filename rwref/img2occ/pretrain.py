@@ -33,9 +33,10 @@ import os
 
 import numpy as np
 
+from ..config import IMG2OCC_ENCODER_SCHEDULE, cosine_schedule
 from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
 from ..nn.module import prefix_grads
-from ..nn.optim import AdamW, CosineSchedule
+from ..nn.optim import AdamW
 from ..nn.training import TrainLoop
 from .blocks import conv_module_backward
 from .geometry import image_tensor
@@ -93,8 +94,7 @@ def warmup_encoder(model, train, out_dir, steps: int, lr: float, seed: int = 0,
     params = warmup_params(model)
     ckpt = os.path.join(os.fspath(out_dir), ENCODER_CHECKPOINT)
     optimizer = AdamW(params, lr=lr, weight_decay=weight_decay, decay=decay)
-    sched = CosineSchedule(lr, steps, warmup_steps=min(20, steps - 1), warmup_start_lr=lr * 0.1,
-                           min_lr=lr * 0.05)
+    sched = cosine_schedule(lr, steps, IMG2OCC_ENCODER_SCHEDULE)
     loop = TrainLoop(params, optimizer, sched.lr_at, ckpt, steps, checkpoint_every=checkpoint_every,
                      meta={"model": "img2occ_encoder_warmup", "total_steps": steps},
                      progress=progress)

@@ -17,12 +17,12 @@ alone). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered
 the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
 their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
 (``multiframe.py``; K = 0, the default, is the current frame alone). Then
-backward to every parameter, clip
-the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
-a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
-progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
-parameter is finite) and the exact resume (parameters, AdamW state, step, loss
-history and the generator's state).
+backward to every parameter, clip the global gradient norm to 1, AdamW (weight decay
+on conv / linear weights) with a cosine schedule and a short warm-up
+(``config.IMG2OCC_SCHEDULE``). ``rwref.nn.training.TrainLoop`` does the progress bar,
+the checkpoints (RUN_DIR/checkpoint.npz, written only when every parameter is finite)
+and the exact resume (parameters, AdamW state, step, loss history and the generator's
+state).
 
 Validation runs every ``val_every`` steps on a fixed, evenly spaced subset of the
 val split: the predicted occupancy (``predict.py``) against the 3D ground truth
@@ -54,11 +54,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..config import OCC3D_GRID, get_preset
+from ..config import IMG2OCC_SCHEDULE, OCC3D_GRID, cosine_schedule, get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..nn.atomic import atomic_write_json
 from ..nn.checkpoint import load_checkpoint
-from ..nn.optim import AdamW, CosineSchedule, decays_weight
+from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
 from .model import Img2Occ, Img2OccObjective, ModelSpec
@@ -92,7 +92,7 @@ class TrainOptions:
     free_space_weight: float = 0.0   # L_fs, the mean opacity of the seen voxels
     encoder_steps: int | None = None  # 2D warm-up of the encoder (pretrain.py); None: preset's
     weight_decay: float = 0.01
-    warmup: int = 10
+    warmup: int = IMG2OCC_SCHEDULE.warmup_min   # warm-up steps of the cosine schedule
     threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
     # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only
     multi_frame: int = 0
@@ -209,9 +209,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         warmup_encoder(model, train, out_dir, int(enc_steps), peak, opt_.seed, weights,
                        opt_.weight_decay, progress, decay=decays_weight)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=decays_weight)
-    warmup = min(opt_.warmup, steps - 1)
-    sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
-                           min_lr=peak * 0.05)
+    sched = cosine_schedule(peak, steps, IMG2OCC_SCHEDULE, warmup_steps=opt_.warmup)
     meta = {"model": MODEL_TAG, "preset": preset_name, "spec": spec.to_meta(),
             "options": asdict(opt_), "total_steps": steps,
             "class_weights": None if weights is None else weights.tolist()}

@@ -13,6 +13,7 @@ tokenizer; the run folder: ``run_files.py``) and writes RUN_DIR/metrics.json.
     L      = world_loss_forward(out, tgt)                       Eq. 20, ``losses.py``
     grads  = model.backward(world_loss_backward(1, .))          by hand, reverse order
     AdamW step (decay on weight matrices only), cosine learning rate with warm-up
+    (``config.WORLD_SCHEDULE``)
 
 The loop itself (progress bar, periodic atomic checkpoints, exact resume including
 the random state, Ctrl-C) is the shared ``rwref.nn.training.TrainLoop``. Stage 1
@@ -27,9 +28,9 @@ import time
 
 import numpy as np
 
-from rwref.config import get_preset
+from rwref.config import WORLD_SCHEDULE, cosine_schedule, get_preset
 from rwref.nn.atomic import atomic_write_json
-from rwref.nn.optim import AdamW, CosineSchedule, decays_weight
+from rwref.nn.optim import AdamW, decays_weight
 from rwref.nn.training import TrainLoop
 
 from .losses import teacher_forcing, world_loss_backward, world_loss_forward
@@ -69,9 +70,7 @@ def train_world(model, windows: TrainingWindows, steps: int, lr: float, lambda_e
     if steps < 1 or batch_size < 1:
         raise ValueError(f"train_world: steps and batch_size must be >= 1, got {steps}, {batch_size}")
     opt = make_optimizer(model, lr)
-    warmup = min(max(1, steps // 20), steps - 1)
-    schedule = CosineSchedule(lr, steps, warmup_steps=warmup, warmup_start_lr=lr * 0.1,
-                              min_lr=lr * 0.05)
+    schedule = cosine_schedule(lr, steps, WORLD_SCHEDULE)
 
     def step_fn(step, step_rng):
         which = step_rng.integers(0, len(windows), size=batch_size)
