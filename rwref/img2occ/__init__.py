@@ -13,6 +13,7 @@
                   an op with its gradcheck: not yet an input of the depth head
     inputs.py     sample -> inputs and 2D targets (with checks)
     train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
+    run_files.py  the run folder: file names, the checkpoint loader, the calibration readers
     calibrate.py  the occupancy threshold from 2D labels
     predict.py    occupancy from a checkpoint;  labels.py  Occ3D labels.npz writer
     evaluate.py   Occ3D-style mIoU (Table 1);  raymarch.py  the NeRF-style baseline (Table 5)

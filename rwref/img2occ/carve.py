@@ -111,8 +111,8 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
     from .inputs import load_2d_sample, prepare_inputs
     from .labels import occ3d_factor, run_threshold, to_occ3d_grid
-    from .predict import load_img2occ, occupancy_from_volume
-    from .train import read_surface_layers
+    from .predict import occupancy_from_volume
+    from .run_files import load_img2occ, read_surface_layers
     check_split_name(split)
     model, meta = load_img2occ(checkpoint)
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))

@@ -17,12 +17,12 @@ alone). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered
 the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
 their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
 (``multiframe.py``; K = 0, the default, is the current frame alone). Then
-backward to every parameter, clip
-the global gradient norm to 1, AdamW (weight decay on conv / linear weights) with
-a cosine schedule and a short warm-up. ``rwref.nn.training.TrainLoop`` does the
-progress bar, the checkpoints (RUN_DIR/checkpoint.npz, written only when every
-parameter is finite) and the exact resume (parameters, AdamW state, step, loss
-history and the generator's state).
+backward to every parameter, clip the global gradient norm to 1, AdamW (weight decay
+on conv / linear weights) with a cosine schedule and a short warm-up
+(``config.IMG2OCC_SCHEDULE``). ``rwref.nn.training.TrainLoop`` does the progress bar,
+the checkpoints (RUN_DIR/checkpoint.npz, written only when every parameter is finite)
+and the exact resume (parameters, AdamW state, step, loss history and the generator's
+state).
 
 Validation runs every ``val_every`` steps on a fixed, evenly spaced subset of the
 val split: the predicted occupancy (``predict.py``) against the 3D ground truth
@@ -35,7 +35,8 @@ The 3D labels are never used for training, for the threshold or for the layers.
 The run is cut into chunks of ``val_every`` steps; each chunk ends with a checkpoint,
 so validation always sees the parameters of a saved step.
 RUN_DIR/val_history.json collects the validation results (keyed by step, so a
-resumed run overwrites rather than duplicates them).
+resumed run overwrites rather than duplicates them). The run folder's files and their
+readers: ``run_files.py``.
 
 Class weights for L_sem (the default "inv_sqrt": w_c = 1 / sqrt(frequency of class
 c among the labelled pixels of up to 32 training samples), normalised to mean 1
@@ -53,29 +54,24 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..config import OCC3D_GRID, get_preset
+from ..config import IMG2OCC_SCHEDULE, OCC3D_GRID, cosine_schedule, get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
 from ..nn.atomic import atomic_write_json
 from ..nn.checkpoint import load_checkpoint
-from ..nn.optim import AdamW, CosineSchedule, decays_weight
+from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
-from .model import Img2Occ, Img2OccObjective, spec_from_preset
+from .model import Img2Occ, Img2OccObjective, ModelSpec
 from .multiframe import load_neighbours
 from .calibrate import calibrate_threshold
 from .pretrain import warmup_encoder
 from .surface_layers import calibrate_surface_layers
-from .predict import MODEL_TAG, predict_occupancy
+from .predict import predict_occupancy
+from .run_files import (CALIBRATION_NAME, CHECKPOINT_NAME, METRICS_NAME, MODEL_TAG, VAL_NAME,
+                        read_threshold)
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "CHECKPOINT_NAME", "VAL_NAME", "METRICS_NAME", "CALIBRATION_NAME", "read_threshold",
-           "read_surface_layers", "options_from_meta",
-           "objective_from_options"]
-
-CHECKPOINT_NAME = "checkpoint.npz"
-CALIBRATION_NAME = "calibration.json"
-VAL_NAME = "val_history.json"
-METRICS_NAME = "metrics.json"
+           "options_from_meta", "objective_from_options"]
 
 
 @dataclass
@@ -96,7 +92,7 @@ class TrainOptions:
     free_space_weight: float = 0.0   # L_fs, the mean opacity of the seen voxels
     encoder_steps: int | None = None  # 2D warm-up of the encoder (pretrain.py); None: preset's
     weight_decay: float = 0.01
-    warmup: int = 10
+    warmup: int = IMG2OCC_SCHEDULE.warmup_min   # warm-up steps of the cosine schedule
     threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
     # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only
     multi_frame: int = 0
@@ -160,26 +156,6 @@ def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=Non
                             neighbour_weight=opts.neighbour_weight)
 
 
-def read_threshold(run_dir):
-    """The calibrated threshold of a finished run (RUN_DIR/calibration.json), or None."""
-    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        return float(json.load(f)["threshold"])
-
-
-def read_surface_layers(run_dir):
-    """The (17,) surface layers of a finished run (``surface_layers.py``), or None when
-    RUN_DIR/calibration.json has none (runs made before they existed)."""
-    path = os.path.join(os.fspath(run_dir), CALIBRATION_NAME)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        entry = json.load(f).get("surface_layers")
-    return None if entry is None else np.asarray(entry["layers"], np.int64)
-
-
 def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,
                   progress: bool = True, stop_after: int | None = None, log=print,
                   train_set=None, val_set=None) -> dict:
@@ -204,7 +180,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
     if len(train) == 0:
         raise ValueError(f"{data_root}: the train split has no samples")
-    spec = spec_from_preset(preset)
+    spec = ModelSpec.from_preset(preset)
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
     if os.path.isfile(ckpt):               # a clear message before the shape comparison
@@ -233,9 +209,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         warmup_encoder(model, train, out_dir, int(enc_steps), peak, opt_.seed, weights,
                        opt_.weight_decay, progress, decay=decays_weight)
     optimizer = AdamW(model.params, lr=peak, weight_decay=opt_.weight_decay, decay=decays_weight)
-    warmup = min(opt_.warmup, steps - 1)
-    sched = CosineSchedule(peak, steps, warmup_steps=warmup, warmup_start_lr=peak * 0.1,
-                           min_lr=peak * 0.05)
+    sched = cosine_schedule(peak, steps, IMG2OCC_SCHEDULE, warmup_steps=opt_.warmup)
     meta = {"model": MODEL_TAG, "preset": preset_name, "spec": spec.to_meta(),
             "options": asdict(opt_), "total_steps": steps,
             "class_weights": None if weights is None else weights.tolist()}

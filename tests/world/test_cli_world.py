@@ -3,7 +3,7 @@
 The data set: the data tests' hand-made recordings (tests/data/_handmade.py), two scenes
 of 12 keyframes (one straight, one turning), 2 windows each. The tokenizer: the smoke
 AM-VAE after one training step (its tokens are poor, but real: the pipeline is what is
-tested here; learning is tested on the synthetic task in test_training.py).
+tested here; learning is tested on the synthetic task in test_train.py).
 """
 
 import json
@@ -32,7 +32,8 @@ def pipeline(tmp_path_factory):
     """(data dir, tokens dir) with a 1-step smoke tokenizer's tokens of every sample."""
     from rwref.amvae.data import load_occupancy
     from rwref.amvae.tokens import export_tokens
-    from rwref.amvae.train import load_tokenizer, train_tokenizer
+    from rwref.amvae.run_files import load_tokenizer
+    from rwref.amvae.train import train_tokenizer
     from rwref.config import get_preset
     base = tmp_path_factory.mktemp("world_cli")
     data = _dataset(base / "data", 12)
@@ -88,18 +89,17 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
 
 
 def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
-    from rwref.config import get_preset
     from rwref.nn.atomic import atomic_savez
     from rwref.nn.checkpoint import save_checkpoint
     from rwref.world.model import WorldModel, WorldModelSpec
-    from rwref.world.run import run_meta
+    from rwref.world.run_files import run_meta
     from rwref.world.tokens_io import TokenSet
     data, tokens, _ = pipeline
     run = tmp_path / "run"
     run.mkdir()
     # a run made on `tokens` (an untrained model: no need to train for this check)
     ts = TokenSet.load(tokens)
-    spec = WorldModelSpec.from_world_config(get_preset("smoke").world, max_frames=10)
+    spec = WorldModelSpec.from_preset("smoke")
     model = WorldModel(np.random.default_rng(0), ts.codebooks, spec)
     save_checkpoint(str(run / "checkpoint.npz"), dict(model.params), None,
                     run_meta(ts, "smoke", spec))
