@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import FREE, NUM_OCC3D_CLASSES
+from ..data.classes import FREE, NUM_OCC3D_CLASSES
 
 __all__ = ["non_air_indicator", "split_air", "merge_air"]
 

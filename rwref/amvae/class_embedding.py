@@ -34,8 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array, check_shape
-from rwref.nn.embedding import embedding_backward, embedding_forward
+from ..nn.checks import check_array, check_shape
+from ..nn.embedding import embedding_backward, embedding_forward
 
 __all__ = ["embed_fold_forward", "embed_fold_backward", "EmbedFoldCache", "EmbedFoldGrads",
            "tied_logits_forward", "tied_logits_backward", "TiedLogitsCache", "TiedLogitsGrads",

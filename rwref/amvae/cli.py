@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import sys
 
-from rwref.config import PRESETS
+from ..config import PRESETS
 
 from ..cli_args import nonneg_int, positive_float, positive_int
 from ..data.splits import SPLIT_CHOICES
@@ -125,10 +125,10 @@ def _setting(meta: dict) -> str:
 
 
 def cmd_eval(args) -> int:
-    from rwref.config import get_preset
-    from rwref.eval.paper_tables import WHY_DIFFERENT, paper_ablation_rows, paper_settings_rows
-    from rwref.eval.tables import ablation_table, settings_table
-    from rwref.nn.atomic import atomic_write_json
+    from ..config import get_preset
+    from ..eval.paper_tables import WHY_DIFFERENT, paper_ablation_rows, paper_settings_rows
+    from ..eval.tables import ablation_table, settings_table
+    from ..nn.atomic import atomic_write_json
 
     from .data import load_occupancy
     from .evaluate import evaluate_reconstruction
@@ -173,7 +173,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_tokens_export(args) -> int:
-    from rwref.config import get_preset
+    from ..config import get_preset
 
     from .data import load_occupancy
     from .run_files import load_tokenizer

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rwref.config import Preset
-from rwref.data.classes import NUM_OCC3D_CLASSES
+from ..config import Preset
+from ..data.classes import NUM_OCC3D_CLASSES
 
 __all__ = ["OccupancySet", "load_occupancy", "check_occupancy_set"]
 
@@ -59,7 +59,7 @@ def check_occupancy_set(where: str, occ: np.ndarray, grid: tuple) -> None:
 
 def load_occupancy(root, preset: Preset, split: str) -> OccupancySet:
     """All samples of ``split`` ("train", "val", "test", "all") of the data set at ``root``."""
-    from rwref.data.dataset import TinyDataset
+    from ..data.dataset import TinyDataset
 
     root = os.fspath(root)
     if not os.path.isdir(root):

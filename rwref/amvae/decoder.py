@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array
-from rwref.nn.conv2d import Conv2d
-from rwref.nn.module import Module, prefix_grads
+from ..nn.checks import check_array
+from ..nn.conv2d import Conv2d
+from ..nn.module import Module, prefix_grads
 
 from .encoder import level_channels
 from .resample import Upsample, level_sizes

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
+from ..eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
 
 from .codebooks import codebook_stats
 from .data import OccupancySet

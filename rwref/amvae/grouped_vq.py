@@ -36,9 +36,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array
-from rwref.nn.embedding import embedding_backward, embedding_forward
-from rwref.nn.vq_losses import (codebook_loss_backward, codebook_loss_forward,
+from ..nn.checks import check_array
+from ..nn.embedding import embedding_backward, embedding_forward
+from ..nn.vq_losses import (codebook_loss_backward, codebook_loss_forward,
                                 commitment_loss_backward, commitment_loss_forward)
 
 from .quantizer import QuantizeCache, quantize_backward, quantize_forward

@@ -19,11 +19,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.cross_entropy import check_labels
-from rwref.nn.lovasz import lovasz_softmax_backward, lovasz_softmax_forward
-from rwref.nn.softmax import SoftmaxCache, softmax_backward
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.cross_entropy import check_labels
+from ..nn.lovasz import lovasz_softmax_backward, lovasz_softmax_forward
+from ..nn.softmax import SoftmaxCache, softmax_backward
 
 __all__ = ["recon_loss_forward", "recon_loss_backward", "ReconLossCache", "ReconLossGrads",
            "lovasz_margin"]

@@ -40,10 +40,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.data.classes import FREE
-from rwref.eval.occupancy_metrics import check_occupancy
-from rwref.nn.backend import resolve_ops
-from rwref.nn.module import Module, init_normal, prefix_grads
+from ..data.classes import FREE
+from ..eval.occupancy_metrics import check_occupancy
+from ..nn.backend import resolve_ops
+from ..nn.module import Module, init_normal, prefix_grads
 
 from .air_mask import merge_air, split_air
 from .class_embedding import (embed_fold_backward, embed_fold_forward, tied_logits_backward,

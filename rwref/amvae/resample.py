@@ -24,10 +24,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array
-from rwref.nn.conv2d import Conv2d
-from rwref.nn.module import Module, prefix_grads
-from rwref.nn.upsample import upsample_nearest2d_backward, upsample_nearest2d_forward
+from ..nn.checks import check_array
+from ..nn.conv2d import Conv2d
+from ..nn.module import Module, prefix_grads
+from ..nn.upsample import upsample_nearest2d_backward, upsample_nearest2d_forward
 
 __all__ = ["Downsample", "Upsample", "UpsampleCache", "crop_forward", "crop_backward",
            "level_sizes"]

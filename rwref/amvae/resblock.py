@@ -28,11 +28,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.conv2d import Conv2d
-from rwref.nn.group_norm import GroupNorm
-from rwref.nn.module import Module, prefix_grads
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.conv2d import Conv2d
+from ..nn.group_norm import GroupNorm
+from ..nn.module import Module, prefix_grads
 
 __all__ = ["ResBlock", "ResBlockCache", "norm_groups_for", "NormSwish", "NormSwishCache"]
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.core.stage_checkpoint import StageCheckpoint, load_stage_model
+from ..core.stage_checkpoint import StageCheckpoint, load_stage_model
 
 from .model import SceneTokenizer
 from .tokenizer_config import TokenizerConfig

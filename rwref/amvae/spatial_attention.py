@@ -21,11 +21,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.attention import MultiHeadAttention
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.group_norm import GroupNorm
-from rwref.nn.module import Module, prefix_grads
+from ..nn.attention import MultiHeadAttention
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.group_norm import GroupNorm
+from ..nn.module import Module, prefix_grads
 
 from .resblock import norm_groups_for
 

@@ -56,9 +56,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array
-from rwref.nn.conv3d import Conv3d
-from rwref.nn.module import Module, prefix_grads
+from ..nn.checks import check_array
+from ..nn.conv3d import Conv3d
+from ..nn.module import Module, prefix_grads
 
 from .resblock import NormSwish, NormSwishCache
 

@@ -15,8 +15,8 @@ model); the tokenizer's own number here is its reconstruction mIoU.
 
 from __future__ import annotations
 
-from rwref.config import Preset
-from rwref.eval.tables import fmt
+from ..config import Preset
+from ..eval.tables import fmt
 
 __all__ = ["ABLATION_VARIANTS", "hyper_settings", "hyper_table"]
 

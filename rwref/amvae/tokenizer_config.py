@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from rwref.core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
+from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 
 __all__ = ["TokenizerConfig", "ENCODERS", "TRUNKS", "LEGACY_VALUES"]
 

@@ -29,8 +29,8 @@ import tempfile
 
 import numpy as np
 
-from rwref.data.writers import finalize_dir
-from rwref.nn.atomic import atomic_savez, atomic_write_json
+from ..data.writers import finalize_dir
+from ..nn.atomic import atomic_savez, atomic_write_json
 
 from .data import OccupancySet
 from .model import SceneTokenizer

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import FREE
+from ..data.classes import FREE
 
 __all__ = ["toy_scene"]
 

@@ -24,11 +24,11 @@ import time
 
 import numpy as np
 
-from rwref.config import VAE_SCHEDULE, cosine_schedule, get_preset
-from rwref.nn.atomic import atomic_write_json
-from rwref.nn.checkpoint import load_checkpoint
-from rwref.nn.optim import AdamW, decays_weight
-from rwref.nn.training import TrainLoop
+from ..config import VAE_SCHEDULE, cosine_schedule, get_preset
+from ..nn.atomic import atomic_write_json
+from ..nn.checkpoint import load_checkpoint
+from ..nn.optim import AdamW, decays_weight
+from ..nn.training import TrainLoop
 
 from .codebooks import codebook_stats, init_codebooks_from_latents
 from .data import load_occupancy

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rwref.data.classes import NUM_OCC3D_CLASSES
+from ..data.classes import NUM_OCC3D_CLASSES
 
 __all__ = ["Variant", "VARIANTS", "get_variant", "Pass", "layout", "Trunk", "trunk_layout"]
 

@@ -21,9 +21,9 @@ def add_arguments(parser) -> None:
 
 
 def measure(positions, heads, frames, dim, repeats) -> dict:
-    from rwref.world.fast.temporal_attention_numba import (temporal_attention_backward,
+    from ..world.fast.temporal_attention_numba import (temporal_attention_backward,
                                                            temporal_attention_forward)
-    from rwref.world.temporal_attention import (temporal_attention_backward_numpy,
+    from ..world.temporal_attention import (temporal_attention_backward_numpy,
                                                 temporal_attention_forward_numpy)
     rng = np.random.default_rng(0)
     shape = (positions, heads, frames, dim)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.attention import attention_backward, attention_forward
+from ..nn.attention import attention_backward, attention_forward
 
 from .common import matmul_gflops, peak_traced_mb, time_call
 

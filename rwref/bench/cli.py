@@ -8,7 +8,7 @@ import pkgutil
 
 
 def _bench_modules() -> dict:
-    from rwref import bench
+    from .. import bench
     found = {}
     for info in pkgutil.iter_modules(bench.__path__):
         if info.name in ("cli", "common") or info.name.startswith("_"):

@@ -21,7 +21,7 @@ def _errors(rng, n: int) -> np.ndarray:
 
 
 def bench_lovasz_sort(n: int, classes: int, repeats: int) -> dict:
-    import rwref.nn.lovasz as lov
+    from ..nn import lovasz as lov
     rng = np.random.default_rng(0)
     e = _errors(rng, n)
     fast = time_call(lambda: lov.descending_order(e), repeats=repeats).best_s

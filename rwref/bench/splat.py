@@ -175,7 +175,7 @@ def _composite_inputs(gaussians, viewmats, Ks, width, height):
     0), so the pairs are the same, but checking, binning and zeroing the gradients of
     every Gaussian of the scene in every camera is work render() never does
     (docs/performance.md has the rows both ways.)"""
-    from rwref.splat.projection import camera_candidates, project_forward
+    from ..splat.projection import camera_candidates, project_forward
     means, quats, scales, opac, colors = gaussians
     dt = means.dtype
     inputs = []
@@ -206,8 +206,8 @@ def _composite_all_backward(backend, results, cotangents):
 
 def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repeats, threads,
                  settle_s: float = 1.0, window_s: float = 2.0):
-    from rwref.splat.fast import composite_numba
-    from rwref.splat.render import render, render_backward
+    from ..splat.fast import composite_numba
+    from ..splat.render import render, render_backward
 
     def fwd():
         return render(*gaussians, viewmats, Ks, width, height, background)
@@ -251,8 +251,8 @@ def _bench_scene(label, gaussians, viewmats, Ks, width, height, background, repe
 
 def _bench_binning(label, inputs, width, height, repeats):
     """Tile binning of every camera: the Numba counting sort against the NumPy reference."""
-    from rwref.splat.tiles import bin_gaussians
-    from rwref.splat.fast.tiles_numba import bin_gaussians_numba
+    from ..splat.tiles import bin_gaussians
+    from ..splat.fast.tiles_numba import bin_gaussians_numba
     cams = [(x[0], x[5], x[4]) for x in inputs]            # means2d, radii, depths
 
     def all_cameras(binner):
@@ -279,9 +279,9 @@ def _twin_row(name, numpy_fn, numba_fn, repeats, **fields):
 def _bench_projection(label, gaussians, viewmats, Ks, width, height, repeats):
     """render()'s pre-cull of every camera, then the EWA projection forward + backward of
     every camera on its candidates: the Numba twins against the NumPy references."""
-    from rwref.splat.fast.projection_numba import (camera_candidates_numba,
+    from ..splat.fast.projection_numba import (camera_candidates_numba,
                                                    project_backward_numba, project_forward_numba)
-    from rwref.splat.projection import (ProjectedCotangents, camera_candidates, project_backward,
+    from ..splat.projection import (ProjectedCotangents, camera_candidates, project_backward,
                                         project_forward)
     means, quats, scales = gaussians[:3]
     V = viewmats.shape[0]
@@ -307,8 +307,8 @@ def _bench_projection(label, gaussians, viewmats, Ks, width, height, repeats):
 
 def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):
     """NumPy reference vs Numba compositor on a crop of scene (a), same run."""
-    from rwref.splat import composite
-    from rwref.splat.fast import composite_numba
+    from ..splat import composite
+    from ..splat.fast import composite_numba
     wc, hc = crop
     K = Ks[:1].copy()
     K[0, 0, 2] -= (full_size[0] - wc) / 2.0      # the window at the full image's centre

@@ -52,7 +52,7 @@ print(json.dumps({"step_s": r["iter_s"]}))
 
 def conv_flops(cache) -> int:
     """Forward FLOPs of every convolution whose cache is somewhere inside ``cache``."""
-    from rwref.nn.conv2d import Conv2dCache
+    from ..nn.conv2d import Conv2dCache
 
     if isinstance(cache, Conv2dCache):
         rows, cols = cache.x_col.shape
@@ -63,7 +63,7 @@ def conv_flops(cache) -> int:
 
 
 def _batch(preset, batch: int) -> np.ndarray:
-    from rwref.amvae.toy import toy_scene
+    from ..amvae.toy import toy_scene
     rng = np.random.default_rng(0)
     return np.stack([toy_scene(rng, preset.grid.shape) for _ in range(batch)])
 
@@ -74,11 +74,11 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
     (``trunk_s`` and ``trunk_gflops`` are None otherwise)."""
     import dataclasses
 
-    from rwref.amvae.class_embedding import embed_fold_forward
-    from rwref.amvae.model import SceneTokenizer
-    from rwref.amvae.tokenizer_config import TokenizerConfig
-    from rwref.config import get_preset
-    from rwref.nn.optim import AdamW, decays_weight
+    from ..amvae.class_embedding import embed_fold_forward
+    from ..amvae.model import SceneTokenizer
+    from ..amvae.tokenizer_config import TokenizerConfig
+    from ..config import get_preset
+    from ..nn.optim import AdamW, decays_weight
 
     preset = get_preset(preset_name)
     cfg = dataclasses.replace(TokenizerConfig.from_preset(preset), encoder=encoder, trunks=trunks)

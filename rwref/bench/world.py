@@ -65,7 +65,7 @@ class _AttentionTimer:
     PACKED = ("packed_attention_forward", "packed_attention_backward")
 
     def __enter__(self):
-        from rwref.world import temporal_mha
+        from ..world import temporal_mha
         self.mod, self.saved = temporal_mha, dict(temporal_mha.KERNELS)
         for name, (fwd, bwd) in self.saved.items():
             temporal_mha.KERNELS[name] = (self._timed(fwd), self._timed(bwd))
@@ -92,8 +92,8 @@ class _AttentionTimer:
 
 
 def _setup(shape: dict, kernel: str):
-    from rwref.world.model import WorldModel, WorldModelSpec
-    from rwref.world.train import make_optimizer
+    from ..world.model import WorldModel, WorldModelSpec
+    from ..world.train import make_optimizer
     rng = np.random.default_rng(0)
     G = 2
     cb = rng.standard_normal((G, shape["K"], shape["D"])).astype(np.float32)
@@ -109,8 +109,8 @@ def _setup(shape: dict, kernel: str):
 
 def measure(name: str, kernel: str, repeats: int) -> dict:
     """repeats = 1 (quick): one timed step, one traced step; else warm-up + best of repeats."""
-    from rwref.world.temporal_mha import KERNELS
-    from rwref.world.train import loss_and_grads
+    from ..world.temporal_mha import KERNELS
+    from ..world.train import loss_and_grads
     model, opt, batch = _setup(SHAPES[name], kernel)
     # load the JIT-compiled kernel (float32) outside the timed step
     fwd, bwd = KERNELS[kernel]
@@ -134,7 +134,7 @@ def profile_rows(steps: int = 3, top: int = 18) -> list:
     import cProfile
     import pstats
 
-    from rwref.world.train import loss_and_grads
+    from ..world.train import loss_and_grads
     model, opt, batch = _setup(SHAPES["tiny"], "numba")
 
     def step():

@@ -29,7 +29,7 @@ __all__ = ["resolve_preset", "spec_with_overrides", "spec_to_meta", "spec_from_m
 
 def resolve_preset(preset):
     """A ``rwref.config.Preset``, given one or its name ("smoke", "tiny", "paper")."""
-    from rwref.config import Preset, get_preset
+    from ..config import Preset, get_preset
     if isinstance(preset, str):
         return get_preset(preset)
     if not isinstance(preset, Preset):

@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass
 from typing import Callable
 
-from rwref.nn.checkpoint import load_checkpoint
+from ..nn.checkpoint import load_checkpoint
 
 __all__ = ["StageCheckpoint", "read_stage_meta", "load_stage_model"]
 

@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rwref.config import GridConfig
-from rwref.data.classes import FREE, NUM_OCC3D_CLASSES
+from ..config import GridConfig
+from ..data.classes import FREE, NUM_OCC3D_CLASSES
 
 __all__ = ["ConfusionMatrix", "iou_from_confusion", "occ3d_miou", "ForecastCounter",
            "check_occupancy", "FORECAST_CLASS_SETS", "FORECAST_MASKS", "describe_forecast"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import OCC3D_CLASSES
+from ..data.classes import OCC3D_CLASSES
 
 __all__ = ["occupancy_table", "forecasting_table", "planning_table", "ablation_table",
            "settings_table", "fmt"]

@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.data.classes import FREE, NUM_OCC3D_CLASSES, OCC3D_CLASSES, OCC3D_PALETTE
+from ..data.classes import FREE, NUM_OCC3D_CLASSES, OCC3D_CLASSES, OCC3D_PALETTE
 
 __all__ = ["DIRECTIONS", "VoxelFaces", "ClassMesh", "solid_voxels", "occupancy_faces",
            "face_quads", "class_meshes", "check_meshes"]

@@ -13,8 +13,8 @@ from __future__ import annotations
 import os
 import sys
 
-from rwref.cli_args import nonneg_int
-from rwref.config import PRESETS
+from ..cli_args import nonneg_int
+from ..config import PRESETS
 
 __all__ = ["register", "run_export_mesh", "FORMATS"]
 
@@ -76,7 +76,7 @@ def _check_out(args) -> str:
                          f"name a .glb or .ply file")
     if os.path.isdir(out):
         raise ValueError(f"--out {args.out} is a folder; name a file such as occ{ext}")
-    from rwref.nn.atomic import is_inside
+    from ..nn.atomic import is_inside
     root = args.path if os.path.isdir(args.path) else dataset_root(args.path)
     if root is not None and is_inside(out, root):
         raise ValueError(f"--out {args.out} lies inside the data set {root}; write it elsewhere")
@@ -85,7 +85,7 @@ def _check_out(args) -> str:
 
 def _load(args):
     """(path, semantics (X, Y, Z), mask or None, mask name, grid) from the command line."""
-    from rwref.viz.occ_files import find_labels, load_occupancy_file
+    from ..viz.occ_files import find_labels, load_occupancy_file
 
     path = args.path
     if os.path.isdir(path):

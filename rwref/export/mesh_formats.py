@@ -36,8 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.export.mesh import ClassMesh, check_meshes
-from rwref.nn.atomic import atomic_path
+from ..export.mesh import ClassMesh, check_meshes
+from ..nn.atomic import atomic_path
 
 __all__ = ["srgb_to_linear", "linear_to_srgb", "EGO_TO_GLTF_ROTATION", "write_glb", "read_glb",
            "GlbFile", "write_mesh_ply", "read_mesh_ply", "PlyMeshFile"]

@@ -37,8 +37,8 @@ import sys
 import time
 from pathlib import Path
 
-from rwref.cli_args import nonneg_int, positive_int
-from rwref.pipeline.schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
+from ..cli_args import nonneg_int, positive_int
+from ..pipeline.schedule import (DEPENDS, StageScheduler, ancestors, available_cores,
                                      descendants, threads_for)
 
 __all__ = ["STAGES", "register", "run_pipeline", "camera_view"]
@@ -88,7 +88,7 @@ def camera_view(data: Path, labels: Path, out: Path) -> Path:
 
 
 def _run(argv: list[str]) -> None:
-    from rwref.cli import main
+    from ..cli import main
     print("$ rwref " + " ".join(argv), flush=True)
     rc = main(argv)
     if rc:
@@ -229,8 +229,8 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
         print(f"[pipeline] data: done earlier, skipped ({marks / 'data.done'})")
     d, s = str(data), str(seed)
     # Tables on the held-out test split when the data set has one (nothing is tuned there)
-    from rwref.data.occ3d import read_annotations
-    from rwref.data.splits import report_split
+    from ..data.occ3d import read_annotations
+    from ..data.splits import report_split
     split = report_split(read_annotations(data / "annotations.json"))
     commands = {
         "data": None,
@@ -290,7 +290,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
                "stage_seconds": recorded, "total_seconds": round(sum(recorded.values()), 1),
                "this_invocation_seconds": timings, "wall_seconds": wall,
                "tables": sorted(str(p) for p in tables.iterdir())}
-    from rwref.nn.atomic import atomic_write_json
+    from ..nn.atomic import atomic_write_json
     atomic_write_json(run / "pipeline_summary.json", summary)
     print(f"[pipeline] finished; tables in {tables} ({split} split)")
     for path in sorted(tables.glob("*.md")):

@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.amvae.codebooks import init_codebooks_from_latents
-from rwref.amvae.model import SceneTokenizer
-from rwref.amvae.tokenizer_config import TokenizerConfig
-from rwref.amvae.toy import toy_scene
-from rwref.config import get_preset
-from rwref.nn.optim import AdamW, decays_weight
+from ..amvae.codebooks import init_codebooks_from_latents
+from ..amvae.model import SceneTokenizer
+from ..amvae.tokenizer_config import TokenizerConfig
+from ..amvae.toy import toy_scene
+from ..config import get_preset
+from ..nn.optim import AdamW, decays_weight
 
 from .registry import case_arrays, register
 

@@ -41,8 +41,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.img2occ.model import Img2OccObjective
-from rwref.nn.optim import AdamW, clip_grad_norm, decays_weight
+from ..img2occ.model import Img2OccObjective
+from ..nn.optim import AdamW, clip_grad_norm, decays_weight
 
 from .cases_img2occ_eq7 import YAW0, eq7_margins, toy_model_turned
 from .cases_render import MIN_MARGIN

@@ -47,9 +47,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.img2occ.model import Img2Occ, Img2OccObjective
-from rwref.img2occ.toy import ToyScene, toy_inputs, toy_model, toy_spec
-from rwref.splat.projection import project_forward
+from ..img2occ.model import Img2Occ, Img2OccObjective
+from ..img2occ.toy import ToyScene, toy_inputs, toy_model, toy_spec
+from ..splat.projection import project_forward
 
 from .cases_render import MIN_MARGIN, pair_margins
 from .registry import case_arrays, register

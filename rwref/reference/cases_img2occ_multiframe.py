@@ -49,11 +49,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.transforms import make_transform, quat_from_yaw, quat_to_rotmat
-from rwref.img2occ.multiframe import (CameraGaussians, NeighbourTargets, multiframe_loss_backward,
+from ..data.transforms import make_transform, quat_from_yaw, quat_to_rotmat
+from ..img2occ.multiframe import (CameraGaussians, NeighbourTargets, multiframe_loss_backward,
                                       multiframe_loss_forward, neighbour_views, stack_views)
-from rwref.img2occ.toy import toy_spec
-from rwref.splat.projection import project_forward
+from ..img2occ.toy import toy_spec
+from ..splat.projection import project_forward
 
 from .cases_render import MIN_MARGIN, pair_margins, projection_margins
 from .registry import case_arrays, register

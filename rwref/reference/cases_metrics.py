@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
-from rwref.eval.planning_metrics import (box_hits, collision_metrics, headings_from_waypoints,
+from ..eval.occupancy_metrics import ConfusionMatrix, ForecastCounter, occ3d_miou
+from ..eval.planning_metrics import (box_hits, collision_metrics, headings_from_waypoints,
                                          l2_errors, l2_metrics, rasterize_boxes,
                                          stp3_box_offsets, stp3_ego_pixels, stp3_rasterize_boxes)
 

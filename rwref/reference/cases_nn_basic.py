@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.attention import attention_backward, attention_forward
-from rwref.nn.group_norm import group_norm_backward, group_norm_forward
+from ..nn.attention import attention_backward, attention_forward
+from ..nn.group_norm import group_norm_backward, group_norm_forward
 
 from .registry import case_arrays, register
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.conv2d import conv2d_backward, conv2d_forward
+from ..nn.conv2d import conv2d_backward, conv2d_forward
 
 from .registry import case_arrays, register
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.cross_entropy import cross_entropy_backward, cross_entropy_forward
-from rwref.nn.lovasz import lovasz_class_terms, lovasz_softmax_backward, lovasz_softmax_forward
-from rwref.nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
+from ..nn.cross_entropy import cross_entropy_backward, cross_entropy_forward
+from ..nn.lovasz import lovasz_class_terms, lovasz_softmax_backward, lovasz_softmax_forward
+from ..nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
 
 from .registry import case_arrays, register
 

@@ -66,10 +66,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.splat.covariance import quat_to_rotmat_forward
-from rwref.splat.projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits,
+from ..splat.covariance import quat_to_rotmat_forward
+from ..splat.projection import (RADIUS_SIGMAS, ProjectedCotangents, clamp_limits,
                                     project_backward, project_forward)
-from rwref.splat.render import render, render_backward
+from ..splat.render import render, render_backward
 
 from .cases_splat_projection import CAMERA_K, CAMERA_VIEWMAT, projection_scene
 from .registry import case_arrays, register

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.splat.covariance import (covariance_backward, covariance_forward, gaussian_backward,
+from ..splat.covariance import (covariance_backward, covariance_forward, gaussian_backward,
                                     gaussian_forward, quat_to_rotmat_forward)
-from rwref.splat.projection import (ProjectedCotangents, clamp_limits, project_backward,
+from ..splat.projection import (ProjectedCotangents, clamp_limits, project_backward,
                                     project_forward)
 
 from .registry import case_arrays, register

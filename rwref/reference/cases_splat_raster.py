@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.splat.composite import composite_backward, composite_forward
+from ..splat.composite import composite_backward, composite_forward
 
 from .registry import case_arrays, register
 

@@ -40,9 +40,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.amvae.class_embedding import (embed_fold_backward, embed_fold_forward,
+from ..amvae.class_embedding import (embed_fold_backward, embed_fold_forward,
                                          tied_logits_backward, tied_logits_forward)
-from rwref.amvae.stem3d import Stem3D, folded_from_volume, volume_from_folded
+from ..amvae.stem3d import Stem3D, folded_from_volume, volume_from_folded
 
 from .registry import case_arrays, register
 

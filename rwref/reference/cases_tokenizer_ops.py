@@ -54,9 +54,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.amvae.air_mask import merge_air, non_air_indicator, split_air
-from rwref.amvae.grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, split_groups
-from rwref.data.classes import FREE
+from ..amvae.air_mask import merge_air, non_air_indicator, split_air
+from ..amvae.grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, split_groups
+from ..data.classes import FREE
 
 from .registry import case_arrays, register
 

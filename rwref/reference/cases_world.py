@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.optim import AdamW, clip_grad_norm, decays_weight
-from rwref.world.losses import teacher_forcing, world_loss_backward, world_loss_forward
-from rwref.world.model import WorldModel, WorldModelSpec
-from rwref.world.rollout import rollout
+from ..nn.optim import AdamW, clip_grad_norm, decays_weight
+from ..world.losses import teacher_forcing, world_loss_backward, world_loss_forward
+from ..world.model import WorldModel, WorldModelSpec
+from ..world.rollout import rollout
 
 from .registry import case_arrays, register
 

@@ -63,12 +63,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.nn.attention import split_heads
-from rwref.nn.linear import linear_forward
-from rwref.world.block import TemporalBlock
-from rwref.world.fast.temporal_attention_numba import (temporal_attention_backward,
+from ..nn.attention import split_heads
+from ..nn.linear import linear_forward
+from ..world.block import TemporalBlock
+from ..world.fast.temporal_attention_numba import (temporal_attention_backward,
                                                        temporal_attention_forward)
-from rwref.world.losses import world_loss_backward, world_loss_forward
+from ..world.losses import world_loss_backward, world_loss_forward
 
 from .registry import case_arrays, register
 

@@ -85,7 +85,7 @@ def export(root: Path | None = None, version: int = CURRENT_VERSION, only: list[
            command: str | None = None) -> Path:
     """Recompute the cases and write ``root/v<version>/`` atomically. Returns the folder."""
     import numba
-    from rwref import __version__
+    from .. import __version__
 
     if version in RETIRED_VERSIONS:
         raise ReferenceInputError(RETIRED_VERSIONS[version])

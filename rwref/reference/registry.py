@@ -175,7 +175,7 @@ def register(name: str, eqs=(), seed: int = 0, rtol: float = 1e-9, atol: float =
 
 def all_cases() -> dict[str, Case]:
     """Import every ``rwref.reference.cases_*`` module and return the registry."""
-    from rwref import reference
+    from .. import reference
     for info in pkgutil.iter_modules(reference.__path__):
         if info.name.startswith("cases_"):
             importlib.import_module(f"rwref.reference.{info.name}")

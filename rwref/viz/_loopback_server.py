@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     import tornado.web
     from meshcat.servers.zmqserver import VIEWER_HTML, VIEWER_ROOT, ZMQWebSocketBridge
 
-    from rwref.viz.legend import live_page
+    from ..viz.legend import live_page
 
     with open(os.path.join(VIEWER_ROOT, VIEWER_HTML), encoding="utf-8") as f:
         page = live_page(f.read())

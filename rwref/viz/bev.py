@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import FREE
-from rwref.eval.occupancy_metrics import check_occupancy
+from ..data.classes import FREE
+from ..eval.occupancy_metrics import check_occupancy
 
 from .colors import colorize_semantics
 

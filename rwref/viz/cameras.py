@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from rwref.config import GridConfig
+from ..config import GridConfig
 
 __all__ = ["CAMERA_PRESETS", "camera_presets", "FOV_Y_DEG", "MIN_ASPECT"]
 

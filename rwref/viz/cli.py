@@ -19,8 +19,8 @@ from __future__ import annotations
 import sys
 import time
 
-from rwref.cli_args import nonneg_float, port, positive_int
-from rwref.config import PRESETS
+from ..cli_args import nonneg_float, port, positive_int
+from ..config import PRESETS
 
 from .cameras import CAMERA_PRESETS
 
@@ -114,7 +114,7 @@ def _check_html_target(args) -> None:
     """--html must name a new page, never one of the inputs or a folder."""
     import os
 
-    from rwref.nn.atomic import is_inside
+    from ..nn.atomic import is_inside
     out = os.path.realpath(args.html)
     for what, path in (("PATH", args.path), ("--pred", args.pred)):
         if path and os.path.realpath(path) == out:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import OCC3D_PALETTE
+from ..data.classes import OCC3D_PALETTE
 
 __all__ = ["palette_colors", "colorize_semantics", "colorize_depth", "depth_colormap",
            "overlay_sparse", "overlay_sparse_semantics", "overlay_sparse_depth",

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.config import GridConfig
-from rwref.data.classes import FREE
-from rwref.eval.occupancy_metrics import check_occupancy
+from ..config import GridConfig
+from ..data.classes import FREE
+from ..eval.occupancy_metrics import check_occupancy
 
 from .voxels import check_mask, instanced_cubes_object
 

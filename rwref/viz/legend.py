@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.data.classes import OCC3D_CLASSES
+from ..data.classes import OCC3D_CLASSES
 
 from .diff import OUTCOME_COLORS, OUTCOMES
 

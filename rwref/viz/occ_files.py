@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.config import PRESETS, GridConfig, get_preset
-from rwref.data.classes import NUM_OCC3D_CLASSES
+from ..config import PRESETS, GridConfig, get_preset
+from ..data.classes import NUM_OCC3D_CLASSES
 
 __all__ = ["OccupancyFile", "SampleCameras", "load_occupancy_file", "grid_for_shape",
            "find_labels"]
@@ -158,7 +158,7 @@ def _cameras_from_info(occ3d, info: dict):
     cams = info.get("camera_sensor") or {}
     if not cams:
         return None
-    from rwref.data.transforms import transform_from_quat
+    from ..data.transforms import transform_from_quat
     Ks, poses = [], []
     for name in sorted(cams):
         ci = cams[name]

@@ -43,9 +43,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.config import GridConfig
-from rwref.data.classes import OCC3D_CLASSES, OCC3D_PALETTE
-from rwref.eval.occupancy_metrics import check_occupancy
+from ..config import GridConfig
+from ..data.classes import OCC3D_CLASSES, OCC3D_PALETTE
+from ..eval.occupancy_metrics import check_occupancy
 
 from . import commands as mc
 from .cameras import CAMERA_PRESETS, camera_presets

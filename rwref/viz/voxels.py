@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwref.config import GridConfig
-from rwref.data.classes import FREE, OCC3D_PALETTE
-from rwref.eval.occupancy_metrics import check_occupancy
+from ..config import GridConfig
+from ..data.classes import FREE, OCC3D_PALETTE
+from ..eval.occupancy_metrics import check_occupancy
 
 from .commands import stable_uuid
 

@@ -23,12 +23,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import GeluCache
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.layer_norm import LayerNorm, LayerNormCache
-from rwref.nn.linear import Linear, LinearCache
-from rwref.nn.module import Module, prefix_grads
+from ..nn.activations import GeluCache
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.layer_norm import LayerNorm, LayerNormCache
+from ..nn.linear import Linear, LinearCache
+from ..nn.module import Module, prefix_grads
 
 from .temporal_mha import TemporalSelfAttention, TemporalSelfAttentionCache
 

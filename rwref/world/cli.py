@@ -21,9 +21,9 @@ from __future__ import annotations
 import json
 import sys
 
-from rwref.cli_args import nonneg_int, positive_float, positive_int
-from rwref.config import PRESETS
-from rwref.data.splits import SPLIT_CHOICES
+from ..cli_args import nonneg_int, positive_float, positive_int
+from ..config import PRESETS
+from ..data.splits import SPLIT_CHOICES
 
 __all__ = ["register", "cmd_train", "cmd_eval"]
 

@@ -25,7 +25,7 @@ __all__ = ["load_decoder", "decode_frames"]
 
 def load_decoder(tokens: TokenSet, checkpoint: str | None = None):
     """The tokenizer that made ``tokens`` (from ``checkpoint`` or index.json), checked to match."""
-    from rwref.amvae.run_files import load_tokenizer
+    from ..amvae.run_files import load_tokenizer
     path = checkpoint or tokens.checkpoint
     if path is None:
         raise ValueError(f"token folder {tokens.root} does not name its tokenizer checkpoint "

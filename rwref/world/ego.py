@@ -29,11 +29,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import GeluCache, gelu_backward, gelu_forward
-from rwref.nn.checks import check_array
-from rwref.nn.layer_norm import LayerNorm, LayerNormCache
-from rwref.nn.linear import Linear, LinearCache
-from rwref.nn.module import Module, init_normal, prefix_grads
+from ..nn.activations import GeluCache, gelu_backward, gelu_forward
+from ..nn.checks import check_array
+from ..nn.layer_norm import LayerNorm, LayerNormCache
+from ..nn.linear import Linear, LinearCache
+from ..nn.module import Module, init_normal, prefix_grads
 
 from .block import TemporalBlock
 from .embedding import DISP_SCALE

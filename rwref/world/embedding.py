@@ -35,10 +35,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array, check_shape
-from rwref.nn.embedding import check_indices
-from rwref.nn.linear import Linear, LinearCache
-from rwref.nn.module import Module, init_normal, prefix_grads
+from ..nn.checks import check_array, check_shape
+from ..nn.embedding import check_indices
+from ..nn.linear import Linear, LinearCache
+from ..nn.module import Module, init_normal, prefix_grads
 
 __all__ = ["DISP_SCALE", "TokenEmbedding", "TokenEmbeddingCache", "EgoInput", "EgoInputCache",
            "lookup_codes", "check_codebooks"]

@@ -43,15 +43,15 @@ import os
 
 import numpy as np
 
-from rwref.config import get_preset
-from rwref.eval.baselines import constant_velocity
-from rwref.eval.occupancy_metrics import (ConfusionMatrix, ForecastCounter, describe_forecast,
+from ..config import get_preset
+from ..eval.baselines import constant_velocity
+from ..eval.occupancy_metrics import (ConfusionMatrix, ForecastCounter, describe_forecast,
                                           occ3d_miou)
-from rwref.eval.planning_metrics import (COLLISION_BOXES, collision_metrics, describe_collision_box,
+from ..eval.planning_metrics import (COLLISION_BOXES, collision_metrics, describe_collision_box,
                                          l2_metrics)
-from rwref.eval.paper_tables import WHY_DIFFERENT, paper_forecasting_rows, paper_planning_rows
-from rwref.eval.tables import forecasting_table, planning_table
-from rwref.nn.atomic import atomic_write_json, atomic_write_text
+from ..eval.paper_tables import WHY_DIFFERENT, paper_forecasting_rows, paper_planning_rows
+from ..eval.tables import forecasting_table, planning_table
+from ..nn.atomic import atomic_write_json, atomic_write_text
 
 from .decoding import decode_frames, load_decoder
 from .rollout import rollout
@@ -265,7 +265,7 @@ def evaluate_run(checkpoint, tokens_dir, data_dir, out_md, camera_tokens_dir=Non
                  forecast_classes: str = "0-16", collision_box: str = "stp3") -> dict:
     """Tables 2 and 3 for a trained model; writes ``out_md`` and ``out_md``.json.
     ``forecast_classes`` / ``collision_box``: the metric switches of ``evaluate_world``."""
-    from rwref.data.dataset import TinyDataset
+    from ..data.dataset import TinyDataset
     tokens = TokenSet.load(tokens_dir)
     model, meta = load_world_model(checkpoint, tokens)
     preset = get_preset(meta["preset"])

@@ -35,10 +35,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array, check_shape
-from rwref.nn.cross_entropy import check_scalar_cotangent
-from rwref.nn.regression import RegressionCache, l2_distance_backward, l2_distance_forward
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array, check_shape
+from ..nn.cross_entropy import check_scalar_cotangent
+from ..nn.regression import RegressionCache, l2_distance_backward, l2_distance_forward
 
 __all__ = ["teacher_forcing", "world_loss_forward", "world_loss_backward", "WorldLossCache",
            "WorldLossParts"]

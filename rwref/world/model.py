@@ -40,13 +40,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.core.backend import BACKEND_NAMES
-from rwref.core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.layer_norm import LayerNorm, LayerNormCache
-from rwref.nn.linear import Linear, LinearCache
-from rwref.nn.module import Module, prefix_grads
+from ..core.backend import BACKEND_NAMES
+from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.layer_norm import LayerNorm, LayerNormCache
+from ..nn.linear import Linear, LinearCache
+from ..nn.module import Module, prefix_grads
 
 from .ego import EgoBranch, EgoBranchCache
 from .embedding import (EgoInput, EgoInputCache, TokenEmbedding, TokenEmbeddingCache,

@@ -22,8 +22,8 @@ import os
 
 import numpy as np
 
-from rwref.config import get_preset
-from rwref.core.stage_checkpoint import StageCheckpoint, load_stage_model, read_stage_meta
+from ..config import get_preset
+from ..core.stage_checkpoint import StageCheckpoint, load_stage_model, read_stage_meta
 
 from .model import WorldModel, WorldModelSpec
 from .tokens_io import TokenSet, check_same_tokenizer

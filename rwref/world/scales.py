@@ -37,12 +37,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.activations import GeluCache
-from rwref.nn.backend import resolve_ops
-from rwref.nn.checks import check_array
-from rwref.nn.conv2d import Conv2d, Conv2dCache
-from rwref.nn.module import Module, prefix_grads
-from rwref.nn.upsample import (UpsampleCache, upsample_nearest2d_backward,
+from ..nn.activations import GeluCache
+from ..nn.backend import resolve_ops
+from ..nn.checks import check_array
+from ..nn.conv2d import Conv2d, Conv2dCache
+from ..nn.module import Module, prefix_grads
+from ..nn.upsample import (UpsampleCache, upsample_nearest2d_backward,
                                upsample_nearest2d_forward)
 
 from .layout import crop_to, from_maps, pad_from, to_maps

@@ -18,8 +18,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.checks import check_array
-from rwref.nn.module import Module, prefix_grads
+from ..nn.checks import check_array
+from ..nn.module import Module, prefix_grads
 
 from .block import TemporalBlock
 from .layout import from_sequences, to_sequences

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rwref.data.classes import FREE
+from ..data.classes import FREE
 
 __all__ = ["SyntheticTokens", "moving_token_windows", "LookupDecoder", "copy_last_accuracy"]
 

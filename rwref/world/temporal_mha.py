@@ -36,10 +36,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rwref.nn.attention import attention_forward, merge_heads, split_heads
-from rwref.nn.checks import check_array
-from rwref.nn.linear import Linear, LinearCache
-from rwref.nn.module import Module, prefix_grads
+from ..nn.attention import attention_forward, merge_heads, split_heads
+from ..nn.checks import check_array
+from ..nn.linear import Linear, LinearCache
+from ..nn.module import Module, prefix_grads
 
 from .fast.temporal_attention_numba import (PackedAttentionCache, packed_attention_backward,
                                             packed_attention_forward, temporal_attention_backward,

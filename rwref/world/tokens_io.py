@@ -45,7 +45,7 @@ class TokenSet:
 
     @classmethod
     def load(cls, root) -> "TokenSet":
-        from rwref.amvae.tokens import INDEX_NAME, load_tokens
+        from ..amvae.tokens import INDEX_NAME, load_tokens
         root = os.fspath(root)
         if not os.path.isdir(root):
             raise FileNotFoundError(f"token folder {root}: no such folder; make it with "

@@ -28,10 +28,10 @@ import time
 
 import numpy as np
 
-from rwref.config import WORLD_SCHEDULE, cosine_schedule, get_preset
-from rwref.nn.atomic import atomic_write_json
-from rwref.nn.optim import AdamW, decays_weight
-from rwref.nn.training import TrainLoop
+from ..config import WORLD_SCHEDULE, cosine_schedule, get_preset
+from ..nn.atomic import atomic_write_json
+from ..nn.optim import AdamW, decays_weight
+from ..nn.training import TrainLoop
 
 from .losses import teacher_forcing, world_loss_backward, world_loss_forward
 from .model import WorldModel, WorldModelSpec
@@ -103,7 +103,7 @@ def teacher_forced_accuracy(model, windows: TrainingWindows, batch_size: int = 8
 
 
 def _dataset(data_dir, preset, split):
-    from rwref.data.dataset import TinyDataset
+    from ..data.dataset import TinyDataset
     return TinyDataset(data_dir, preset, split)
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rwref.data.sequences import SceneSequences, step_displacements
+from ..data.sequences import SceneSequences, step_displacements
 
 from .tokens_io import TokenSet
 

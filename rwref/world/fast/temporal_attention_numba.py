@@ -38,9 +38,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from rwref.nn.attention import AttentionGrads
-from rwref.nn.checks import check_array
-from rwref.nn.simd_rows import exp32_inplace, row_axpy, row_dot
+from ...nn.attention import AttentionGrads
+from ...nn.checks import check_array
+from ...nn.simd_rows import exp32_inplace, row_axpy, row_dot
 
 from ..temporal_attention import TemporalAttentionCache, check_temporal_attention_inputs
 
