@@ -7,22 +7,11 @@ from rwref.img2occ.stereo_cost import (stereo_cost_backward, stereo_cost_forward
                                        stereo_warp_coords)
 from rwref.nn.gradcheck import assert_gradcheck
 
+from _rigid import rigid as _rigid
+
 
 def _K(V, fx, fy, cx, cy):
     return np.tile(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), (V, 1, 1))
-
-
-def _rigid(rotvec, t):
-    """4x4 [R | t] with R = exp([rotvec]_x) (Rodrigues)."""
-    w = np.asarray(rotvec, np.float64)
-    theta = np.linalg.norm(w)
-    Wx = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    R = np.eye(3)
-    if theta > 0:
-        R += np.sin(theta) / theta * Wx + (1 - np.cos(theta)) / theta ** 2 * Wx @ Wx
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
 
 
 def _case(rng, V=2, C=3, H=5, W=7, D=4):

@@ -7,18 +7,7 @@ from rwref.img2occ import stereo_cost as reference
 from rwref.img2occ.fast import stereo_cost_numba as fast
 from rwref.nn.gradcheck import assert_gradcheck
 
-
-def _rigid(rotvec, t):
-    """4x4 [R | t] with R = exp([rotvec]_x) (Rodrigues)."""
-    w = np.asarray(rotvec, np.float64)
-    theta = np.linalg.norm(w)
-    Wx = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    R = np.eye(3)
-    if theta > 0:
-        R += np.sin(theta) / theta * Wx + (1 - np.cos(theta)) / theta ** 2 * Wx @ Wx
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
+from _rigid import rigid as _rigid
 
 
 def _case(rng, V, C, H, W, D, dtype=np.float64, motion=0.4):
