@@ -1,7 +1,8 @@
 """Table 2/3 per tokenizer (issue 20 item 4) from runs/tokenizer_study/eval_<tok>_s<seed>.json."""
 import json, sys
 import numpy as np
-R = "runs/tokenizer_study"
+R = sys.argv[1] if len(sys.argv) > 1 else "runs/tokenizer_study"
+SUFFIX = sys.argv[2] if len(sys.argv) > 2 else ""
 seeds = [0, 1]
 toks = {"amvae": "AM-VAE tokens", "vqvae": "VQ-VAE tokens"}
 rows = []
@@ -14,7 +15,7 @@ for tok, name in toks.items():
     per = []
     for s in seeds:
         try:
-            d = json.load(open(f"{R}/eval_{tok}_s{s}.json"))
+            d = json.load(open(f"{R}/eval_{tok}_s{s}{SUFFIX}.json"))
         except FileNotFoundError:
             continue
         f = d["forecast"]["3d-occ"]
