@@ -17,7 +17,8 @@ lists its files in the order to read them):
     pipeline/   ``rwref pipeline``: every stage above, end to end
 
 Underneath: ``nn/`` (the differentiable building blocks and their fast twins in
-``nn/fast/``), ``core/`` (backend choice, specs, checkpoint loading). Around it:
+``nn/fast/``), ``core/`` (input checks, atomic files, checkpoints, process settings, backend
+choice, specs, checkpoint loading). Around it:
 ``reference/`` (reference outputs for other implementations), ``viz/`` (meshcat),
 ``export/``, ``occ_render/`` and ``bench/``.
 """

@@ -75,9 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        from .runtime import quiet_blas_threads, tune_allocator
-        quiet_blas_threads()  # before NumPy is imported: idle OpenBLAS threads sleep (runtime.py)
-        tune_allocator()      # reuse freed memory instead of re-faulting it (rwref/runtime.py)
+        from .core.runtime import quiet_blas_threads, tune_allocator
+        quiet_blas_threads()  # before NumPy is imported: idle OpenBLAS threads sleep (rwref/core/runtime.py)
+        tune_allocator()      # reuse freed memory instead of re-faulting it (rwref/core/runtime.py)
         parser = build_parser()   # imports every command module: a Ctrl-C can land here too
         try:
             args = parser.parse_args(argv)

@@ -6,7 +6,7 @@ contain; ``write_damaged_checkpoint(path, kind)`` writes one.
 
 import numpy as np
 
-from rwref.nn.checkpoint import save_checkpoint
+from rwref.core.checkpoint import save_checkpoint
 
 
 def _foreign(path):

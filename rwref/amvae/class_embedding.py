@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from ..nn.embedding import embedding_backward, embedding_forward
 
 __all__ = ["embed_fold_forward", "embed_fold_backward", "EmbedFoldCache", "EmbedFoldGrads",

@@ -128,7 +128,7 @@ def cmd_eval(args) -> int:
     from ..config import get_preset
     from ..eval.paper_tables import WHY_DIFFERENT, paper_ablation_rows, paper_settings_rows
     from ..eval.tables import ablation_table, settings_table
-    from ..nn.atomic import atomic_write_json
+    from ..core.atomic import atomic_write_json
 
     from .data import load_occupancy
     from .evaluate import evaluate_reconstruction

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv2d import Conv2d
 from ..nn.module import Module, prefix_grads
 

@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.embedding import embedding_backward, embedding_forward
 from ..nn.vq_losses import (codebook_loss_backward, codebook_loss_forward,
                                 commitment_loss_backward, commitment_loss_forward)

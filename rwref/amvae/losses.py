@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.cross_entropy import check_labels
 from ..nn.lovasz import lovasz_softmax_backward, lovasz_softmax_forward
 from ..nn.softmax import SoftmaxCache, softmax_backward

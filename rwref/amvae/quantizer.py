@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["quantize_forward", "quantize_backward", "QuantizeCache", "QuantizeGrads",
            "nearest_codes", "codebook_usage", "CodebookUsage", "restart_dead_codes"]

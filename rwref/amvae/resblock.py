@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv2d import Conv2d
 from ..nn.group_norm import GroupNorm
 from ..nn.module import Module, prefix_grads

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..nn.attention import MultiHeadAttention
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.group_norm import GroupNorm
 from ..nn.module import Module, prefix_grads
 

@@ -56,7 +56,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv3d import Conv3d
 from ..nn.module import Module, prefix_grads
 

@@ -30,7 +30,7 @@ import tempfile
 import numpy as np
 
 from ..data.writers import finalize_dir
-from ..nn.atomic import atomic_savez, atomic_write_json
+from ..core.atomic import atomic_savez, atomic_write_json
 
 from .data import OccupancySet
 from .model import SceneTokenizer

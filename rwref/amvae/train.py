@@ -25,8 +25,8 @@ import time
 import numpy as np
 
 from ..config import VAE_SCHEDULE, cosine_schedule, get_preset
-from ..nn.atomic import atomic_write_json
-from ..nn.checkpoint import load_checkpoint
+from ..core.atomic import atomic_write_json
+from ..core.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 

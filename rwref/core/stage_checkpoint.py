@@ -1,6 +1,6 @@
 """One loader for the checkpoints of the three stages (Img2Occ, tokenizer, world model).
 
-A stage's checkpoint is an ``rwref.nn.checkpoint`` file whose meta names the stage in
+A stage's checkpoint is an ``rwref.core.checkpoint`` file whose meta names the stage in
 ``meta["model"]`` and stores the model's spec under one key (``rwref.core.spec``).
 Loading one, every stage the same way:
 
@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass
 from typing import Callable
 
-from ..nn.checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint
 
 __all__ = ["StageCheckpoint", "read_stage_meta", "load_stage_model"]
 

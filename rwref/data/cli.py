@@ -164,7 +164,7 @@ def cmd_labels2d(args) -> int:
 
 
 def cmd_checksum(args) -> int:
-    from ..nn.atomic import atomic_write_text, is_inside
+    from ..core.atomic import atomic_write_text, is_inside
     from .checksums import dataset_checksums, format_checksums, parse_checksums
     from .portable import build_digest, digest_path_for, read_digest, verify_dataset, write_digest
     if args.strict and not args.check:

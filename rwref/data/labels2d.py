@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from . import pmath
 from .classes import NUM_OCC3D_CLASSES
 from .nuscenes_tables import NuScenesDB

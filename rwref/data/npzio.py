@@ -15,7 +15,7 @@ import zipfile
 
 import numpy as np
 
-from ..nn.atomic import atomic_path
+from ..core.atomic import atomic_path
 
 __all__ = ["savez_deterministic", "npz_bytes"]
 

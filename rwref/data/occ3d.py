@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import OCC3D_GRID, Preset
-from ..nn.checks import check_shape
+from ..core.checks import check_shape
 from .classes import FREE, NUM_OCC3D_CLASSES
 from .npzio import savez_deterministic
 

@@ -18,8 +18,8 @@ import os
 
 import numpy as np
 
-from ..nn.atomic import atomic_path
-from ..nn.checks import check_finite, check_shape
+from ..core.atomic import atomic_path
+from ..core.checks import check_finite, check_shape
 
 __all__ = ["POINT_DIM", "read_lidar_bin", "write_lidar_bin", "read_lidarseg_bin",
            "write_lidarseg_bin", "read_labelled_points"]

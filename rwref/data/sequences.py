@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Preset
-from ..nn.checks import check_shape
+from ..core.checks import check_shape
 from .classes import OCC3D_CLASSES, RAW_TO_MERGED_NAME
 from .dataset import TinyDataset
 from . import pmath

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from . import pmath
 
 __all__ = ["quat_to_rotmat", "rotmat_to_quat", "quat_from_yaw", "yaw_from_quat",

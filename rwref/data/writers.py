@@ -45,7 +45,7 @@ import tempfile
 import cv2
 import numpy as np
 
-from ..nn.checks import check_shape
+from ..core.checks import check_shape
 from .classes import LIDARSEG_CATEGORIES
 from .occ3d import gt_relpath, validate_labels, write_labels_npz
 from .pointcloud import write_lidar_bin, write_lidarseg_bin

@@ -45,7 +45,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..cli_args import unit_float
-from ..nn.atomic import is_inside
+from ..core.atomic import is_inside
 from ..splat.composite import ALPHA_MIN
 from .gaussians_ply import opacity_to_logit, scale_to_log, write_gaussians_ply
 

@@ -32,8 +32,8 @@ import os
 
 import numpy as np
 
-from ..nn.atomic import atomic_path
-from ..nn.checks import check_finite, check_shape
+from ..core.atomic import atomic_path
+from ..core.checks import check_finite, check_shape
 
 __all__ = ["C0", "PLY_PROPERTIES", "OPACITY_EPS", "opacity_to_logit", "logit_to_opacity",
            "scale_to_log", "log_to_scale", "rgb_to_sh_dc", "sh_dc_to_rgb", "ply_header",

@@ -76,7 +76,7 @@ def _check_out(args) -> str:
                          f"name a .glb or .ply file")
     if os.path.isdir(out):
         raise ValueError(f"--out {args.out} is a folder; name a file such as occ{ext}")
-    from ..nn.atomic import is_inside
+    from ..core.atomic import is_inside
     root = args.path if os.path.isdir(args.path) else dataset_root(args.path)
     if root is not None and is_inside(out, root):
         raise ValueError(f"--out {args.out} lies inside the data set {root}; write it elsewhere")

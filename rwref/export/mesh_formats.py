@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..export.mesh import ClassMesh, check_meshes
-from ..nn.atomic import atomic_path
+from ..core.atomic import atomic_path
 
 __all__ = ["srgb_to_linear", "linear_to_srgb", "EGO_TO_GLTF_ROTATION", "write_glb", "read_glb",
            "GlbFile", "write_mesh_ply", "read_mesh_ply", "PlyMeshFile"]

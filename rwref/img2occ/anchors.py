@@ -65,7 +65,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.activations import silu_backward, silu_forward, stable_sigmoid
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.linear import Linear
 from ..nn.module import Module, prefix_grads
 from ..nn.softmax import stable_softmax

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import GridConfig
-from ..nn.checks import check_shape
+from ..core.checks import check_shape
 
 __all__ = ["CANDIDATES", "first_hit_depths", "threshold_scores", "calibrate_threshold"]
 

@@ -33,7 +33,7 @@ import numpy as np
 from ..config import GridConfig
 from ..data.classes import FREE
 from ..data.splits import check_split_name
-from ..nn.checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["backproject", "vote_classes", "carve", "source_study", "SOURCES"]
 

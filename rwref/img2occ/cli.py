@@ -185,7 +185,7 @@ def cmd_labels(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from ..nn.atomic import atomic_write_json, atomic_write_text
+    from ..core.atomic import atomic_write_json, atomic_write_text
     from .evaluate import evaluate_occ, table_markdown
     try:
         res = evaluate_occ(args.pred, args.data, args.split, args.grid, args.preset)
@@ -208,7 +208,7 @@ def cmd_eval(args) -> int:
 
 def cmd_eval_sources(args) -> int:
     from ..data.classes import OCC3D_CLASSES
-    from ..nn.atomic import atomic_write_json
+    from ..core.atomic import atomic_write_json
     from .carve import source_study
     try:
         res = source_study(args.checkpoint, args.data, args.split,
@@ -235,7 +235,7 @@ def cmd_eval_sources(args) -> int:
 
 
 def cmd_eval_ceiling(args) -> int:
-    from ..nn.atomic import atomic_write_json
+    from ..core.atomic import atomic_write_json
     from .label_ceiling import label_ceiling
     try:
         try:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import GridConfig
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 
 __all__ = ["voxel_centres", "viewmats_from_cam_to_ego", "camera_centres", "project_points",
            "backproject_pixels",

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from .geometry import (backproject_pixels, camera_centres, gaussian_frustum, image_tensor,
                        lifting_coords, positional_channels, viewmats_from_cam_to_ego,
                        voxel_centres)

@@ -51,7 +51,7 @@ from ..config import OCC3D_GRID, get_preset
 from ..data.occ3d import gt_relpath, read_annotations, write_labels_npz
 from ..data.splits import annotation_split_fields, split_lists
 from ..data.writers import finalize_dir
-from ..nn.atomic import atomic_write_json, check_replaceable_dir, is_inside
+from ..core.atomic import atomic_write_json, check_replaceable_dir, is_inside
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
 from .predict import DEFAULT_THRESHOLD, predict_occupancy

@@ -42,7 +42,7 @@ import numpy as np
 import scipy.sparse
 
 from ..nn.bilinear import bilinear_sample_forward
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 
 __all__ = ["DepthBins", "lift_forward", "lift_backward", "LiftCache", "LiftGrads",
            "depth_bin_coords"]

@@ -87,7 +87,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.activations import stable_sigmoid
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from ..nn.cross_entropy import check_scalar_cotangent
 from ..nn.pearson import pearson_depth_loss_backward, pearson_depth_loss_forward
 

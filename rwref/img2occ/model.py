@@ -50,7 +50,7 @@ import numpy as np
 
 from ..config import GridConfig
 from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv2d import Conv2d
 from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
 from ..nn.module import Module, prefix_grads

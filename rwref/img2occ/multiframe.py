@@ -77,7 +77,7 @@ import numpy as np
 
 from ..data.classes import DYNAMIC_CLASSES, OCC3D_CLASSES, RAW_TO_MERGED_NAME
 from ..data.transforms import check_rigid, compose, invert_transform
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from ..splat.render import render, render_backward
 from .geometry import camera_centres, gaussian_frustum, viewmats_from_cam_to_ego, voxel_centres
 from .inputs import IGNORE, prepare_targets

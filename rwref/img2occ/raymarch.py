@@ -49,7 +49,7 @@ import numpy as np
 import scipy.sparse
 
 from ..config import GridConfig
-from ..nn.checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["RayMarchCache", "raymarch_forward", "raymarch_backward", "density_from_logit",
            "trilinear_matrix"]

@@ -63,7 +63,7 @@ import numpy as np
 
 from ..nn.bilinear import (BilinearSampleCache, bilinear_sample_backward,
                            bilinear_sample_forward)
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from .geometry import NEAR_LIFT
 
 __all__ = ["stereo_cost_forward", "stereo_cost_backward", "StereoCostCache", "StereoCostGrads",

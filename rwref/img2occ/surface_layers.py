@@ -35,7 +35,7 @@ import numpy as np
 
 from ..config import GridConfig
 from ..data.classes import FREE
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 
 __all__ = ["SURFACE_SHARE", "MIN_POINTS", "NUM_CLASSES", "layer_counts", "choose_surface_layers",
            "apply_surface_layers", "calibrate_surface_layers"]

@@ -56,8 +56,8 @@ import numpy as np
 
 from ..config import IMG2OCC_SCHEDULE, OCC3D_GRID, cosine_schedule, get_preset
 from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
-from ..nn.atomic import atomic_write_json
-from ..nn.checkpoint import load_checkpoint
+from ..core.atomic import atomic_write_json
+from ..core.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample

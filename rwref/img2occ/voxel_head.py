@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv3d import Conv3d
 from ..nn.module import Module, prefix_grads
 from ..nn.upsample import upsample_nearest3d_backward, upsample_nearest3d_forward

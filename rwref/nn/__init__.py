@@ -6,6 +6,8 @@
     module.py, optim.py, training.py   parameters, AdamW, the resumable training loop
     gradcheck.py                       the one finite-difference check every op passes
     backend.py                         the NUMPY / NUMBA op sets; fast/ holds the Numba twins
-    checks.py, atomic.py, checkpoint.py, simd_rows.py   input checks, atomic files,
-                                       .npz checkpoints, SIMD helpers for the kernels
+                                       and the SIMD row helpers they share
+
+Input checks, atomic files and ``.npz`` checkpoints are infrastructure, not maths:
+they live in ``rwref.core``.
 """

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import erf
 
-from .checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["relu_forward", "relu_backward", "ReluCache", "ReluGrads",
            "sigmoid_forward", "sigmoid_backward", "SigmoidCache", "SigmoidGrads",

@@ -41,7 +41,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .linear import LinearCache, linear_backward, linear_forward
 from .module import Module, init_uniform_fan_in
 from .softmax import stable_softmax

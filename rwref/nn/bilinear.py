@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse
 
-from .checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["bilinear_sample_forward", "bilinear_sample_backward", "BilinearSampleCache",
            "BilinearSampleGrads", "valid_coords"]

@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .im2col import (as_ntuple, channels_to_rows, conv_input_grad, conv_output_size, im2col,
                      rows_to_channels, weight_grad)
 from .module import Module, init_uniform_fan_in

@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .conv2d import conv2d_input_grad
 from .im2col import as_ntuple, channels_to_rows, im2col, rows_to_channels, weight_grad
 from .module import Module, init_uniform_fan_in

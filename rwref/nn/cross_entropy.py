@@ -40,7 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array, check_finite, check_shape
+from ..core.checks import check_array, check_finite, check_shape
 
 __all__ = ["cross_entropy_forward", "cross_entropy_backward", "CrossEntropyCache",
            "CrossEntropyGrads", "flatten_class_axis", "unflatten_class_axis",

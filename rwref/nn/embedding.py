@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from .module import Module, init_normal
 
 __all__ = ["embedding_forward", "embedding_backward", "EmbeddingCache", "EmbeddingGrads",

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .module import Module
 
 __all__ = ["group_norm_forward", "group_norm_backward", "GroupNormCache", "GroupNormGrads",

@@ -45,7 +45,7 @@ from math import prod
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from .checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["as_ntuple", "conv_output_size", "pad_input", "im2col", "col2im", "conv_input_grad",
            "weight_grad", "channels_to_rows", "rows_to_channels", "im2col_2d", "col2im_2d",

@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .module import Module
 
 __all__ = ["layer_norm_forward", "layer_norm_backward", "LayerNormCache", "LayerNormGrads",

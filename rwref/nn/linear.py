@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .module import Module, init_uniform_fan_in
 
 __all__ = ["linear_forward", "linear_backward", "LinearCache", "LinearGrads", "Linear"]

@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array, check_in_range
+from ..core.checks import check_array, check_in_range
 from .cross_entropy import check_labels, check_scalar_cotangent
 
 __all__ = ["lovasz_softmax_forward", "lovasz_softmax_backward", "LovaszCache", "LovaszGrads",

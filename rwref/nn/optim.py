@@ -17,7 +17,7 @@ Parameters are updated **in place** (``w -= ...`` on the stored arrays), so a
 module's params dict and all its views see the new values. The state (m, v per
 parameter, the step count t) is plain arrays; ``state_dict()`` flattens it to
 ``{"adamw.step": t, "adamw.m.<param>": m, "adamw.v.<param>": v}`` for
-``rwref.nn.checkpoint``.
+``rwref.core.checkpoint``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from collections.abc import Callable, MutableMapping
 
 import numpy as np
 
-from .checks import check_finite
+from ..core.checks import check_finite
 
 __all__ = ["AdamW", "CosineSchedule", "clip_grad_norm", "decays_weight"]
 

@@ -49,7 +49,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array, check_finite, check_shape
+from ..core.checks import check_array, check_finite, check_shape
 from .cross_entropy import check_scalar_cotangent
 
 __all__ = ["pearson_depth_loss_forward", "pearson_depth_loss_backward", "PearsonCache",

@@ -42,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .cross_entropy import check_scalar_cotangent
 
 __all__ = ["mse_forward", "mse_backward", "l2_distance_forward", "l2_distance_backward",

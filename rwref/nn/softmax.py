@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["softmax_forward", "softmax_backward", "SoftmaxCache", "SoftmaxGrads",
            "log_softmax_forward", "log_softmax_backward", "LogSoftmaxCache", "LogSoftmaxGrads",

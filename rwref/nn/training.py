@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from ..core.checkpoint import load_checkpoint, save_checkpoint
 from .optim import AdamW, clip_grad_norm
 
 __all__ = ["TrainLoop", "rng_state", "set_rng_state", "RUN_SETTINGS"]

@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_array
+from ..core.checks import check_array
 from .cross_entropy import check_scalar_cotangent
 
 __all__ = ["codebook_loss_forward", "codebook_loss_backward", "CodebookLossGrads",

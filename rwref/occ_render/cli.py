@@ -64,7 +64,7 @@ def _error(msg: str) -> int:
 
 def _checked_out(out_dir, labels, data) -> str:
     """The absolute OUTDIR, after refusing the places a render must not go."""
-    from ..nn.atomic import check_replaceable_dir, is_inside
+    from ..core.atomic import check_replaceable_dir, is_inside
     out = os.path.abspath(os.fspath(out_dir))
     if os.path.realpath(out) == os.path.realpath(labels):
         raise ValueError(f"--out {out_dir} is the input labels file; name a new folder")
@@ -94,7 +94,7 @@ def _mask(occ, name):
 def _write_png(path: str, rgb: np.ndarray) -> None:
     import cv2
 
-    from ..nn.atomic import atomic_path
+    from ..core.atomic import atomic_path
     img = rgb[..., ::-1] if rgb.ndim == 3 else rgb          # OpenCV writes BGR
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
     if not ok:
@@ -122,7 +122,7 @@ def render_occ(labels, data, token: str, out_dir, mask: str | None = None,
     Every refusal is a ValueError raised before anything is written."""
     from ..data.dataset import read_image
     from ..data.writers import finalize_dir
-    from ..nn.atomic import atomic_write_json
+    from ..core.atomic import atomic_write_json
     from ..viz.occ_files import load_occupancy_file
     from .render_cameras import DEPTH_ALPHA_MIN, NEAR, render_cameras, sample_rig
     from .voxel_gaussians import HARD_OPACITY, SCALE_VOXELS, voxel_gaussians

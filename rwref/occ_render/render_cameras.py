@@ -41,7 +41,7 @@ import numpy as np
 
 from ..data.recording import CAMERA_NAMES
 from ..data.transforms import compose, invert_transform
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..splat.backend import resolve_backend
 from ..splat.render import render
 from .voxel_gaussians import VoxelGaussians, background

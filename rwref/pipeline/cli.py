@@ -290,7 +290,7 @@ def run_pipeline(preset: str, data: Path, run: Path, seed: int = 0, from_stage: 
                "stage_seconds": recorded, "total_seconds": round(sum(recorded.values()), 1),
                "this_invocation_seconds": timings, "wall_seconds": wall,
                "tables": sorted(str(p) for p in tables.iterdir())}
-    from ..nn.atomic import atomic_write_json
+    from ..core.atomic import atomic_write_json
     atomic_write_json(run / "pipeline_summary.json", summary)
     print(f"[pipeline] finished; tables in {tables} ({split} split)")
     for path in sorted(tables.glob("*.md")):

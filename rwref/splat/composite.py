@@ -64,7 +64,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_in_range, check_shape
+from ..core.checks import check_array, check_in_range, check_shape
 from .fast.exp_neg import SIGMA_CLIP, exp_neg
 from .tiles import TILE_SIZE, TileBins, bin_gaussians
 

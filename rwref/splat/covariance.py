@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["QUAT_NORM_EPS", "quat_to_rotmat_forward", "quat_to_rotmat_backward", "QuatCache",
            "QuatGrads", "covariance_forward", "covariance_backward", "CovarianceCache",

@@ -62,7 +62,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from .covariance import CovarianceCache, covariance_backward, covariance_forward
 
 __all__ = ["RADIUS_SIGMAS", "CLAMP_MARGIN", "ProjectedGaussians", "ProjectedCotangents",

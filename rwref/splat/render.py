@@ -46,7 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_finite, check_in_range
+from ..core.checks import check_array, check_finite, check_in_range
 from .backend import Backend, resolve_backend
 from .composite import CompositeOutputs
 from .projection import ProjectedCotangents, camera_candidates

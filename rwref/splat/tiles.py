@@ -41,7 +41,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 
 __all__ = ["TileBins", "TILE_SIZE", "tile_grid", "gaussian_tile_ranges", "check_bin_inputs",
            "bin_gaussians"]

@@ -10,7 +10,7 @@ opacities (N,) in [0, 1], colors (N, C) (semantic or RGB channels).
 
 from __future__ import annotations
 
-from ..nn.checks import check_array, check_in_range
+from ..core.checks import check_array, check_in_range
 
 __all__ = ["validate_gaussians"]
 

@@ -114,7 +114,7 @@ def _check_html_target(args) -> None:
     """--html must name a new page, never one of the inputs or a folder."""
     import os
 
-    from ..nn.atomic import is_inside
+    from ..core.atomic import is_inside
     out = os.path.realpath(args.html)
     for what, path in (("PATH", args.path), ("--pred", args.pred)):
         if path and os.path.realpath(path) == out:

@@ -31,7 +31,7 @@ import html
 import importlib.util
 import os
 
-from ..nn.atomic import atomic_path
+from ..core.atomic import atomic_path
 
 from .commands import pack_command
 from .legend import overlay_html

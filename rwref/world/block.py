@@ -25,7 +25,7 @@ import numpy as np
 
 from ..nn.activations import GeluCache
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.layer_norm import LayerNorm, LayerNormCache
 from ..nn.linear import Linear, LinearCache
 from ..nn.module import Module, prefix_grads

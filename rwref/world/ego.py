@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.activations import GeluCache, gelu_backward, gelu_forward
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.layer_norm import LayerNorm, LayerNormCache
 from ..nn.linear import Linear, LinearCache
 from ..nn.module import Module, init_normal, prefix_grads

@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from ..nn.embedding import check_indices
 from ..nn.linear import Linear, LinearCache
 from ..nn.module import Module, init_normal, prefix_grads

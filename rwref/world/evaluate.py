@@ -51,7 +51,7 @@ from ..eval.planning_metrics import (COLLISION_BOXES, collision_metrics, describ
                                          l2_metrics)
 from ..eval.paper_tables import WHY_DIFFERENT, paper_forecasting_rows, paper_planning_rows
 from ..eval.tables import forecasting_table, planning_table
-from ..nn.atomic import atomic_write_json, atomic_write_text
+from ..core.atomic import atomic_write_json, atomic_write_text
 
 from .decoding import decode_frames, load_decoder
 from .rollout import rollout

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 from ..nn.cross_entropy import check_scalar_cotangent
 from ..nn.regression import RegressionCache, l2_distance_backward, l2_distance_forward
 

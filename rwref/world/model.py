@@ -43,7 +43,7 @@ import numpy as np
 from ..core.backend import BACKEND_NAMES
 from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.layer_norm import LayerNorm, LayerNormCache
 from ..nn.linear import Linear, LinearCache
 from ..nn.module import Module, prefix_grads

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array, check_shape
+from ..core.checks import check_array, check_shape
 
 __all__ = ["RolloutResult", "rollout"]
 

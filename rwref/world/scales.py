@@ -39,7 +39,7 @@ import numpy as np
 
 from ..nn.activations import GeluCache
 from ..nn.backend import resolve_ops
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.conv2d import Conv2d, Conv2dCache
 from ..nn.module import Module, prefix_grads
 from ..nn.upsample import (UpsampleCache, upsample_nearest2d_backward,

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.module import Module, prefix_grads
 
 from .block import TemporalBlock

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.attention import AttentionCache, AttentionGrads, attention_backward, attention_forward
-from ..nn.checks import check_array
+from ..core.checks import check_array
 
 __all__ = ["temporal_attention_forward_numpy", "temporal_attention_backward_numpy",
            "TemporalAttentionCache", "check_temporal_attention_inputs"]

@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..nn.attention import attention_forward, merge_heads, split_heads
-from ..nn.checks import check_array
+from ..core.checks import check_array
 from ..nn.linear import Linear, LinearCache
 from ..nn.module import Module, prefix_grads
 

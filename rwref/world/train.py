@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from ..config import WORLD_SCHEDULE, cosine_schedule, get_preset
-from ..nn.atomic import atomic_write_json
+from ..core.atomic import atomic_write_json
 from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 

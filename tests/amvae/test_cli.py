@@ -119,7 +119,7 @@ def test_tokens_decode_back_to_the_reconstruction(runs, data_root, tmp_path):
 
 def test_bad_inputs_are_named(runs, data_root, tmp_path, capsys):
     # a checkpoint that is not a tokenizer
-    from rwref.nn.checkpoint import save_checkpoint
+    from rwref.core.checkpoint import save_checkpoint
     save_checkpoint(tmp_path / "other.npz", {"w": np.zeros(2)}, meta={"model": "world"})
     assert main(["eval", "vae", "--checkpoint", str(tmp_path / "other.npz"), "--data", data_root]) == 2
     assert "not a tokenizer checkpoint" in capsys.readouterr().err

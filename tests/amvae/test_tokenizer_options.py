@@ -17,7 +17,7 @@ from rwref.amvae.toy import toy_scene
 from rwref.amvae.run_files import MODEL_TAG, load_tokenizer
 from rwref.amvae.train import _check_resumable
 from rwref.config import get_preset
-from rwref.nn.checkpoint import save_checkpoint
+from rwref.core.checkpoint import save_checkpoint
 
 SMALL = TokenizerConfig(grid=(8, 8, 2), embed_dim=2, channels=(2, 2), downsample=2, code_dim=2,
                         codebook_size=4, groups=2, norm_groups=2)

@@ -13,7 +13,7 @@ from rwref.amvae.tokenizer_config import TokenizerConfig
 from rwref.img2occ.model import Img2Occ
 from rwref.img2occ.run_files import load_img2occ
 from rwref.img2occ.toy import toy_spec
-from rwref.nn.checkpoint import save_checkpoint
+from rwref.core.checkpoint import save_checkpoint
 from rwref.world.model import WorldModel, WorldModelSpec
 from rwref.world.run_files import load_world_model
 from rwref.world.tokens_io import TokenSet

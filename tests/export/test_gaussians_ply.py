@@ -16,7 +16,7 @@ from rwref.export.gaussians_ply import (C0, PLY_PROPERTIES, log_to_scale, logit_
 from rwref.img2occ.model import Img2Occ, ModelSpec
 from rwref.img2occ.run_files import MODEL_TAG, load_img2occ
 from rwref.nn.activations import stable_sigmoid
-from rwref.nn.checkpoint import save_checkpoint
+from rwref.core.checkpoint import save_checkpoint
 from rwref.splat.composite import ALPHA_MIN
 
 SMOKE = os.path.join(os.path.dirname(__file__), "..", "..", "tiny_data", "smoke")

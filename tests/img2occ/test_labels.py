@@ -150,7 +150,7 @@ def test_eval_and_labels_bad_input(labels_dir, smoke_data, smoke_run, tmp_path, 
     assert "--preset" in capsys.readouterr().err
     # a checkpoint of another model
     bogus = tmp_path / "bogus.npz"
-    from rwref.nn.checkpoint import save_checkpoint
+    from rwref.core.checkpoint import save_checkpoint
     save_checkpoint(bogus, {"w": np.zeros(2)}, meta={"model": "vae"})
     assert main(["labels", "generate", "--checkpoint", str(bogus), "--data", smoke_data,
                  "--out", str(tmp_path / "o"), "--no-progress"]) == 2

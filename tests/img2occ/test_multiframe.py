@@ -339,7 +339,7 @@ def test_training_options_flags_and_old_meta(tmp_path):
     if not os.path.isdir(SMOKE):
         return
     # resuming a run of the old kind (no multi_frame in its meta) with K = 1 is refused
-    from rwref.nn.checkpoint import save_checkpoint
+    from rwref.core.checkpoint import save_checkpoint
     from rwref.img2occ.run_files import CHECKPOINT_NAME
     run = tmp_path / "old_run"
     run.mkdir()

@@ -9,7 +9,7 @@ from rwref.img2occ.model import Img2Occ, ModelSpec
 from rwref.img2occ.pretrain import (ENCODER_CHECKPOINT, WARMUP_PREFIXES, warmup_encoder,
                                     warmup_loss, warmup_params)
 from rwref.img2occ.toy import toy_spec
-from rwref.nn.checkpoint import load_checkpoint
+from rwref.core.checkpoint import load_checkpoint
 from rwref.nn.gradcheck import gradcheck
 
 

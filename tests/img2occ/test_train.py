@@ -12,7 +12,7 @@ from rwref.cli import main
 pytestmark = pytest.mark.slow
 from rwref.img2occ.run_files import CHECKPOINT_NAME, VAL_NAME
 from rwref.img2occ.train import TrainOptions, train_img2occ
-from rwref.nn.checkpoint import load_checkpoint
+from rwref.core.checkpoint import load_checkpoint
 
 
 def test_short_training_run_lowers_the_loss(smoke_run):

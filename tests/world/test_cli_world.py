@@ -62,7 +62,7 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
     rc, out, err = _run(["train", "world", "--tokens", tokens, "--data", data, "--preset", "smoke",
                          "--out", run, "--steps", "3", "--no-progress"], capsys)
     assert rc == 0, err
-    from rwref.nn.checkpoint import load_checkpoint
+    from rwref.core.checkpoint import load_checkpoint
     _, _, meta = load_checkpoint(os.path.join(run, "checkpoint.npz"))
     assert meta["step"] == 3 and len(meta["history"]) == 3
     md = str(tmp_path / "results.md")
@@ -89,8 +89,8 @@ def test_train_resume_and_eval(pipeline, tmp_path, capsys):
 
 
 def test_tokens_of_another_tokenizer_are_refused(pipeline, tmp_path, capsys):
-    from rwref.nn.atomic import atomic_savez
-    from rwref.nn.checkpoint import save_checkpoint
+    from rwref.core.atomic import atomic_savez
+    from rwref.core.checkpoint import save_checkpoint
     from rwref.world.model import WorldModel, WorldModelSpec
     from rwref.world.run_files import run_meta
     from rwref.world.tokens_io import TokenSet

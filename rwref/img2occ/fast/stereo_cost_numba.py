@@ -31,7 +31,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ...nn.checks import check_array
+from ...core.checks import check_array
 from ..stereo_cost import NEAR_STEREO, StereoCostGrads, check_stereo_inputs
 
 __all__ = ["stereo_cost_forward", "stereo_cost_backward", "StereoCostNumbaCache"]

@@ -21,10 +21,10 @@ import math
 import numba
 import numpy as np
 
-from ..checks import check_array
+from ...core.checks import check_array
 from ..cross_entropy import (CrossEntropyCache, CrossEntropyGrads, check_labels,
                              check_scalar_cotangent)
-from ..simd_rows import exp32_inplace
+from .simd_rows import exp32_inplace
 
 __all__ = ["cross_entropy_forward", "cross_entropy_backward"]
 

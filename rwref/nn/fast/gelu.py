@@ -30,7 +30,7 @@ import numba
 import numpy as np
 
 from ..activations import GeluCache, GeluGrads, _check_dy, _check_x
-from ..simd_rows import exp32_inplace
+from .simd_rows import exp32_inplace
 
 __all__ = ["gelu_forward", "gelu_backward"]
 

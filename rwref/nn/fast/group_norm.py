@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..checks import check_array
+from ...core.checks import check_array
 from ..group_norm import GroupNormCache, GroupNormGrads, check_group_norm_inputs
 
 __all__ = ["group_norm_forward", "group_norm_backward"]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..checks import check_array
+from ...core.checks import check_array
 from ..layer_norm import LayerNormCache, LayerNormGrads
 
 __all__ = ["layer_norm_forward", "layer_norm_backward"]

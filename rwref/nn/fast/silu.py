@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from ..activations import SiluCache, SiluGrads, _check_dy, _check_x
-from ..simd_rows import exp32_inplace
+from .simd_rows import exp32_inplace
 
 __all__ = ["silu_forward", "silu_backward", "swish_forward", "swish_backward"]
 

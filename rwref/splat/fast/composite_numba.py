@@ -58,7 +58,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from ...nn.checks import check_array, check_shape
+from ...core.checks import check_array, check_shape
 from ..composite import (ALPHA_MAX, ALPHA_MIN, T_MIN, CompositeGrads, CompositeOutputs,
                          binned_radii, check_composite_cotangents, check_composite_inputs,
                          working_arrays)

@@ -41,7 +41,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from ...nn.checks import check_array
+from ...core.checks import check_array
 from ..covariance import QUAT_NORM_EPS
 from ..projection import (RADIUS_SIGMAS, ProjectedGaussians, ProjectionGrads, _check_camera,
                          _cotangent, clamp_limits)

@@ -22,7 +22,7 @@ kernel runs them in parallel with ``prange`` over B * Hd, without BLAS (not allo
 in prange).
 
 What makes it fast (docs/performance.md has the measurements): rows of d = 16
-features go through the explicit 16-lane dot and AXPY of ``rwref.nn.simd_rows``
+features go through the explicit 16-lane dot and AXPY of ``rwref.nn.fast.simd_rows``
 (LLVM leaves a 16-element loop scalar); the softmax's exp runs over a whole
 T x T block with the vectorisable float32 polynomial ``exp32_inplace`` (float64
 keeps ``np.exp``); P v is accumulated with the value row outermost, so that
@@ -39,8 +39,8 @@ import numba
 import numpy as np
 
 from ...nn.attention import AttentionGrads
-from ...nn.checks import check_array
-from ...nn.simd_rows import exp32_inplace, row_axpy, row_dot
+from ...core.checks import check_array
+from ...nn.fast.simd_rows import exp32_inplace, row_axpy, row_dot
 
 from ..temporal_attention import TemporalAttentionCache, check_temporal_attention_inputs
 

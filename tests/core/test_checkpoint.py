@@ -1,11 +1,11 @@
-"""Tests for rwref.nn.checkpoint (npz checkpoints without pickle, atomic writes)."""
+"""Tests for rwref.core.checkpoint (npz checkpoints without pickle, atomic writes)."""
 
 import os
 
 import numpy as np
 import pytest
 
-from rwref.nn.checkpoint import load_checkpoint, save_checkpoint
+from rwref.core.checkpoint import load_checkpoint, save_checkpoint
 from rwref.nn.optim import AdamW
 
 

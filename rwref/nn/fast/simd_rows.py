@@ -18,7 +18,7 @@ LLVM lowers a 16-lane float32 vector to one AVX-512 register or two AVX2 ones,
 so the code is portable. ``row_dot`` and ``row_axpy`` cover any length d with
 16-lane chunks, at most one 8-lane chunk, and a scalar remainder. The NumPy twin
 of both is one line (``x[xo:xo+d] @ y[yo:yo+d]`` and ``y[yo:yo+d] += alpha *
-x[xo:xo+d]``); ``tests/nn/test_simd_rows.py`` ties them together.
+x[xo:xo+d]``); ``tests/nn/fast/test_simd_rows.py`` ties them together.
 
 Contract: x and y are 1-D C-contiguous arrays of one float dtype, and the
 caller guarantees xo + d <= x.size and yo + d <= y.size: like any Numba

@@ -1,4 +1,4 @@
-"""rwref.nn.atomic: whole files or none, strict JSON, no pickles."""
+"""rwref.core.atomic: whole files or none, strict JSON, no pickles."""
 
 import json
 import os
@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from rwref.nn.atomic import atomic_path, atomic_savez, atomic_write_json
+from rwref.core.atomic import atomic_path, atomic_savez, atomic_write_json
 
 
 def test_json_is_strict_non_finite_values_become_null(tmp_path):

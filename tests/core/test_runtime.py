@@ -1,4 +1,4 @@
-"""rwref.runtime.tune_allocator: freed memory is reused instead of faulted in again."""
+"""rwref.core.runtime.tune_allocator: freed memory is reused instead of faulted in again."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from rwref.runtime import ALLOCATOR_SETTINGS, tune_allocator
+from rwref.core.runtime import ALLOCATOR_SETTINGS, tune_allocator
 
 # Allocate, touch and free a 20 MB array 20 times and count the page faults
 # (minor faults: the kernel handing out fresh zeroed pages).
@@ -15,7 +15,7 @@ _PROBE = textwrap.dedent("""
     import resource, sys
     import numpy as np
     if sys.argv[1] == "tuned":
-        from rwref.runtime import tune_allocator
+        from rwref.core.runtime import tune_allocator
         assert all(tune_allocator().values())
     n = int(sys.argv[2])
     np.ones(n, np.float32)                  # warm-up: the heap or mapping exists once
@@ -61,7 +61,7 @@ _SPIN_PROBE = textwrap.dedent("""
     import os, sys, time
     os.environ.pop("OPENBLAS_THREAD_TIMEOUT", None)
     if sys.argv[1] == "quiet":
-        from rwref.runtime import quiet_blas_threads
+        from rwref.core.runtime import quiet_blas_threads
         assert quiet_blas_threads()
     import numpy as np
     a = np.ones((600, 600))
@@ -73,8 +73,10 @@ _SPIN_PROBE = textwrap.dedent("""
 
 
 def _spin_seconds(mode: str) -> float:
+    # two BLAS threads whatever the caller's environment sets: one thread never spins
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
     out = subprocess.run([sys.executable, "-c", _SPIN_PROBE, mode], capture_output=True,
-                         text=True, check=True)
+                         text=True, check=True, env=env)
     return float(out.stdout.strip())
 
 
@@ -91,7 +93,7 @@ def test_quiet_blas_threads_stops_the_idle_spin():
 
 
 def test_quiet_blas_threads_keeps_a_user_value(monkeypatch):
-    from rwref.runtime import quiet_blas_threads
+    from rwref.core.runtime import quiet_blas_threads
     monkeypatch.setenv("OPENBLAS_THREAD_TIMEOUT", "20")
     assert quiet_blas_threads() is False            # NumPy is already imported here
     assert os.environ["OPENBLAS_THREAD_TIMEOUT"] == "20"

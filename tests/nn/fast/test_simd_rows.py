@@ -4,7 +4,7 @@ import numba
 import numpy as np
 import pytest
 
-from rwref.nn.simd_rows import count_finite, exp32_inplace, row_axpy, row_dot
+from rwref.nn.fast.simd_rows import count_finite, exp32_inplace, row_axpy, row_dot
 
 
 @numba.njit

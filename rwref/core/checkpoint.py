@@ -8,7 +8,7 @@ numeric array, so it loads with ``allow_pickle=False`` in any numpy):
     meta                  the metadata dict as UTF-8 JSON bytes, a uint8 array
     checkpoint_version    0-d int64, the layout version (currently 1)
 
-Saving goes through ``rwref.nn.atomic`` (temporary file beside the target,
+Saving goes through ``rwref.core.atomic`` (temporary file beside the target,
 then ``os.replace``): a crash or an error mid-write leaves the previous
 checkpoint untouched and no temporary file behind. Loading reads everything
 into memory, checks the zip CRCs (so truncation and bit flips are caught) and,

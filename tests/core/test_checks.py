@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rwref.nn.checks import check_array, check_finite, check_in_range, check_shape
+from rwref.core.checks import check_array, check_finite, check_in_range, check_shape
 
 
 def test_named_dims_bind_across_arrays():
