@@ -104,6 +104,7 @@ class VAEConfig:
     lambda_lovasz: float = 1.0  # lambda1 (Eq. 19)
     steps: int = 400
     lr: float = 1e-3
+    batch: int = 2            # occupancy samples per step
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,7 @@ class WorldConfig:
     # 1, 2 and 3 s, and the faster attention kernel pays for most of the extra time.
     steps: int = 800
     lr: float = 1e-3
+    batch: int = 2            # token windows per step
 
 
 @dataclass(frozen=True)
@@ -158,8 +160,9 @@ PRESETS: dict[str, Preset] = {
         grid=GridConfig(voxel_size=0.4),            # 200 x 200 x 16
         images=ImageConfig(height=256, width=704),
         vae=VAEConfig(embed_dim=8, channels=(64, 128), downsample=4, code_dim=64,
-                      codebook_size=512, steps=2000),
-        world=WorldConfig(dim=128, heads=8, blocks_per_scale=2, num_scales=3, steps=2000),
+                      codebook_size=512, steps=2000, batch=1),
+        world=WorldConfig(dim=128, heads=8, blocks_per_scale=2, num_scales=3, steps=2000,
+                          batch=1),
     ),
 }
 

@@ -21,6 +21,13 @@ def test_presets(name, shape, factor):
     assert lat * p.vae.downsample == p.grid.shape[0]
 
 
+@pytest.mark.parametrize("name,batch", [("smoke", 2), ("tiny", 2), ("paper", 1)])
+def test_each_stage_batch_is_a_preset_setting(name, batch):
+    # the tokenizer and the world model read their default batch from the preset, nowhere else
+    p = get_preset(name)
+    assert (p.vae.batch, p.world.batch) == (batch, batch)
+
+
 def test_unknown_preset():
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         get_preset("huge")

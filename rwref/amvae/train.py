@@ -39,9 +39,7 @@ from .run_files import CHECKPOINT_NAME, METRICS_NAME, MODEL_TAG, load_tokenizer
 from .tokenizer_config import TokenizerConfig
 from .variants import get_variant
 
-__all__ = ["train_tokenizer", "load_tokenizer", "DEFAULT_BATCH"]
-
-DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
+__all__ = ["train_tokenizer", "load_tokenizer"]
 
 
 def _check_resumable(ckpt: str, variant: str, preset_name: str, cfg: TokenizerConfig) -> None:
@@ -84,7 +82,7 @@ def train_tokenizer(data_root, preset_name: str, variant: str, out_dir, steps: i
     steps = preset.vae.steps if steps is None else int(steps)
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
-    batch = DEFAULT_BATCH.get(preset_name, 1) if batch_size is None else int(batch_size)
+    batch = preset.vae.batch if batch_size is None else int(batch_size)
     train = train_set if train_set is not None else load_occupancy(data_root, preset, "train")
     if tuple(train.occ.shape[1:]) != cfg.grid:
         raise ValueError(f"training grids {train.occ.shape[1:]} do not match the preset's "

@@ -39,10 +39,8 @@ from .run_files import CHECKPOINT_NAME, METRICS_NAME, read_run_meta, run_meta
 from .tokens_io import TokenSet, check_same_tokenizer
 from .windows import TrainingWindows, load_sequences, token_windows
 
-__all__ = ["DEFAULT_BATCH", "train_run", "loss_and_grads", "make_optimizer", "train_world",
+__all__ = ["train_run", "loss_and_grads", "make_optimizer", "train_world",
            "teacher_forced_accuracy"]
-
-DEFAULT_BATCH = {"smoke": 2, "tiny": 2, "paper": 1}
 
 
 def loss_and_grads(model, batch: dict, lambda_ego: float):
@@ -121,7 +119,7 @@ def train_run(tokens_dir, data_dir, preset_name: str, run_dir, steps: int | None
     cfg = preset.world
     steps = cfg.steps if steps is None else steps
     lr = cfg.lr if lr is None else lr
-    batch_size = DEFAULT_BATCH.get(preset_name, 2) if batch_size is None else batch_size
+    batch_size = cfg.batch if batch_size is None else batch_size
     os.makedirs(run_dir, exist_ok=True)
     ckpt = os.path.join(run_dir, CHECKPOINT_NAME)
     meta = run_meta(tokens, preset_name, spec, seed=seed, batch_size=batch_size, lr=lr)
