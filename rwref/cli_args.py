@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["positive_int", "nonneg_int", "positive_float", "nonneg_float", "unit_float", "port"]
+__all__ = ["positive_int", "nonneg_int", "positive_float", "nonneg_float", "unit_float", "port",
+           "add_training_arguments"]
 
 
 def _int(text: str, low: int, what: str) -> int:
@@ -59,3 +60,25 @@ def port(text: str) -> int:
     if value > 65535:
         raise argparse.ArgumentTypeError(f"must be a port number in 1..65535, got {text!r}")
     return value
+
+
+def add_training_arguments(parser, *, data_help: str, out_help: str,
+                           batch_help: str | None = None) -> None:
+    """The options every ``rwref train`` command shares, spelled once.
+
+    --data, --preset, --out, --steps (default: the preset's), --seed, --lr (default: the
+    preset's) and, when ``batch_help`` names the unit, --batch (default: the preset's).
+    """
+    from .config import PRESETS
+
+    parser.add_argument("--data", required=True, help=data_help)
+    parser.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    parser.add_argument("--out", required=True, help=out_help)
+    parser.add_argument("--steps", type=positive_int, default=None,
+                        help="total steps (default: the preset's)")
+    parser.add_argument("--seed", type=nonneg_int, default=0)
+    if batch_help is not None:
+        parser.add_argument("--batch", type=positive_int, default=None,
+                            help=f"{batch_help} per step (default: the preset's)")
+    parser.add_argument("--lr", type=positive_float, default=None,
+                        help="peak learning rate (default: the preset's)")

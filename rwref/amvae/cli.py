@@ -16,9 +16,7 @@ from __future__ import annotations
 import os
 import sys
 
-from ..config import PRESETS
-
-from ..cli_args import nonneg_int, positive_float, positive_int
+from ..cli_args import add_training_arguments, nonneg_int, positive_int
 from ..data.splits import SPLIT_CHOICES
 from .tokenizer_config import ENCODERS, TRUNKS
 from .variants import VARIANTS
@@ -28,14 +26,10 @@ __all__ = ["register"]
 
 def register(subparsers, groups) -> None:
     t = groups["train"].add_parser("vae", help="train the AM-VAE scene tokenizer or an ablation")
-    t.add_argument("--data", required=True, help="data set folder (rwref data synth/convert)")
-    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    add_training_arguments(t, data_help="data set folder (rwref data synth/convert)",
+                           out_help="run folder: checkpoint.npz and metrics.json",
+                           batch_help="samples")
     t.add_argument("--variant", default="amvae", choices=sorted(VARIANTS))
-    t.add_argument("--out", required=True, help="run folder: checkpoint.npz and metrics.json")
-    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=nonneg_int, default=0)
-    t.add_argument("--batch", type=positive_int, default=None, help="samples per step")
-    t.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
     t.add_argument("--downsample", type=positive_int, default=None, help="grid -> latent factor (power of 2)")
     t.add_argument("--latent-channels", type=positive_int, default=None, help="G D channels per latent cell")
     t.add_argument("--codebook-size", type=positive_int, default=None, help="K (every codebook)")

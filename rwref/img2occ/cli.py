@@ -26,7 +26,8 @@ import sys
 
 import numpy as np
 
-from ..cli_args import nonneg_float, nonneg_int, positive_float, positive_int, unit_float
+from ..cli_args import (add_training_arguments, nonneg_float, nonneg_int, positive_int,
+                        unit_float)
 from ..data.splits import SPLIT_CHOICES
 from ..config import PRESETS
 
@@ -35,12 +36,8 @@ __all__ = ["register"]
 
 def register(subparsers, groups) -> None:
     t = groups["train"].add_parser("img2occ", help="train Img2Occ from 2D labels (Gaussian splatting)")
-    t.add_argument("--data", required=True, help="data set folder (rwref data synth/convert)")
-    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
-    t.add_argument("--out", required=True, help="run folder: checkpoint.npz, metrics.json, ...")
-    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=nonneg_int, default=0)
-    t.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
+    add_training_arguments(t, data_help="data set folder (rwref data synth/convert)",
+                           out_help="run folder: checkpoint.npz, metrics.json, ...")
     t.add_argument("--val-every", type=positive_int, default=50, help="validate every K steps")
     t.add_argument("--val-samples", type=nonneg_int, default=8, help="val samples per validation")
     t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))

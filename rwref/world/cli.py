@@ -21,8 +21,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..cli_args import nonneg_int, positive_float, positive_int
-from ..config import PRESETS
+from ..cli_args import add_training_arguments, positive_int
 from ..data.splits import SPLIT_CHOICES
 
 __all__ = ["register", "cmd_train", "cmd_eval"]
@@ -31,13 +30,9 @@ __all__ = ["register", "cmd_train", "cmd_eval"]
 def register(subparsers, groups) -> None:
     t = groups["train"].add_parser("world", help="stage 2: the world model on frozen tokens (Eq. 20)")
     t.add_argument("--tokens", required=True, help="token folder from `rwref tokens export`")
-    t.add_argument("--data", required=True, help="the data set the tokens were exported from")
-    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
-    t.add_argument("--out", required=True, help="run folder (resumed if it has a checkpoint)")
-    t.add_argument("--steps", type=positive_int, default=None, help="total steps (default: the preset's)")
-    t.add_argument("--seed", type=nonneg_int, default=0)
-    t.add_argument("--batch", type=positive_int, default=None, help="windows per step")
-    t.add_argument("--lr", type=positive_float, default=None)
+    add_training_arguments(t, data_help="the data set the tokens were exported from",
+                           out_help="run folder (resumed if it has a checkpoint)",
+                           batch_help="windows")
     t.add_argument("--checkpoint-every", type=positive_int, default=50)
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
