@@ -18,6 +18,10 @@ window of scene (a) (the reference is too slow for the full images). The tile
 binning, the camera pre-cull and the EWA projection (forward + backward of every
 camera, on the candidates render() projects) are also timed against their NumPy
 twins on the full scene, with their traced peak memory.
+
+``--against REV``: render() forward + backward of scene (b), all six cameras, of this
+checkout against the commit REV, timed in alternating subprocesses (``against.py``);
+prints old / new. A change that only moves code must show a ratio of 1 within noise.
 """
 
 from __future__ import annotations
@@ -41,6 +45,35 @@ def add_arguments(parser) -> None:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     parser.add_argument("--channels", type=int, default=18, help="semantic channels C")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--against", metavar="REV", default=None,
+                        help="time scene (b)'s render forward+backward against commit REV")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per subprocess "
+                        "(--against)")
+
+
+# One render() forward + backward of scene (b), six cameras; both trees must be able to run it,
+# so it uses only the public render API and this file's scene builders.
+STEP_SNIPPET = """
+import json, time
+import numpy as np
+from rwref.bench.splat import ring_rig, voxel_scene
+from rwref.splat.render import render, render_backward
+rng = np.random.default_rng(0)
+(means, quats, scales, opac, colors), _ = voxel_scene(rng, 18, np.float32)
+viewmats, Ks = ring_rig(352, 192)
+bg = np.zeros(18, np.float32); bg[-1] = 1.0
+def step():
+    out, cache = render(means, quats, scales, opac, colors, viewmats, Ks, 352, 192, bg,
+                        backend="numba")
+    render_backward(np.ones_like(out.semantic), np.ones_like(out.depth), np.ones_like(out.alpha),
+                    cache)
+step(); step()
+best = float("inf")
+for _ in range(REPEATS):
+    t0 = time.perf_counter(); step(); best = min(best, time.perf_counter() - t0)
+print(json.dumps({"step_s": best}))
+"""
 
 
 def ring_rig(width: int, height: int, yaws_deg=NUSCENES_YAWS_DEG, fx_frac: float = 0.55,
@@ -332,6 +365,15 @@ def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):
 
 def run(args) -> int:
     import numba
+    if args.against:
+        from .against import compare_against
+        snippet = STEP_SNIPPET.replace("REPEATS", str(max(1, args.repeats)))
+        r = compare_against(args.against, snippet, rounds=max(1, args.rounds))
+        label = "(b) voxels render fwd+bwd, 6 cameras"
+        print(format_row(f"{label} [{args.against}]", step_s=r["old_s"]))
+        print(format_row(f"{label} [this checkout]", step_s=r["new_s"]))
+        print(format_row(f"{label} ratio vs {args.against}", old_over_new=r["speedup"]))
+        return 0
     rng = np.random.default_rng(args.seed)
     dtype = np.dtype(args.dtype)
     repeats = 1 if args.quick else 5

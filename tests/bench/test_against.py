@@ -33,3 +33,16 @@ def test_a_failing_step_says_so(tmp_path):
     tree = export_revision("HEAD", tmp_path)
     with pytest.raises(SystemExit, match="the step failed"):
         time_in_tree(tree, "raise RuntimeError('boom')")
+
+
+@pytest.mark.parametrize("module", ["rwref.bench.splat", "rwref.bench.world"])
+def test_each_against_snippet_imports_names_that_exist(module):
+    # an earlier tree runs the same snippet: every name it imports must exist here too
+    import ast
+    import importlib
+    snippet = importlib.import_module(module).STEP_SNIPPET.replace("REPEATS", "1")
+    for node in ast.walk(ast.parse(snippet)):
+        if isinstance(node, ast.ImportFrom):
+            target = importlib.import_module(node.module)
+            for alias in node.names:
+                assert hasattr(target, alias.name), (node.module, alias.name)
