@@ -7,7 +7,9 @@
     voxel_head.py 3D convolutions -> density, semantics, per-anchor scales
     anchors.py    anchors -> per-camera Gaussians (opacity, class probabilities, scale)
     model.py      the whole forward/backward, rendering through rwref.splat; the objective
-    losses.py     Eq. 6-7 and rwref's auxiliary terms
+    losses.py     Eq. 6-7: the semantic NLL on the rendered probabilities, 1 - Pearson depth
+    auxiliary_losses.py rwref's auxiliary terms on the same 2D labels (L_dn, L_md, L_term,
+                  L_fs; the 2D semantic term L_s2d)
     multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
     stereo_cost.py the temporal stereo matching cost (BEVStereo4D's idea; fast/ has its twin),
                   an op with its gradcheck: not yet an input of the depth head

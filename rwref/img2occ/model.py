@@ -66,10 +66,11 @@ Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (val
 EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
 from .multiframe import CameraGaussians, neighbour_term_backward, neighbour_term_forward
-from .losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
-                     free_space_loss_backward, free_space_loss_forward, img2occ_loss_backward,
-                     img2occ_loss_forward, metric_depth_loss_backward, metric_depth_loss_forward,
-                     termination_loss_backward, termination_loss_forward)
+from .auxiliary_losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
+                               free_space_loss_backward, free_space_loss_forward,
+                               metric_depth_loss_backward, metric_depth_loss_forward,
+                               termination_loss_backward, termination_loss_forward)
+from .losses import img2occ_loss_backward, img2occ_loss_forward
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
@@ -187,7 +188,7 @@ class Img2Occ(Module):
                                    spec.vox_channels, dtype))
         self.add("anchors", AnchorDecoder(rng, spec.vox_channels, spec.mlp_hidden, dtype))
         self.params["prior_gain"] = np.ones(1, dtype)       # gamma of the evidence prior
-        # auxiliary 2D semantics from the context features (trained by L_s2d, losses.py)
+        # auxiliary 2D semantics from the context features (trained by L_s2d, auxiliary_losses.py)
         self.add("sem2d", Conv2d(rng, spec.feat_channels, NUM_SEM_CLASSES, 1, dtype=dtype))
         self.background = np.zeros(NUM_CHANNELS, self.dtype)
         self.background[FREE_CHANNEL] = 1.0       # "free / sky" where nothing is hit
@@ -255,7 +256,7 @@ class Img2Occ(Module):
         with opacity < 1/255 (same outputs and gradients; a test checks it).
         ``depth2=True`` renders one more channel, each Gaussian's (z / Z2_SCALE)^2
         (z its camera depth, a constant), i.e. the second moment of the ray
-        termination depth sum_i w_i z_i^2 (for ``losses.termination_loss_forward``).
+        termination depth sum_i w_i z_i^2 (for ``auxiliary_losses.termination_loss_forward``).
         """
         vout, vcache = self.volume_forward(inputs)
         geom = inputs.geometry
@@ -387,7 +388,7 @@ class Img2OccObjective:
     L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
         + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
         + free_space_weight L_fs + neighbour_weight L_nb
-    (L_dn, L_md, L_term, L_s2d, L_fs: the optional auxiliary terms of ``losses.py``;
+    (L_dn, L_md, L_term, L_s2d, L_fs: the optional auxiliary terms of ``auxiliary_losses.py``;
     all 0 = the paper's loss alone; L_nb: Eq. 6-7 on the cameras of neighbouring
     keyframes, ``multiframe.py``, when ``neighbours`` are given).
     forward(inputs, targets, neighbours=None) -> (L, cache); backward(dL, cache) -> ({}, grads).

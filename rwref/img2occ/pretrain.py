@@ -4,7 +4,7 @@ The paper's image backbone arrives pretrained (a Swin Transformer, and BEVStereo
 depth net trained on LiDAR depth). Ours starts from scratch, and inside the full
 model it gets one sample's gradient per ~1.3 s step, most of which is spent on the
 3D head and the rendering. So ``rwref train img2occ`` first trains the encoder alone
-for ``encoder_steps`` steps, on the two auxiliary 2D terms of ``losses.py`` that
+for ``encoder_steps`` steps, on the two auxiliary 2D terms of ``auxiliary_losses.py`` that
 need no 3D part at all:
 
     L_warm = L_dn(depth logits, LiDAR depth of each feature pixel)
@@ -38,10 +38,10 @@ from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forwa
 from ..nn.module import prefix_grads
 from ..nn.optim import AdamW
 from ..nn.training import TrainLoop
+from .auxiliary_losses import depth_distribution_loss_backward, depth_distribution_loss_forward
 from .blocks import conv_module_backward
 from .geometry import image_tensor
 from .inputs import IGNORE, load_2d_sample
-from .losses import depth_distribution_loss_backward, depth_distribution_loss_forward
 
 __all__ = ["ENCODER_CHECKPOINT", "WARMUP_PREFIXES", "warmup_params", "warmup_loss",
            "warmup_encoder"]

@@ -10,7 +10,7 @@ One step: draw a training sample with the run's ``np.random.Generator``, render
 all six cameras, and take the default objective
 
     L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 3 L_term + 1 L_s2d   (rwref's auxiliary
-        terms on the same 2D labels, ``losses.py``; L_sem class-weighted "inv_sqrt")
+        terms on the same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt")
 
 (``--paper-loss`` / every auxiliary weight 0 and class_weights "none" is Eq. 7
 alone). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
@@ -84,7 +84,7 @@ class TrainOptions:
     checkpoint_every: int = 25
     class_weights: str = "inv_sqrt"  # "none" | "inv_sqrt"
     depth_weight: float = 1.0        # L_dep of Eq. 7
-    # rwref's auxiliary terms (losses.py); all 0 (and class_weights "none") = Eq. 7 alone
+    # rwref's auxiliary terms (auxiliary_losses.py); all 0 (and class_weights "none") = Eq. 7 alone
     depth_net_weight: float = 1.0    # L_dn, the lifting's depth distribution
     metric_depth_weight: float = 0.0  # L_md, the rendered depth's relative error
     termination_weight: float = 3.0   # L_term, the spread of the ray termination

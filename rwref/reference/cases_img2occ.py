@@ -33,7 +33,7 @@ Stored (v2 key scheme, ``registry.py``):
 
 L = L_sem + 0.8 L_dep + 0.6 L_dn + 0.4 L_md + 0.7 L_term + 0.5 L_s2d with class
 weights linspace(0.5, 2, 18) (``Img2OccObjective``; L_dn, L_md, L_term, L_s2d are
-rwref's auxiliary terms, ``rwref/img2occ/losses.py``; every rendered depth is
+rwref's auxiliary terms, ``rwref/img2occ/auxiliary_losses.py``; every rendered depth is
 >= 1e-3 relative from L_md's kink D = d).
 """
 
