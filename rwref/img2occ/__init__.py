@@ -6,11 +6,13 @@
     lifting.py    2D -> 3D: depth-weighted bilinear lifting, averaged over cameras
     voxel_head.py 3D convolutions -> density, semantics, per-anchor scales
     anchors.py    anchors -> per-camera Gaussians (opacity, class probabilities, scale)
-    model.py      the whole forward/backward, rendering through rwref.splat; the objective
+    model.py      the whole forward/backward, rendering through rwref.splat
     losses.py     Eq. 6-7: the semantic NLL on the rendered probabilities, 1 - Pearson depth
     auxiliary_losses.py rwref's auxiliary terms on the same 2D labels (L_dn, L_md, L_term,
                   L_fs; the 2D semantic term L_s2d)
     multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
+    objective.py  the training loss: Eq. 7 and the auxiliary terms as a list of named,
+                  weighted terms, forward and backward
     stereo_cost.py the temporal stereo matching cost (BEVStereo4D's idea; fast/ has its twin),
                   an op with its gradcheck: not yet an input of the depth head
     inputs.py     sample -> inputs and 2D targets (with checks)

@@ -1,7 +1,7 @@
 """rwref's auxiliary loss terms: on the same 2D labels as Eq. 6-7, not in the paper.
 
 The paper trains with Eq. 7 alone, L_i2o = L_sem + L_dep (``losses.py``). rwref's
-default objective adds the terms below, each times its weight (``Img2OccObjective``);
+default objective adds the terms below, each times its weight (``objective.py``);
 why each one is there, and what it changes, is in docs/paper-notes.md.
 
 Auxiliary depth-distribution term (not in the paper's Eq. 7; docs/paper-notes.md).

@@ -21,7 +21,7 @@ Total (Eq. 7): L = L_sem + depth_weight * L_dep, depth_weight = 1 by default.
 Smooth in S and D for eps > 0.
 
 rwref adds auxiliary terms on the same 2D labels to this loss (not in the paper):
-they live in ``auxiliary_losses.py``, and ``Img2OccObjective`` sums the weighted terms.
+they live in ``auxiliary_losses.py``, and ``objective.py`` sums the weighted terms.
 ``LossValues`` names every term's value, so it is defined here, beside Eq. 7.
 
 Shapes: semantic (V, H, W, 18), depth (V, H, W), labels (V, H, W) int,

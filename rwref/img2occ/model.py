@@ -13,7 +13,8 @@ The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
         (S_v, D_v, A_v) = render(mu, identity rotations, sigma, o_v, s_v; E_v, K_v)   Eq. 1-5
     L = L_sem(S, labels) + L_dep(D, depth labels)                                   Eq. 6-7
     (+ the same Eq. 6-7 on the cameras of neighbouring keyframes: ``multiframe.py``
-     decodes frame t's Gaussians for them with ``decode_camera`` and renders them)
+     decodes frame t's Gaussians for them with ``decode_camera`` and renders them;
+     the loss and rwref's auxiliary terms are composed in ``objective.py``)
 
 The evidence prior. A voxel at the depth where the depth distributions of the
 cameras that see it peak is likely a surface; e is that probability (scaled so a
@@ -52,7 +53,6 @@ from ..config import GridConfig
 from ..core.spec import resolve_preset, spec_from_meta, spec_to_meta, spec_with_overrides
 from ..core.checks import check_array
 from ..nn.conv2d import Conv2d
-from ..nn.cross_entropy import cross_entropy_nd_backward, cross_entropy_nd_forward
 from ..nn.module import Module, prefix_grads
 from ..nn.softmax import stable_softmax
 from ..splat.composite import ALPHA_MIN
@@ -65,16 +65,10 @@ from .geometry import NUM_POSITIONAL
 Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (values ~1)
 EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
-from .multiframe import CameraGaussians, neighbour_term_backward, neighbour_term_forward
-from .auxiliary_losses import (depth_distribution_loss_backward, depth_distribution_loss_forward,
-                               free_space_loss_backward, free_space_loss_forward,
-                               metric_depth_loss_backward, metric_depth_loss_forward,
-                               termination_loss_backward, termination_loss_forward)
-from .losses import img2occ_loss_backward, img2occ_loss_forward
+from .multiframe import CameraGaussians
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
-__all__ = ["ModelSpec", "Img2Occ", "Img2OccObjective", "VolumeOutputs", "RenderedMaps",
-           "Z2_SCALE"]
+__all__ = ["ModelSpec", "Img2Occ", "VolumeOutputs", "RenderedMaps", "Z2_SCALE"]
 
 
 @dataclass(frozen=True)
@@ -380,110 +374,3 @@ class Img2Occ(Module):
                                      cache.volume, ddepth_logits, dsem2d)
         grads.update(prefix_grads("anchors", agrads))
         return grads
-
-
-class Img2OccObjective:
-    """The model and its loss as one module (for the gradcheck and the trainer).
-
-    L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
-        + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
-        + free_space_weight L_fs + neighbour_weight L_nb
-    (L_dn, L_md, L_term, L_s2d, L_fs: the optional auxiliary terms of ``auxiliary_losses.py``;
-    all 0 = the paper's loss alone; L_nb: Eq. 6-7 on the cameras of neighbouring
-    keyframes, ``multiframe.py``, when ``neighbours`` are given).
-    forward(inputs, targets, neighbours=None) -> (L, cache); backward(dL, cache) -> ({}, grads).
-    ``params`` is the model's own dict (no copy).
-    """
-
-    def __init__(self, model: Img2Occ, class_weights=None, depth_weight: float = 1.0,
-                 depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
-                 termination_weight: float = 0.0, sem2d_weight: float = 0.0,
-                 backend: str = "numba", free_space_weight: float = 0.0,
-                 neighbour_weight: float = 1.0):
-        self.model = model
-        self.params = model.params
-        self.class_weights = class_weights
-        self.depth_weight = depth_weight
-        self.depth_net_weight = float(depth_net_weight)
-        self.metric_depth_weight = float(metric_depth_weight)
-        self.termination_weight = float(termination_weight)
-        self.sem2d_weight = float(sem2d_weight)
-        self.free_space_weight = float(free_space_weight)
-        self.neighbour_weight = float(neighbour_weight)
-        self.backend = backend
-
-    def run(self, inputs, targets, neighbours=None):
-        """-> (LossValues, VolumeOutputs, RenderedMaps, cache). ``neighbours``: a
-        ``multiframe.Neighbours`` (or None) adds neighbour_weight L_nb."""
-        (vout, maps), fcache = self.model.forward(inputs, self.backend,
-                                                  depth2=bool(self.termination_weight))
-        values, lcache = img2occ_loss_forward(maps.semantic, maps.depth, targets.labels,
-                                              targets.depth, targets.mask, self.class_weights,
-                                              self.depth_weight)
-        dcache = None
-        if self.depth_net_weight:
-            l_dn, dcache = depth_distribution_loss_forward(vout.depth_logits, targets.depth_fm,
-                                                           self.model.spec.bins)
-            values = values._replace(total=values.total + self.depth_net_weight * float(l_dn),
-                                     dn=float(l_dn))
-        mcache = None
-        if self.metric_depth_weight:
-            l_md, mcache = metric_depth_loss_forward(maps.depth, targets.depth, targets.mask)
-            values = values._replace(total=values.total + self.metric_depth_weight * float(l_md),
-                                     md=float(l_md))
-        tcache = None
-        if self.termination_weight:
-            l_t, tcache = termination_loss_forward(maps.depth, maps.depth2 * Z2_SCALE ** 2,
-                                                   maps.alpha, targets.depth, targets.mask)
-            values = values._replace(total=values.total + self.termination_weight * float(l_t),
-                                     term=float(l_t))
-        scache = None
-        if self.sem2d_weight:
-            w = None if self.class_weights is None else np.asarray(self.class_weights)[:NUM_SEM_CLASSES]
-            l_s, scache = cross_entropy_nd_forward(vout.sem2d_logits, targets.sem_fm, 255, w)
-            values = values._replace(total=values.total + self.sem2d_weight * float(l_s),
-                                     s2d=float(l_s))
-        fcache_fs = None
-        if self.free_space_weight:
-            l_fs, fcache_fs = free_space_loss_forward(vout.density_logit, vout.count > 0)
-            values = values._replace(total=values.total + self.free_space_weight * float(l_fs),
-                                     fs=float(l_fs))
-        nbcache = None
-        if neighbours is not None and self.neighbour_weight:
-            l_nb, nbcache = neighbour_term_forward(self.model, vout, inputs.geometry.centres,
-                                                   neighbours, self.class_weights,
-                                                   self.depth_weight, self.backend)
-            values = values._replace(total=values.total + self.neighbour_weight * l_nb.total,
-                                     nb=l_nb.total)
-        return values, vout, maps, (fcache, lcache, dcache, mcache, tcache, scache, fcache_fs,
-                                    nbcache)
-
-    def forward(self, inputs, targets, neighbours=None):
-        values, _, _, cache = self.run(inputs, targets, neighbours)
-        return np.float64(values.total), cache
-
-    def backward(self, dloss, cache):
-        fcache, lcache, dcache, mcache, tcache, scache, fscache, nbcache = cache
-        dsem, ddep = img2occ_loss_backward(dloss, lcache)
-        if mcache is not None:
-            ddep = ddep + metric_depth_loss_backward(float(dloss) * self.metric_depth_weight, mcache)
-        dlog = dalpha = ddepth2 = None
-        if dcache is not None:
-            dlog = depth_distribution_loss_backward(float(dloss) * self.depth_net_weight, dcache)
-        if tcache is not None:
-            dd, dd2, dalpha = termination_loss_backward(float(dloss) * self.termination_weight,
-                                                        tcache)
-            ddep = ddep + dd
-            ddepth2 = dd2 * Z2_SCALE ** 2
-        ds2d = None
-        if scache is not None:
-            ds2d = cross_entropy_nd_backward(float(dloss) * self.sem2d_weight, scache).dlogits
-        dfs = None
-        if fscache is not None:
-            dfs = free_space_loss_backward(float(dloss) * self.free_space_weight, fscache)
-        dvox = None
-        if nbcache is not None:
-            dvox = neighbour_term_backward(self.model, float(dloss) * self.neighbour_weight,
-                                           nbcache)
-        return {}, self.model.backward(dsem, ddep, fcache, dlog, dalpha, ddepth2, ds2d, dfs,
-                                       dvox)

@@ -61,7 +61,8 @@ from ..core.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
-from .model import Img2Occ, Img2OccObjective, ModelSpec
+from .model import Img2Occ, ModelSpec
+from .objective import Img2OccObjective
 from .multiframe import load_neighbours
 from .calibrate import calibrate_threshold
 from .pretrain import warmup_encoder

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..img2occ.model import Img2OccObjective
+from ..img2occ.objective import Img2OccObjective
 from ..nn.optim import AdamW, clip_grad_norm, decays_weight
 
 from .cases_img2occ_eq7 import YAW0, eq7_margins, toy_model_turned
@@ -74,7 +74,7 @@ def img2occ_smoke_case(rng):
     if kink.min() < MIN_MARGIN:       # L_md has a kink at D = d: stay off it
         raise AssertionError(f"img2occ_smoke: a rendered depth is {kink.min():.2e} from L_md's kink")
     _, grads = obj.backward(1.0, cache)
-    fcache = cache[0]
+    fcache = cache.model
     inter = [("x", inputs.x),
              ("encoder_out", model.encoder.forward(inputs.x)[0]),
              ("depth_probs", fcache.volume.depth_probs),

@@ -47,7 +47,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..img2occ.model import Img2Occ, Img2OccObjective
+from ..img2occ.model import Img2Occ
+from ..img2occ.objective import Img2OccObjective
 from ..img2occ.toy import ToyScene, toy_inputs, toy_model, toy_spec
 from ..splat.projection import project_forward
 
@@ -112,7 +113,7 @@ def _case(a: dict, dtype=np.float64, model=None, inputs=None, targets=None) -> d
     obj = _objective(model)
     values, vout, maps, cache = obj.run(inputs, targets)
     _, grads = obj.backward(float(a["cotangent.loss"]), cache)
-    fcache = cache[0]
+    fcache = cache.model
     inter = [("x", inputs.x), ("encoder_out", model.encoder.forward(inputs.x)[0]),
              ("depth_probs", fcache.volume.depth_probs),
              ("density_logit", vout.density_logit), ("sem_logits", vout.sem_logits),

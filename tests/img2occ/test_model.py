@@ -16,7 +16,8 @@ GRADCHECK_SEED, toy_model = _conftest.GRADCHECK_SEED, _conftest.toy_model
 from _margins import forward_margins
 from rwref.img2occ.anchors import FREE_CHANNEL
 from rwref.img2occ.inputs import prepare_inputs, prepare_targets
-from rwref.img2occ.model import Img2OccObjective, ModelSpec
+from rwref.img2occ.model import ModelSpec
+from rwref.img2occ.objective import Img2OccObjective
 from rwref.img2occ.toy import make_toy_scene, toy_spec
 from rwref.nn.gradcheck import gradcheck_module
 

@@ -16,12 +16,12 @@ from rwref.data.classes import DYNAMIC_CLASSES
 from rwref.data.transforms import make_transform, quat_from_yaw, quat_to_rotmat
 from rwref.img2occ.inputs import IGNORE, prepare_targets
 from rwref.img2occ.losses import img2occ_loss_backward
-from rwref.img2occ.model import Img2OccObjective
 from rwref.img2occ.multiframe import (CameraGaussians, NeighbourTargets, Neighbours,
                                       box_pixel_mask, load_neighbours, multiframe_loss_backward,
                                       multiframe_loss_forward, neighbour_indices,
                                       neighbour_targets, neighbour_views, stack_neighbours,
                                       stack_views)
+from rwref.img2occ.objective import Img2OccObjective
 from rwref.img2occ.toy import toy_spec
 from rwref.nn.gradcheck import assert_gradcheck
 
@@ -235,7 +235,7 @@ def test_dynamic_pixels_are_removed_and_get_no_gradient():
     def nb_grads(sem2d, depth2d):
         t = neighbour_targets(spec, sem2d, depth2d, views, box, np.float64)
         values, _, _, cache = obj.run(inputs, full, Neighbours(views, t))
-        dsem, ddep = img2occ_loss_backward(1.0, cache[-1].loss.loss)   # the maps' cotangents
+        dsem, ddep = img2occ_loss_backward(1.0, cache.term("nb").loss.loss)   # the maps' cotangents
         return values.nb, dsem, ddep, obj.backward(1.0, cache)[1]
 
     l0, dsem, ddep, g0 = nb_grads(scene.sem2d, scene.depth2d)
