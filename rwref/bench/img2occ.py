@@ -16,7 +16,7 @@ backward to the voxel values:
 
 * Gaussians: one per voxel anchor in the camera's frustum with o >= 1/255,
   ``rwref.splat.render`` + ``render_backward`` (the Img2Occ renderer);
-* ray marching: ``rwref.img2occ.raymarch`` with ``--samples`` samples per ray
+* ray marching: ``rwref.img2occ.studies.raymarch`` with ``--samples`` samples per ray
   (default 96), trilinear lookups, the volume-rendering weights.
 
 Every measurement runs in a fresh forked process, so its peak RSS growth is its
@@ -219,7 +219,7 @@ def raymarch_volume(preset_name: str, seed: int, samples: int, row_fraction: flo
     from ..config import get_preset
     from ..img2occ.model import ModelSpec
     from ..img2occ.geometry import viewmats_from_cam_to_ego
-    from ..img2occ.raymarch import density_from_logit, raymarch_backward, raymarch_forward
+    from ..img2occ.studies.raymarch import density_from_logit, raymarch_backward, raymarch_forward
     preset = get_preset(preset_name)
     spec = ModelSpec.from_preset(preset)
     K, c2e = _rig(preset)

@@ -20,7 +20,9 @@
     run_files.py  the run folder: file names, the checkpoint loader, the calibration readers
     calibrate.py  the occupancy threshold from 2D labels
     predict.py    occupancy from a checkpoint;  labels.py  Occ3D labels.npz writer
-    evaluate.py   Occ3D-style mIoU (Table 1);  raymarch.py  the NeRF-style baseline (Table 5)
+    evaluate.py   Occ3D-style mIoU (Table 1)
     toy.py        a tiny scene for gradchecks, reference outputs and demos
     cli.py        rwref train img2occ / labels generate / eval occ
+    studies/      diagnostics: carving (carve.py), the label ceiling (label_ceiling.py),
+                  the NeRF-style ray marcher of Table 5 (raymarch.py)
 """

@@ -8,10 +8,10 @@
     rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
         [--out-md FILE]
     rwref eval occ-sources --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
-        [--out FILE.json]     (carving study: rendered or LiDAR depth x classes, carve.py)
+        [--out FILE.json]     (carving study: rendered or LiDAR depth x classes, studies/carve.py)
     rwref eval label-ceiling --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
         [--frames 0,2,5] [--out FILE.json]   (perfect carvings of 1 or 2k+1 frames' 2D
-        labels on the run's grid and at 0.4 m, label_ceiling.py)
+        labels on the run's grid and at 0.4 m, studies/label_ceiling.py)
 
 Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
 exactly where it stopped (same losses as an uninterrupted run). Bad input (a
@@ -206,7 +206,7 @@ def cmd_eval(args) -> int:
 def cmd_eval_sources(args) -> int:
     from ..data.classes import OCC3D_CLASSES
     from ..core.atomic import atomic_write_json
-    from .carve import source_study
+    from .studies.carve import source_study
     try:
         res = source_study(args.checkpoint, args.data, args.split,
                            progress=not args.no_progress)
@@ -233,7 +233,7 @@ def cmd_eval_sources(args) -> int:
 
 def cmd_eval_ceiling(args) -> int:
     from ..core.atomic import atomic_write_json
-    from .label_ceiling import label_ceiling
+    from .studies.label_ceiling import label_ceiling
     try:
         try:
             frames = [int(k) for k in args.frames.split(",") if k.strip()]

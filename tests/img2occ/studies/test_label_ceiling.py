@@ -1,4 +1,4 @@
-"""The label ceiling (``rwref.img2occ.label_ceiling``): neighbour frames and their poses by
+"""The label ceiling (``rwref.img2occ.studies.label_ceiling``): neighbour frames and their poses by
 hand, only static classes from the neighbours, its one-frame row equal to the carving
 study's "LiDAR depth + LiDAR classes", and the CLI."""
 
@@ -10,9 +10,10 @@ import pytest
 
 from rwref.cli import main
 from rwref.data.classes import OCC3D_CLASSES
-from rwref.img2occ.carve import source_study
-from rwref.img2occ.label_ceiling import (STATIC_CLASSES, _static_only, frames_to_frame,
-                                         label_ceiling, neighbour_frames)
+from rwref.img2occ.studies.carve import source_study
+from rwref.img2occ.studies.label_ceiling import (STATIC_CLASSES, _static_only,
+                                                 frames_to_frame, label_ceiling,
+                                                 neighbour_frames)
 
 
 def test_neighbour_frames_by_hand():

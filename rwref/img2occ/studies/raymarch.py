@@ -48,8 +48,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse
 
-from ..config import GridConfig
-from ..core.checks import check_array
+from ...config import GridConfig
+from ...core.checks import check_array
 
 __all__ = ["RayMarchCache", "raymarch_forward", "raymarch_backward", "density_from_logit",
            "trilinear_matrix"]

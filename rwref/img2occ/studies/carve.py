@@ -30,10 +30,10 @@ import os
 
 import numpy as np
 
-from ..config import GridConfig
-from ..data.classes import FREE
-from ..data.splits import check_split_name
-from ..core.checks import check_array
+from ...config import GridConfig
+from ...data.classes import FREE
+from ...data.splits import check_split_name
+from ...core.checks import check_array
 
 __all__ = ["backproject", "vote_classes", "carve", "source_study", "SOURCES"]
 
@@ -105,14 +105,14 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     "median_rel_depth_error" and "within_10pct" of the rendered depth."""
     from tqdm import tqdm
 
-    from ..config import get_preset
-    from ..data.dataset import TinyDataset
-    from ..data.occ3d import read_annotations, read_labels_npz
-    from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
-    from .inputs import load_2d_sample, prepare_inputs
-    from .labels import occ3d_factor, run_threshold, to_occ3d_grid
-    from .predict import occupancy_from_volume
-    from .run_files import load_img2occ, read_surface_layers
+    from ...config import get_preset
+    from ...data.dataset import TinyDataset
+    from ...data.occ3d import read_annotations, read_labels_npz
+    from ...eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
+    from ..inputs import load_2d_sample, prepare_inputs
+    from ..labels import occ3d_factor, run_threshold, to_occ3d_grid
+    from ..predict import occupancy_from_volume
+    from ..run_files import load_img2occ, read_surface_layers
     check_split_name(split)
     model, meta = load_img2occ(checkpoint)
     run_dir = os.path.dirname(os.path.abspath(os.fspath(checkpoint)))

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from rwref.config import GridConfig
-from rwref.img2occ.raymarch import (density_from_logit, raymarch_backward, raymarch_forward,
-                                    trilinear_matrix)
+from rwref.img2occ.studies.raymarch import (density_from_logit, raymarch_backward,
+                                            raymarch_forward, trilinear_matrix)
 from rwref.nn.gradcheck import assert_gradcheck
 
 GRID = GridConfig((0.0, -2.0, -2.0), (8.0, 2.0, 2.0), 1.0)       # 8 x 4 x 4 voxels

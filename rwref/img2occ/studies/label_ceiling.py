@@ -32,8 +32,8 @@ import os
 
 import numpy as np
 
-from ..data.classes import OCC3D_CLASSES
-from ..data.splits import check_split_name
+from ...data.classes import OCC3D_CLASSES
+from ...data.splits import check_split_name
 from .carve import carve
 
 __all__ = ["STATIC_CLASSES", "neighbour_frames", "frames_to_frame", "label_ceiling"]
@@ -74,13 +74,13 @@ def label_ceiling(checkpoint, data_root, split: str = "val", frames=(0, 2), prog
     not run."""
     from tqdm import tqdm
 
-    from ..config import OCC3D_GRID, get_preset
-    from ..data.dataset import TinyDataset
-    from ..data.occ3d import read_annotations, read_labels_npz
-    from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
-    from .inputs import load_2d_sample
-    from .labels import occ3d_factor, to_occ3d_grid
-    from .run_files import load_img2occ, read_surface_layers
+    from ...config import OCC3D_GRID, get_preset
+    from ...data.dataset import TinyDataset
+    from ...data.occ3d import read_annotations, read_labels_npz
+    from ...eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
+    from ..inputs import load_2d_sample
+    from ..labels import occ3d_factor, to_occ3d_grid
+    from ..run_files import load_img2occ, read_surface_layers
     check_split_name(split)
     frames = sorted({int(k) for k in frames})
     if not frames or frames[0] < 0:

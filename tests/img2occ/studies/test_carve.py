@@ -1,4 +1,4 @@
-"""The carving study (``rwref.img2occ.carve``): back-projection and votes by hand, bad
+"""The carving study (``rwref.img2occ.studies.carve``): back-projection and votes by hand, bad
 input, and the study's density row equal to ``rwref labels generate`` + ``rwref eval occ``."""
 
 import json
@@ -9,7 +9,8 @@ import pytest
 
 from rwref.cli import main
 from rwref.config import GridConfig
-from rwref.img2occ.carve import SOURCES, backproject, carve, source_study, vote_classes
+from rwref.img2occ.studies.carve import (SOURCES, backproject, carve, source_study,
+                                         vote_classes)
 
 GRID = GridConfig(range_min=(0.0, 0.0, 0.0), range_max=(4.0, 4.0, 2.0), voxel_size=1.0)
 
