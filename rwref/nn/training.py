@@ -10,22 +10,31 @@ Resume is *exact*: the checkpoint stores the parameters, the AdamW state, the
 step counter, the loss history and the ``np.random.Generator`` state (as JSON in
 the checkpoint's meta), so an interrupted run that is started again produces
 the same losses as an uninterrupted one with the same seed. Ctrl-C saves a
-checkpoint at a step boundary before exiting, whatever it interrupts:
+checkpoint at a step boundary before exiting:
 
-* during a step's maths (``step_fn``, which may already have drawn from the
-  generator for its batch): the step is dropped, and the generator's state from
-  *before* the step is saved, so the resumed run draws the same batch again;
+* the first Ctrl-C lets the current step finish and be applied, then saves and
+  stops. Nothing is raised inside the step: a KeyboardInterrupt raised at an
+  arbitrary bytecode can land in a finalizer (``__del__``, a weakref callback),
+  where Python prints it and carries on, so the interrupt would be lost; and a
+  ``step_fn`` that changes state in place (the tokenizer's dead-code restart)
+  would be saved half done;
+* a second Ctrl-C during the step's maths (``step_fn``, which may already have
+  drawn from the generator for its batch) stops at once: the step is dropped, and
+  the generator's state from *before* the step is saved, so the resumed run draws
+  the same batch again;
 * while a step is being applied (gradient clipping, the optimiser's in-place
-  update, the step counter): the interrupt waits until the step is complete, so
-  no half-updated parameters are ever saved. A checkpoint is only written
-when every parameter is finite, so training never replaces the last good
-checkpoint with a broken one.
+  update, the step counter) every interrupt waits until the step is complete, so
+  no half-updated parameters are ever saved.
+
+A checkpoint is only written when every parameter is finite, so training never
+replaces the last good checkpoint with a broken one.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 from dataclasses import dataclass, field
 from typing import Callable
@@ -81,8 +90,9 @@ def set_rng_state(rng: np.random.Generator, state: dict) -> None:
 
 
 class _InterruptGuard:
-    """Ctrl-C (SIGINT) as usual, except while ``committing``: then it is held back
-    and raised as KeyboardInterrupt by :meth:`release` once the step is complete."""
+    """Ctrl-C (SIGINT) at step boundaries: the first one is held back and raised as
+    KeyboardInterrupt by :meth:`release` once the step is applied; a second one during
+    the step's maths is raised at once, and none while ``committing`` (module docstring)."""
 
     def __init__(self):
         self.committing = False
@@ -98,10 +108,11 @@ class _InterruptGuard:
         return self
 
     def _handler(self, signum, frame):
-        if self.committing:
-            self.pending = True
-        else:
-            raise KeyboardInterrupt
+        if self.pending and not self.committing:
+            raise KeyboardInterrupt          # a second Ctrl-C: stop inside the step
+        if not self.pending:
+            sys.stderr.write("\nrwref: Ctrl-C: stopping after this step (again to stop now)\n")
+        self.pending = True
 
     def release(self) -> None:
         self.committing = False
@@ -109,9 +120,12 @@ class _InterruptGuard:
             self.pending = False
             raise KeyboardInterrupt
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, *exc):
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
+        if self.pending and exc_type is None:
+            self.pending = False             # a Ctrl-C after the last step's release
+            raise KeyboardInterrupt
         return False
 
 

@@ -108,6 +108,94 @@ def test_ctrl_c_inside_a_step_replays_that_step(tmp_path):
     assert np.array_equal(w, w_full)
 
 
+class _SignalsInItsFinalizer:
+    """An object whose __del__ sends SIGINT and keeps running: the handler runs inside
+    the finalizer, where a KeyboardInterrupt would be printed and dropped by Python."""
+
+    def __del__(self):
+        import os
+        import signal
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(1000):                  # bytecodes for the handler to run between
+            pass
+
+
+def _signal_in_step(step_fn, at_step: int, times: int, in_finalizer: bool = False):
+    import os
+    import signal
+
+    def step(step_, rng_):
+        out = step_fn(step_, rng_)             # the rng has drawn this step's batch
+        if step_ == at_step:
+            for _ in range(times):
+                if in_finalizer:
+                    _SignalsInItsFinalizer()   # dropped at once: __del__ runs here
+                else:
+                    os.kill(os.getpid(), signal.SIGINT)
+        return out
+    return step
+
+
+def test_first_real_ctrl_c_finishes_the_step_then_stops(tmp_path):
+    """One SIGINT inside step 12's maths: step 12 is completed and applied, the run stops
+    with a checkpoint after it (step 13), and the resumed run is exact."""
+    full, w_full = _full_run(tmp_path)
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(_signal_in_step(step_fn, 12, times=1), rng)
+    assert loop.step == 13 and len(loop.history) == 13
+    resumed, w = _resume_after(tmp_path, loop)
+    assert resumed == full
+    assert np.array_equal(w, w_full)
+
+
+def test_second_real_ctrl_c_stops_inside_the_step(tmp_path):
+    """Two SIGINTs inside step 12's maths: the step is dropped at once (step 12 saved,
+    with the generator from before its batch), and the resumed run is exact."""
+    full, w_full = _full_run(tmp_path)
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(_signal_in_step(step_fn, 12, times=2), rng)
+    assert loop.step == 12
+    resumed, w = _resume_after(tmp_path, loop)
+    assert resumed == full
+    assert np.array_equal(w, w_full)
+
+
+def test_ctrl_c_during_a_finalizer_is_not_lost(tmp_path, capfd):
+    """A SIGINT whose handler runs inside a __del__ in the step: raising there would be
+    'Exception ignored' and training would go on to the end; it must stop after the step."""
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(_signal_in_step(step_fn, 12, times=1, in_finalizer=True), rng)
+    assert loop.step == 13
+    assert "Exception ignored" not in capfd.readouterr().err
+
+
+def test_ctrl_c_after_the_last_step_still_stops(tmp_path):
+    """A SIGINT during the last step's checkpoint write (after its release): the run is
+    complete and saved, and the interrupt still reaches the caller."""
+    import os
+    import signal
+    (tmp_path / "cut").mkdir()
+    loop, step_fn, rng = _setup(tmp_path / "cut")
+    real_save = loop.save
+
+    def save_with_signal(rng_):
+        if loop.step == 20:
+            os.kill(os.getpid(), signal.SIGINT)
+        real_save(rng_)
+
+    loop.save = save_with_signal
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(step_fn, rng)
+    assert loop.step == 20
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
     """A real SIGINT in the middle of the optimiser's update: the update finishes, the
     checkpoint is at the step boundary after it, and the resumed run is exact."""
