@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Preset
-from ..data.classes import NUM_OCC3D_CLASSES
+from ..eval.occupancy_metrics import check_occupancy
 
 __all__ = ["OccupancySet", "load_occupancy", "check_occupancy_set"]
 
@@ -45,16 +45,14 @@ class OccupancySet:
 
 
 def check_occupancy_set(where: str, occ: np.ndarray, grid: tuple) -> None:
-    """Raise naming ``where`` if ``occ`` (S, X, Y, Z) is not a class grid at ``grid``."""
+    """Raise naming ``where`` if ``occ`` (S, X, Y, Z) is not a stack of class grids at ``grid``.
+
+    The shape is the tokenizer's to check; the dtype and the class range are the one
+    ``check_occupancy`` (a bad voxel is named by its (sample, x, y, z))."""
     if occ.ndim != 4 or tuple(occ.shape[1:]) != tuple(grid):
         raise ValueError(f"{where}: occupancy grids have shape {tuple(occ.shape[1:])}, the "
                          f"tokenizer expects {tuple(grid)} (X, Y, Z)")
-    if occ.dtype.kind not in "iu":
-        raise TypeError(f"{where}: occupancy must be integer class ids, got dtype {occ.dtype}")
-    if occ.size and (occ.min() < 0 or occ.max() >= NUM_OCC3D_CLASSES):
-        bad = np.argwhere((occ < 0) | (occ >= NUM_OCC3D_CLASSES))[0]
-        raise ValueError(f"{where}: sample {bad[0]} has label {occ[tuple(bad)]} at voxel "
-                         f"{tuple(int(i) for i in bad[1:])}, outside 0..{NUM_OCC3D_CLASSES - 1}")
+    check_occupancy(f"{where}: occupancy (sample, x, y, z)", occ)
 
 
 def load_occupancy(root, preset: Preset, split: str) -> OccupancySet:
