@@ -1,11 +1,13 @@
 #!/bin/bash
 # Table 6 (issue 20): two of these run side by side, one thread each (the better throughput on
 # 2 cores), popping runs from jobs.txt under a lock. vqvae_s0 ran alone with two threads.
+# Usage: bash docs/results/table6/worker.sh NAME   (jobs.txt lines: VARIANT ENCODER TRUNKS SEED)
 set -uo pipefail
 cd /work/main
 R=runs/table6
 D=tiny_data/generated/tiny
 RW=.venv/bin/rwref
+W=${1:?usage: worker.sh NAME}
 export OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 log() { echo "[$(date +%H:%M:%S)] worker $1: $2" >> $R/times.log; }
 while true; do
