@@ -42,7 +42,7 @@ def bench_attention(positions: int = 2500, heads: int = 8, T: int = 15, d: int =
 
     _, cache = attention_forward(q, k, v, causal=causal)
     fwd = time_call(lambda: attention_forward(q, k, v, causal=causal), repeats=repeats)
-    bwd = time_call(lambda: attention_backward(dout, cache), repeats=repeats)
+    bwd = time_call(lambda c=cache: attention_backward(dout, c), repeats=repeats)
 
     def both():
         _, c = attention_forward(q, k, v, causal=causal)

@@ -45,7 +45,7 @@ def bench_conv2d(batch: int, c_in: int, c_out: int, h: int, w: int, k: int,
     del y
 
     t_fwd = time_call(lambda: conv2d_forward(x, W, b, 1, pad), repeats=repeats)
-    t_bwd = time_call(lambda: conv2d_backward(dy, cache), repeats=repeats)
+    t_bwd = time_call(lambda c=cache: conv2d_backward(dy, c), repeats=repeats)
     del cache
 
     def both():

@@ -242,7 +242,7 @@ class _Spawner:
     def curbs(self):
         """Each curb of a nearby road segment: a work zone, a row of parked vehicles, or nothing."""
         g, rng = self.g, self.rng
-        n, p, h = g.n_blocks, g.pitch, g.half_road
+        n, p = g.n_blocks, g.pitch
         work_zones = 0
         for i in range(n + 1):
             for j in range(n + 1):
