@@ -12,6 +12,9 @@
     rwref eval label-ceiling --checkpoint RUN_DIR/checkpoint.npz --data DIR [--split val]
         [--frames 0,2,5] [--out FILE.json]   (perfect carvings of 1 or 2k+1 frames' 2D
         labels on the run's grid and at 0.4 m, studies/label_ceiling.py)
+    rwref eval learning-curve --data DIR --preset P --out DIR --points 300,1000,3000
+        [the options of train img2occ] [--split val]   (label-rule mIoU of one run at each
+        point, studies/learning_curve.py)
 
 Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
 exactly where it stopped (same losses as an uninterrupted run). Bad input (a
@@ -34,10 +37,11 @@ from ..config import PRESETS
 __all__ = ["register"]
 
 
-def register(subparsers, groups) -> None:
-    t = groups["train"].add_parser("img2occ", help="train Img2Occ from 2D labels (Gaussian splatting)")
+def add_img2occ_training_arguments(t, out_help: str) -> None:
+    """The options of ``rwref train img2occ`` (also those of ``rwref eval learning-curve``,
+    which trains the same way)."""
     add_training_arguments(t, data_help="data set folder (rwref data synth/convert)",
-                           out_help="run folder: checkpoint.npz, metrics.json, ...")
+                           out_help=out_help)
     t.add_argument("--val-every", type=positive_int, default=50, help="validate every K steps")
     t.add_argument("--val-samples", type=nonneg_int, default=8, help="val samples per validation")
     t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))
@@ -67,6 +71,11 @@ def register(subparsers, groups) -> None:
                    help="weight of the neighbour keyframes' Eq. 6-7 term (with --multi-frame)")
     t.add_argument("--checkpoint-every", type=positive_int, default=25)
     t.add_argument("--no-progress", action="store_true")
+
+
+def register(subparsers, groups) -> None:
+    t = groups["train"].add_parser("img2occ", help="train Img2Occ from 2D labels (Gaussian splatting)")
+    add_img2occ_training_arguments(t, "run folder: checkpoint.npz, metrics.json, ...")
     t.set_defaults(func=cmd_train)
 
     lab = subparsers.add_parser("labels", help="3D occupancy labels from a trained Img2Occ")
@@ -117,6 +126,16 @@ def register(subparsers, groups) -> None:
     lc.add_argument("--out", default=None, help="also write the numbers to this .json")
     lc.add_argument("--no-progress", action="store_true")
     lc.set_defaults(func=cmd_eval_ceiling)
+
+    cv = groups["eval"].add_parser(
+        "learning-curve", help="label-rule mIoU of one Img2Occ run at several step counts")
+    add_img2occ_training_arguments(cv, "study folder: run/, step_N/, labels_N/, curve.json")
+    cv.add_argument("--points", required=True,
+                    help="comma-separated end-to-end steps to score, increasing; the run "
+                         "trains to the last (it replaces --steps)")
+    cv.add_argument("--split", default="val", choices=SPLIT_CHOICES,
+                    help="the split whose labels are scored")
+    cv.set_defaults(func=cmd_eval_curve)
 
 
 def _ious_json(ious) -> list:
@@ -252,4 +271,22 @@ def cmd_eval_ceiling(args) -> int:
             "samples": res["samples"],
             "rows": {k: {"k": r["k"], "grid": r["grid"], "miou": r["miou"],
                          "iou_per_class": _ious_json(r["ious"])} for k, r in res["rows"].items()}})
+    return 0
+
+
+def cmd_eval_curve(args) -> int:
+    from .studies.learning_curve import learning_curve, parse_points
+    try:
+        points = parse_points(args.points)
+        if args.steps is not None and args.steps != points[-1]:
+            raise ValueError(f"--steps {args.steps} differs from the last of --points "
+                             f"({points[-1]}); give --points only")
+        curve = learning_curve(args.data, args.preset, args.out, points, train_options(args),
+                               args.split, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return _fail("eval learning-curve", exc)
+    print(f"Img2Occ label-rule Occ3D mIoU on {args.split} against end-to-end steps:")
+    for n, p in curve["points"].items():
+        print(f"  {int(n):>6}  {100 * p['miou']:6.2f}  (geometry IoU {100 * p['iou_geometry']:.2f},"
+              f" threshold {p['threshold']:g})")
     return 0

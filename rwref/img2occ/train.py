@@ -72,7 +72,7 @@ from .run_files import (CALIBRATION_NAME, CHECKPOINT_NAME, METRICS_NAME, MODEL_T
                         read_threshold)
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "options_from_meta", "objective_from_options"]
+           "write_calibration", "options_from_meta", "objective_from_options"]
 
 
 @dataclass
@@ -147,6 +147,23 @@ def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
     iou_geo = geo_tp / max(gt_occ + pred_occ - geo_tp, 1)
     return {"miou": miou, "ious": [None if not np.isfinite(x) else float(x) for x in ious],
             "iou_geometry": float(iou_geo), "samples": len(indices)}
+
+
+def write_calibration(model: Img2Occ, train, out_dir, step: int,
+                      threshold: float | None = None) -> None:
+    """RUN_DIR/calibration.json, the label rule of the model at ``step``: the occupancy
+    threshold chosen from the 2D labels of 4 training samples (or ``threshold`` as given)
+    and each flat class's surface layer in its 0.4 m block (surface_layers.py)."""
+    if threshold is None:
+        tau, scores = calibrate_threshold(model, train, num_samples=4)
+    else:
+        tau, scores = float(threshold), {}
+    factor = int(round(model.spec.voxel_size / OCC3D_GRID.voxel_size))
+    layers = calibrate_surface_layers(train, model.spec, factor)
+    atomic_write_json(os.path.join(out_dir, CALIBRATION_NAME),
+                      {"threshold": tau, "scores": scores, "step": int(step),
+                       "rule": "first hit within one voxel of the LiDAR depth",
+                       "surface_layers": layers})
 
 
 def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=None):
@@ -264,17 +281,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
                     f"val mIoU {100 * res['miou']:.2f}  geometry IoU "
                     f"{100 * res['iou_geometry']:.2f} at threshold {tau:g} "
                     f"({res['samples']} samples)")
-    calib_path = os.path.join(out_dir, CALIBRATION_NAME)
     if loop.step == steps:                   # finished: choose the labels' threshold
-        if opt_.threshold is None:
-            tau, scores = calibrate_threshold(model, train, num_samples=4)
-        else:
-            tau, scores = float(opt_.threshold), {}
-        factor = int(round(spec.voxel_size / OCC3D_GRID.voxel_size))
-        layers = calibrate_surface_layers(train, spec, factor)
-        atomic_write_json(calib_path, {"threshold": tau, "scores": scores, "step": loop.step,
-                                       "rule": "first hit within one voxel of the LiDAR depth",
-                                       "surface_layers": layers})
+        write_calibration(model, train, out_dir, loop.step, opt_.threshold)
     metrics = {"preset": preset_name, "steps": loop.step, "total_steps": steps,
                "loss_history": loop.history, "val": val_hist,
                "seconds_per_step_this_run": timing["seconds"] / max(timing["steps"], 1),
