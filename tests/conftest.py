@@ -46,6 +46,17 @@ def preset_name():
 
 
 @pytest.fixture
+def sigint_default():
+    """Python's own Ctrl-C handler for one test, whatever the suite was started with: a run in
+    the background of a shell without job control (``nohup .ci/run &``) starts with SIGINT
+    ignored, and the training loop keeps an ignored SIGINT ignored."""
+    import signal
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+@pytest.fixture
 def ctrl_c_on_call(monkeypatch):
     """ctrl_c_on_call(module, name, n): the n-th call of module.name raises KeyboardInterrupt
     (as a Ctrl-C in the middle of writing would); returns a dict whose "n" counts the calls."""

@@ -203,18 +203,15 @@ def test_sigint_resume_is_bitwise_exact(data_root, tmp_path):
     """Real Ctrl-C (SIGINT) into `rwref train vae`, at a few moments, then the same command
     again: the final checkpoint equals an uninterrupted run's, array by array and bit by bit
     (same machine)."""
-    import subprocess
-
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-    from _sigint import assert_same_checkpoint, sigint_resume_run
+    from _sigint import assert_same_checkpoint, sigint_resume_run, uninterrupted_run
 
     def command(out):
         return [sys.executable, "-m", "rwref.cli", "train", "vae", "--data", data_root,
                 "--preset", "smoke", "--variant", "amvae", "--out", str(out), "--steps", "60",
                 "--seed", "5", "--checkpoint-every", "5", "--no-progress"]
 
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-    subprocess.run(command(tmp_path / "full"), env=env, check=True, capture_output=True, timeout=600)
+    uninterrupted_run(command, tmp_path)
     assert sigint_resume_run(command(tmp_path / "cut"), tmp_path / "cut") >= 1
     assert_same_checkpoint(tmp_path / "cut" / "checkpoint.npz", tmp_path / "full" / "checkpoint.npz")
 

@@ -71,18 +71,16 @@ def test_sigint_resume_is_bitwise_exact(smoke_data, tmp_path):
     """Real SIGINTs into `rwref train img2occ` (the encoder warm-up, the chunked training
     with validation between chunks), then the same command again: every checkpoint of the
     run folder equals an uninterrupted run's bit for bit (same machine)."""
-    import subprocess
     import sys
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir))
-    from _sigint import assert_same_checkpoint, sigint_resume_run
+    from _sigint import assert_same_checkpoint, sigint_resume_run, uninterrupted_run
 
     def command(out):
         return [sys.executable, "-m", "rwref.cli", "train", "img2occ", "--data", smoke_data,
                 "--preset", "smoke", "--out", str(out), "--steps", "60", "--val-every", "20",
                 "--val-samples", "1", "--checkpoint-every", "7", "--no-progress"]
 
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-    subprocess.run(command(tmp_path / "full"), env=env, check=True, capture_output=True, timeout=600)
+    uninterrupted_run(command, tmp_path)
     assert sigint_resume_run(command(tmp_path / "cut"), tmp_path / "cut",
                              delays=(0.5, 1.5, 2.5, 1.0)) >= 1
     names = sorted(n for n in os.listdir(tmp_path / "full") if n.endswith(".npz"))

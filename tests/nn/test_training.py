@@ -136,6 +136,7 @@ def _signal_in_step(step_fn, at_step: int, times: int, in_finalizer: bool = Fals
     return step
 
 
+@pytest.mark.usefixtures("sigint_default")
 def test_first_real_ctrl_c_finishes_the_step_then_stops(tmp_path):
     """One SIGINT inside step 12's maths: step 12 is completed and applied, the run stops
     with a checkpoint after it (step 13), and the resumed run is exact."""
@@ -150,6 +151,7 @@ def test_first_real_ctrl_c_finishes_the_step_then_stops(tmp_path):
     assert np.array_equal(w, w_full)
 
 
+@pytest.mark.usefixtures("sigint_default")
 def test_second_real_ctrl_c_stops_inside_the_step(tmp_path):
     """Two SIGINTs inside step 12's maths: the step is dropped at once (step 12 saved,
     with the generator from before its batch), and the resumed run is exact."""
@@ -164,6 +166,7 @@ def test_second_real_ctrl_c_stops_inside_the_step(tmp_path):
     assert np.array_equal(w, w_full)
 
 
+@pytest.mark.usefixtures("sigint_default")
 def test_ctrl_c_during_a_finalizer_is_not_lost(tmp_path, capfd):
     """A SIGINT whose handler runs inside a __del__ in the step: raising there would be
     'Exception ignored' and training would go on to the end; it must stop after the step."""
@@ -175,6 +178,7 @@ def test_ctrl_c_during_a_finalizer_is_not_lost(tmp_path, capfd):
     assert "Exception ignored" not in capfd.readouterr().err
 
 
+@pytest.mark.usefixtures("sigint_default")
 def test_ctrl_c_after_the_last_step_still_stops(tmp_path):
     """A SIGINT during the last step's checkpoint write (after its release): the run is
     complete and saved, and the interrupt still reaches the caller."""
@@ -196,6 +200,7 @@ def test_ctrl_c_after_the_last_step_still_stops(tmp_path):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+@pytest.mark.usefixtures("sigint_default")
 def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
     """A real SIGINT in the middle of the optimiser's update: the update finishes, the
     checkpoint is at the step boundary after it, and the resumed run is exact."""
@@ -250,3 +255,29 @@ def test_a_checkpoint_beyond_the_requested_steps_is_refused(tmp_path):
         short.run(f2, r2)
     done, f3, r3 = _setup(tmp_path)                  # the same length: finished, nothing to do
     assert done.run(f3, r3) == loop.history and done.step == 20
+
+
+def test_an_ignored_ctrl_c_stays_ignored(tmp_path):
+    """A process started with SIGINT ignored (nohup, a background job without job control)
+    keeps it so: the loop installs no handler, a SIGINT changes nothing, the run finishes."""
+    import os
+    import signal
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        full, w_full = _full_run(tmp_path)
+        (tmp_path / "cut").mkdir()
+        loop, step_fn, rng = _setup(tmp_path / "cut")
+        real_step = loop.optimizer.step
+
+        def step_with_signal(grads, lr):
+            if loop.step == 9:
+                os.kill(os.getpid(), signal.SIGINT)
+            real_step(grads, lr=lr)
+
+        loop.optimizer.step = step_with_signal
+        loop.run(step_fn, rng)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert loop.step == 20 and loop.history == full
+    assert np.array_equal(loop.params["w"], w_full)

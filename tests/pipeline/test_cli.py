@@ -154,8 +154,11 @@ def test_ctrl_c_side_by_side_stops_every_stage_and_the_same_command_resumes(tmp_
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "rwref.cli", "pipeline", "--preset", "smoke", "--data",
            str(SMOKE_DATA), "--run", str(run), "--jobs", "2", "--no-progress"]
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _sigint import default_sigint
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)        # its own group, like a terminal job
+                            start_new_session=True,        # its own group, like a terminal job
+                            preexec_fn=default_sigint)
     deadline = time.time() + 120
     while not (run / "logs" / "img2occ.log").exists() and time.time() < deadline:
         time.sleep(0.1)

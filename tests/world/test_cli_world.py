@@ -158,9 +158,8 @@ def test_token_set_lookup(pipeline):
 def test_sigint_resume_is_bitwise_exact(pipeline, tmp_path):
     """Real SIGINTs into `rwref train world`, then the same command again: the final
     checkpoint equals an uninterrupted run's bit for bit (same machine)."""
-    import subprocess
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir))
-    from _sigint import assert_same_checkpoint, sigint_resume_run
+    from _sigint import assert_same_checkpoint, sigint_resume_run, uninterrupted_run
     data, tokens, _ = pipeline
 
     def command(out):
@@ -168,8 +167,7 @@ def test_sigint_resume_is_bitwise_exact(pipeline, tmp_path):
                 "--data", data, "--preset", "smoke", "--out", str(out), "--steps", "60",
                 "--checkpoint-every", "7", "--no-progress"]
 
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-    subprocess.run(command(tmp_path / "full"), env=env, check=True, capture_output=True, timeout=600)
+    uninterrupted_run(command, tmp_path)
     assert sigint_resume_run(command(tmp_path / "cut"), tmp_path / "cut") >= 1
     names = [n for n in os.listdir(tmp_path / "full") if n.endswith(".npz")]
     assert names
