@@ -13,8 +13,8 @@
         [--frames 0,2,5] [--out FILE.json]   (perfect carvings of 1 or 2k+1 frames' 2D
         labels on the run's grid and at 0.4 m, studies/label_ceiling.py)
     rwref eval learning-curve --data DIR --preset P --out DIR --points 300,1000,3000
-        [the options of train img2occ] [--split val]   (label-rule mIoU of one run at each
-        point, studies/learning_curve.py)
+        [--steps N] [the options of train img2occ] [--split val]   (label-rule mIoU of one
+        run at each point, studies/learning_curve.py)
 
 Training resumes from RUN_DIR/checkpoint.npz when it exists and continues
 exactly where it stopped (same losses as an uninterrupted run). Bad input (a
@@ -132,7 +132,7 @@ def register(subparsers, groups) -> None:
     add_img2occ_training_arguments(cv, "study folder: run/, step_N/, labels_N/, curve.json")
     cv.add_argument("--points", required=True,
                     help="comma-separated end-to-end steps to score, increasing; the run "
-                         "trains to the last (it replaces --steps)")
+                         "stops at the last (--steps, the schedule's length, defaults to it)")
     cv.add_argument("--split", default="val", choices=SPLIT_CHOICES,
                     help="the split whose labels are scored")
     cv.set_defaults(func=cmd_eval_curve)
@@ -277,12 +277,9 @@ def cmd_eval_ceiling(args) -> int:
 def cmd_eval_curve(args) -> int:
     from .studies.learning_curve import learning_curve, parse_points
     try:
-        points = parse_points(args.points)
-        if args.steps is not None and args.steps != points[-1]:
-            raise ValueError(f"--steps {args.steps} differs from the last of --points "
-                             f"({points[-1]}); give --points only")
-        curve = learning_curve(args.data, args.preset, args.out, points, train_options(args),
-                               args.split, progress=not args.no_progress)
+        curve = learning_curve(args.data, args.preset, args.out, parse_points(args.points),
+                               train_options(args), args.split, progress=not args.no_progress,
+                               steps=args.steps)
     except (ValueError, FileNotFoundError, TypeError) as exc:
         return _fail("eval learning-curve", exc)
     print(f"Img2Occ label-rule Occ3D mIoU on {args.split} against end-to-end steps:")

@@ -1,6 +1,7 @@
 """The learning curve of Img2Occ: label-rule mIoU against end-to-end training steps.
 
-One training run of ``max(points)`` steps is stopped at each point ``N`` of ``points``
+One training run of ``steps`` end-to-end steps (default: the last point) is stopped at each
+point ``N`` of ``points``
 (the resume is exact, so stopping changes nothing), its checkpoint is copied to
 OUT/step_N/, the label rule of that copy is chosen the way a finished run chooses its own
 (``train.write_calibration``: the threshold from 2D labels, the flat classes' surface
@@ -80,16 +81,22 @@ def _geometry_iou(conf: np.ndarray) -> float:
 
 
 def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
-                   split: str = "val", progress: bool = True, log=print) -> dict:
+                   split: str = "val", progress: bool = True, log=print,
+                   steps: int | None = None) -> dict:
     """Train to each of ``points`` in turn and score the labels there; returns curve.json.
 
-    ``options`` is a ``train.TrainOptions`` (its ``steps`` is replaced by ``max(points)``).
+    ``options`` is a ``train.TrainOptions``; its ``steps`` is replaced by ``steps``, the
+    length of the schedule, which defaults to the last point and may lie beyond it (a curve
+    over the first part of a longer run, comparable point by point with the whole run's).
     """
     from ..evaluate import evaluate_occ
     from ..labels import generate_labels
     from ..train import TrainOptions, train_img2occ
     points = parse_points(",".join(str(p) for p in points))
-    opts = replace(options or TrainOptions(), steps=points[-1])
+    steps = points[-1] if steps is None else int(steps)
+    if steps < points[-1]:
+        raise ValueError(f"--steps {steps} lies before the last of --points ({points[-1]})")
+    opts = replace(options or TrainOptions(), steps=steps)
     preset = get_preset(preset_name)
     out_dir = os.fspath(out_dir)
     run_dir = os.path.join(out_dir, "run")

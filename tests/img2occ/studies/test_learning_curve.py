@@ -109,5 +109,18 @@ def test_cli(smoke_data, tmp_path, capsys):
     assert curve["options"]["steps"] == 2 and curve["options"]["class_weights"] == "inv_sqrt"
     assert main([a if a != "1,2" else "2,1" for a in args]) == 2
     assert "--points" in capsys.readouterr().err
-    assert main(args + ["--steps", "5"]) == 2
-    assert "differs from the last of --points" in capsys.readouterr().err
+    assert main(args + ["--steps", "1"]) == 2
+    assert "lies before the last of --points" in capsys.readouterr().err
+
+
+def test_a_curve_over_the_start_of_a_longer_schedule(smoke_data, tmp_path, curve_run):
+    """--steps beyond the last point: the run stops there, on the longer run's schedule, so
+    its point 2 is the 4-step curve's point 2 bit for bit."""
+    out, curve = curve_run
+    part = learning_curve(smoke_data, "smoke", tmp_path / "part", [2], OPTIONS, "val",
+                          progress=False, steps=4)
+    assert part["points"]["2"] == curve["points"]["2"]
+    params, _, meta = load_checkpoint(tmp_path / "part" / "step_00002" / "checkpoint.npz")
+    assert meta["step"] == 2 and meta["total_steps"] == 4
+    want, _, _ = load_checkpoint(os.path.join(out, "step_00002", "checkpoint.npz"))
+    assert all(np.array_equal(params[k], want[k]) for k in want)
