@@ -200,24 +200,32 @@ def test_ctrl_c_after_the_last_step_still_stops(tmp_path):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-@pytest.mark.usefixtures("sigint_default")
-def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
-    """A real SIGINT in the middle of the optimiser's update: the update finishes, the
-    checkpoint is at the step boundary after it, and the resumed run is exact."""
+def _loop_with_signal_in_update(tmp_path, at_step: int):
+    """The loop of tmp_path/cut whose optimiser sends this process a SIGINT in the middle of
+    step ``at_step``'s update (between two parameter updates)."""
     import os
     import signal
-
-    full, w_full = _full_run(tmp_path)
     (tmp_path / "cut").mkdir()
     loop, step_fn, rng = _setup(tmp_path / "cut")
     real_step = loop.optimizer.step
 
     def step_with_signal(grads, lr):
-        if loop.step == 9:
-            os.kill(os.getpid(), signal.SIGINT)   # arrives between two parameter updates
+        if loop.step == at_step:
+            os.kill(os.getpid(), signal.SIGINT)
         real_step(grads, lr=lr)
 
     loop.optimizer.step = step_with_signal
+    return loop, step_fn, rng
+
+
+@pytest.mark.usefixtures("sigint_default")
+def test_ctrl_c_while_a_step_is_applied_waits_for_it(tmp_path):
+    """A real SIGINT in the middle of the optimiser's update: the update finishes, the
+    checkpoint is at the step boundary after it, and the resumed run is exact."""
+    import signal
+
+    full, w_full = _full_run(tmp_path)
+    loop, step_fn, rng = _loop_with_signal_in_update(tmp_path, at_step=9)
     with pytest.raises(KeyboardInterrupt):
         loop.run(step_fn, rng)
     assert loop.step == 10 and len(loop.history) == 10
@@ -260,21 +268,11 @@ def test_a_checkpoint_beyond_the_requested_steps_is_refused(tmp_path):
 def test_an_ignored_ctrl_c_stays_ignored(tmp_path):
     """A process started with SIGINT ignored (nohup, a background job without job control)
     keeps it so: the loop installs no handler, a SIGINT changes nothing, the run finishes."""
-    import os
     import signal
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         full, w_full = _full_run(tmp_path)
-        (tmp_path / "cut").mkdir()
-        loop, step_fn, rng = _setup(tmp_path / "cut")
-        real_step = loop.optimizer.step
-
-        def step_with_signal(grads, lr):
-            if loop.step == 9:
-                os.kill(os.getpid(), signal.SIGINT)
-            real_step(grads, lr=lr)
-
-        loop.optimizer.step = step_with_signal
+        loop, step_fn, rng = _loop_with_signal_in_update(tmp_path, at_step=9)
         loop.run(step_fn, rng)
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
