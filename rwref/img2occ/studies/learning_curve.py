@@ -35,7 +35,7 @@ import numpy as np
 from ...config import get_preset
 from ...core.atomic import atomic_path, atomic_write_json
 from ...core.checkpoint import load_checkpoint
-from ..run_files import CHECKPOINT_NAME, load_img2occ
+from ..run_files import CALIBRATION_NAME, CHECKPOINT_NAME, load_img2occ
 
 __all__ = ["learning_curve", "parse_points", "CURVE_NAME"]
 
@@ -117,7 +117,8 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
             continue
         snap_dir = os.path.join(out_dir, f"step_{n:05d}")
         snap_ckpt = os.path.join(snap_dir, CHECKPOINT_NAME)
-        if not os.path.isfile(snap_ckpt):
+        calibration = os.path.join(snap_dir, CALIBRATION_NAME)
+        if not (os.path.isfile(snap_ckpt) and os.path.isfile(calibration)):   # both, or again
             done = _run_step(run_ckpt)
             if done > n:
                 raise ValueError(f"{run_ckpt} is at step {done}, past the point {n} whose "
@@ -128,7 +129,7 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
         labels_dir = os.path.join(out_dir, f"labels_{n:05d}")
         generate_labels(snap_ckpt, data_root, labels_dir, split, progress=progress)
         res = evaluate_occ(labels_dir, data_root, split)
-        with open(os.path.join(snap_dir, "calibration.json")) as f:
+        with open(calibration) as f:
             threshold = json.load(f)["threshold"]
         curve["points"][str(n)] = {
             "miou": float(res["miou"]),

@@ -124,3 +124,21 @@ def test_a_curve_over_the_start_of_a_longer_schedule(smoke_data, tmp_path, curve
     assert meta["step"] == 2 and meta["total_steps"] == 4
     want, _, _ = load_checkpoint(os.path.join(out, "step_00002", "checkpoint.npz"))
     assert all(np.array_equal(params[k], want[k]) for k in want)
+
+
+def test_a_snapshot_cut_before_its_label_rule_is_taken_again(curve_run, smoke_data, tmp_path):
+    """Stopped between copying the checkpoint and writing its calibration.json: the next call
+    takes the snapshot again from the run (still at that step) and scores the same point."""
+    import shutil
+    out, curve = curve_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    os.remove(copy / "step_00004" / "calibration.json")
+    with open(copy / CURVE_NAME) as f:
+        c = json.load(f)
+    del c["points"]["4"]
+    with open(copy / CURVE_NAME, "w") as f:
+        json.dump(c, f)
+    again = learning_curve(smoke_data, "smoke", copy, [2, 4], OPTIONS, "val", progress=False)
+    assert again["points"] == curve["points"]
+    assert os.path.isfile(copy / "step_00004" / "calibration.json")
