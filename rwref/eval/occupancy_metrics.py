@@ -40,7 +40,7 @@ import numpy as np
 from ..config import GridConfig
 from ..data.classes import FREE, NUM_OCC3D_CLASSES
 
-__all__ = ["ConfusionMatrix", "iou_from_confusion", "occ3d_miou", "ForecastCounter",
+__all__ = ["ConfusionMatrix", "iou_from_confusion", "occ3d_miou", "geometry_iou", "ForecastCounter",
            "check_occupancy", "FORECAST_CLASS_SETS", "FORECAST_MASKS", "describe_forecast"]
 
 # The averaged class sets of the OccWorld-style counter, by name (module docstring).
@@ -112,6 +112,16 @@ def occ3d_miou(conf: np.ndarray) -> tuple[float, np.ndarray]:
     valid = ious[:FREE]
     miou = float(np.nanmean(valid)) if np.isfinite(valid).any() else float("nan")
     return miou, ious
+
+
+def geometry_iou(conf: np.ndarray, empty: float = float("nan")) -> float:
+    """Occupied-or-free IoU of an 18x18 confusion matrix (rows GT, columns prediction):
+    classes 0..16 count as occupied, 17 (free) as not, so TP / (TP + FP + FN) =
+    conf[:17, :17] / (conf[:17].sum() + conf[:, :17].sum() - conf[:17, :17]). ``empty`` is
+    returned when neither grid has an occupied voxel."""
+    tp = conf[:FREE, :FREE].sum()
+    denom = conf[:FREE].sum() + conf[:, :FREE].sum() - tp
+    return float(tp / denom) if denom else float(empty)
 
 
 def describe_forecast(convention: dict) -> str:

@@ -55,7 +55,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..config import IMG2OCC_SCHEDULE, OCC3D_GRID, cosine_schedule, get_preset
-from ..eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
+from ..eval.occupancy_metrics import ConfusionMatrix, geometry_iou, occ3d_miou
 from ..core.atomic import atomic_write_json
 from ..core.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, decays_weight
@@ -141,12 +141,8 @@ def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
         pred, _ = predict_occupancy(model, inputs, threshold)
         conf.update(s.occ, pred, s.mask_camera)
     miou, ious = occ3d_miou(conf.conf)
-    gt_occ = conf.conf[:17].sum()
-    pred_occ = conf.conf[:, :17].sum()
-    geo_tp = conf.conf[:17, :17].sum()
-    iou_geo = geo_tp / max(gt_occ + pred_occ - geo_tp, 1)
     return {"miou": miou, "ious": [None if not np.isfinite(x) else float(x) for x in ious],
-            "iou_geometry": float(iou_geo), "samples": len(indices)}
+            "iou_geometry": geometry_iou(conf.conf, empty=0.0), "samples": len(indices)}
 
 
 def write_calibration(model: Img2Occ, train, out_dir, step: int,

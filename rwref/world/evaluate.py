@@ -46,7 +46,7 @@ import numpy as np
 from ..config import get_preset
 from ..eval.baselines import constant_velocity
 from ..eval.occupancy_metrics import (ConfusionMatrix, ForecastCounter, describe_forecast,
-                                          occ3d_miou)
+                                      geometry_iou, occ3d_miou)
 from ..eval.planning_metrics import (COLLISION_BOXES, collision_metrics, describe_collision_box,
                                          l2_metrics)
 from ..eval.paper_tables import WHY_DIFFERENT, paper_forecasting_rows, paper_planning_rows
@@ -90,10 +90,7 @@ class OccupancyScores:
         occ3d_m, occ3d_i = [], []
         for c in self.confs:
             occ3d_m.append(occ3d_miou(c.conf)[0])
-            m = c.conf
-            tp = m[:17, :17].sum()
-            denom = tp + m[17, :17].sum() + m[:17, 17].sum()
-            occ3d_i.append(float(tp / denom) if denom else float("nan"))
+            occ3d_i.append(geometry_iou(c.conf))
         return {"occworld": {"miou": self.counter.miou().tolist(), "iou": self.counter.iou().tolist()},
                 "occ3d": {"miou": occ3d_m, "iou": occ3d_i}}
 

@@ -100,3 +100,17 @@ def test_bad_labels_are_rejected():
         cm.update(np.zeros((1, 1, 2), np.uint8), np.zeros((1, 1, 1), np.uint8))
     with pytest.raises(TypeError, match="integer"):
         cm.update(np.zeros((1, 1, 1)), np.zeros((1, 1, 1)))
+
+
+def test_geometry_iou_by_hand():
+    from rwref.eval.occupancy_metrics import geometry_iou
+    conf = np.zeros((18, 18), np.int64)
+    conf[0, 3] = 5      # GT occupied, predicted occupied (another class): a geometry TP
+    conf[4, 4] = 2      # TP
+    conf[2, 17] = 3     # GT occupied, predicted free: FN
+    conf[17, 9] = 4     # GT free, predicted occupied: FP
+    conf[17, 17] = 100  # free and free: not counted
+    assert geometry_iou(conf) == 7 / (7 + 3 + 4)
+    empty = np.zeros((18, 18), np.int64)
+    empty[17, 17] = 10
+    assert np.isnan(geometry_iou(empty)) and geometry_iou(empty, empty=0.0) == 0.0

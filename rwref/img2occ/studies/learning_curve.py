@@ -35,6 +35,7 @@ import numpy as np
 from ...config import get_preset
 from ...core.atomic import atomic_path, atomic_write_json
 from ...core.checkpoint import load_checkpoint
+from ...eval.occupancy_metrics import geometry_iou
 from ..run_files import CALIBRATION_NAME, CHECKPOINT_NAME, load_img2occ
 
 __all__ = ["learning_curve", "parse_points", "CURVE_NAME"]
@@ -72,12 +73,6 @@ def _snapshot(run_checkpoint, snap_dir, data_root, preset, threshold) -> str:
     write_calibration(model, TinyDataset(data_root, preset, "train"), snap_dir,
                       int(meta["step"]), threshold)
     return target
-
-
-def _geometry_iou(conf: np.ndarray) -> float:
-    """Occupied-or-not IoU from an 18x18 confusion matrix (classes 0-16 occupied, 17 free)."""
-    tp = conf[:17, :17].sum()
-    return float(tp / max(conf[:17].sum() + conf[:, :17].sum() - tp, 1))
 
 
 def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
@@ -134,7 +129,7 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
         curve["points"][str(n)] = {
             "miou": float(res["miou"]),
             "iou_per_class": [None if not np.isfinite(x) else float(x) for x in res["ious"]],
-            "iou_geometry": _geometry_iou(np.asarray(res["conf"])),
+            "iou_geometry": geometry_iou(np.asarray(res["conf"]), empty=0.0),
             "threshold": float(threshold), "samples": int(res["samples"])}
         atomic_write_json(curve_path, curve)
         if progress:
