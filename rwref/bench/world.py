@@ -43,7 +43,10 @@ def add_arguments(parser) -> None:
 STEP_SNIPPET = """
 import json, time
 from rwref.bench.world import _setup, SHAPES
-from rwref.world.train import loss_and_grads
+try:
+    from rwref.world.train import loss_and_grads
+except ImportError:  # commits before the world stage took the other stages' shape (b0a43c0)
+    from rwref.world.training import loss_and_grads
 model, opt, batch = _setup(SHAPES["tiny"], "numba")
 def step():
     _, grads, _ = loss_and_grads(model, batch, 1.0)

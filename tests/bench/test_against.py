@@ -35,14 +35,48 @@ def test_a_failing_step_says_so(tmp_path):
         time_in_tree(tree, "raise RuntimeError('boom')")
 
 
-@pytest.mark.parametrize("module", ["rwref.bench.splat", "rwref.bench.world"])
+def _imports_outside_fallbacks(tree):
+    """The ImportFrom nodes of a snippet, leaving out those in an ``except ImportError`` body
+    (the fallback an older tree takes)."""
+    import ast
+    fallback = {id(n) for handler in ast.walk(tree) if isinstance(handler, ast.ExceptHandler)
+                and getattr(handler.type, "id", None) == "ImportError"
+                for n in ast.walk(handler)}
+    return [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and id(n) not in fallback]
+
+
+@pytest.mark.parametrize("module", ["rwref.bench.splat", "rwref.bench.world", "rwref.bench.vae"])
 def test_each_against_snippet_imports_names_that_exist(module):
     # an earlier tree runs the same snippet: every name it imports must exist here too
     import ast
     import importlib
     snippet = importlib.import_module(module).STEP_SNIPPET.replace("REPEATS", "1")
-    for node in ast.walk(ast.parse(snippet)):
-        if isinstance(node, ast.ImportFrom):
-            target = importlib.import_module(node.module)
-            for alias in node.names:
-                assert hasattr(target, alias.name), (node.module, alias.name)
+    nodes = _imports_outside_fallbacks(ast.parse(snippet))
+    assert nodes
+    for node in nodes:
+        target = importlib.import_module(node.module)
+        for alias in node.names:
+            assert hasattr(target, alias.name), (node.module, alias.name)
+
+
+# The commit issue 22's ratios are taken against ("before the fast path"); its world stage
+# still had the older module names, so the world snippet must import there too.
+ISSUE_22_BASE = "393f970"
+
+
+def test_world_snippet_imports_in_the_issue_22_base(tmp_path):
+    import ast
+    import subprocess
+
+    from rwref.bench.against import REPO
+    from rwref.bench.world import STEP_SNIPPET
+    known = subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", ISSUE_22_BASE + "^{commit}"],
+                           capture_output=True)
+    if known.returncode != 0:
+        pytest.skip(f"this checkout's git history does not hold {ISSUE_22_BASE}")
+    tree = export_revision(ISSUE_22_BASE, tmp_path)
+    body = ast.parse(STEP_SNIPPET).body
+    imports = [ast.unparse(n) for n in body if isinstance(n, (ast.Import, ast.ImportFrom, ast.Try))]
+    assert any("loss_and_grads" in line for line in imports)
+    probe = "\n".join(imports + ['print(json.dumps({"step_s": 1.0}))'])
+    assert time_in_tree(tree, probe) == 1.0
