@@ -15,7 +15,8 @@ to the bin range), and with q = softmax(depth logits):
     L_dn = -(1/n) sum_pixels sum_b y_b log q_b,     dlogits = (q - y) / n
 
 Weight ``depth_net_weight`` (default 1 in training). Eq. 7 alone needs this and
-every other auxiliary weight at 0 and no class weights (``--paper-loss``).
+every other auxiliary weight at 0, no class weights and no encoder warm-up
+(``--paper-loss``).
 
 Metric depth term (not in the paper either; off by default, weight 0).
 Pearson's r ignores the scale and offset of D, so it cannot say "this surface

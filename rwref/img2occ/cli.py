@@ -44,10 +44,12 @@ def add_img2occ_training_arguments(t, out_help: str) -> None:
                            out_help=out_help)
     t.add_argument("--val-every", type=positive_int, default=50, help="validate every K steps")
     t.add_argument("--val-samples", type=nonneg_int, default=8, help="val samples per validation")
-    t.add_argument("--class-weights", default="inv_sqrt", choices=("none", "inv_sqrt"))
+    t.add_argument("--class-weights", default=None, choices=("none", "inv_sqrt"),
+                   help="class weights of L_sem (default inv_sqrt; none with --paper-loss)")
     t.add_argument("--depth-weight", type=nonneg_float, default=1.0, help="weight of L_dep in Eq. 7")
     t.add_argument("--paper-loss", action="store_true",
-                   help="Eq. 7 alone: no auxiliary terms, no class weights")
+                   help="Eq. 7 alone: no auxiliary terms, no class weights, no 2D warm-up of "
+                        "the encoder (an option given beside it adds that one back)")
     t.add_argument("--depth-net-weight", type=nonneg_float, default=None,
                    help="weight of the auxiliary depth-distribution loss L_dn")
     t.add_argument("--sem2d-weight", type=nonneg_float, default=None,
@@ -160,17 +162,20 @@ def train_options(args):
     """The TrainOptions of parsed ``rwref train img2occ`` arguments."""
     from .train import TrainOptions
     opts = TrainOptions(steps=args.steps, lr=args.lr, seed=args.seed, val_every=args.val_every,
-                        val_samples=args.val_samples, class_weights=args.class_weights,
+                        val_samples=args.val_samples,
                         depth_weight=args.depth_weight, threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every,
-                        encoder_steps=args.encoder_steps, multi_frame=args.multi_frame,
-                        neighbour_weight=args.neighbour_weight)
+                        multi_frame=args.multi_frame, neighbour_weight=args.neighbour_weight)
     if args.paper_loss:
+        # Eq. 7 exactly (on more cameras with --multi-frame, which is Eq. 7 there too)
         opts.class_weights = "none"
         opts.depth_net_weight = opts.metric_depth_weight = 0.0
         opts.termination_weight = opts.sem2d_weight = opts.free_space_weight = 0.0
-    for name in ("depth_net_weight", "metric_depth_weight", "termination_weight", "sem2d_weight",
-                 "free_space_weight"):
+        opts.encoder_steps = 0
+    # An option given on the command line wins over --paper-loss: the ablation of
+    # docs/results.md adds the extras to Eq. 7 one at a time this way.
+    for name in ("class_weights", "encoder_steps", "depth_net_weight", "metric_depth_weight",
+                 "termination_weight", "sem2d_weight", "free_space_weight"):
         if getattr(args, name) is not None:
             setattr(opts, name, getattr(args, name))
     return opts

@@ -12,8 +12,8 @@ all six cameras, and take the default objective
     L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 3 L_term + 1 L_s2d   (rwref's auxiliary
         terms on the same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt")
 
-(``--paper-loss`` / every auxiliary weight 0 and class_weights "none" is Eq. 7
-alone). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
+(every auxiliary weight 0, class_weights "none" and encoder_steps 0 is Eq. 7 alone:
+``rwref train img2occ --paper-loss``). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
 the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
 their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
 (``multiframe.py``; K = 0, the default, is the current frame alone). Then

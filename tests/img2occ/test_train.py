@@ -89,3 +89,30 @@ def test_sigint_resume_is_bitwise_exact(smoke_data, tmp_path):
         assert_same_checkpoint(tmp_path / "cut" / name, tmp_path / "full" / name)
     with open(tmp_path / "full" / VAL_NAME) as f, open(tmp_path / "cut" / VAL_NAME) as g:
         assert json.load(f) == json.load(g)            # the validation history too
+
+
+def test_paper_loss_is_eq7_alone_and_an_explicit_option_adds_one_extra_back():
+    # --paper-loss: no class weights, no auxiliary term, no 2D warm-up (Eq. 7 exactly);
+    # the ablation of docs/results.md ("Table 1, one extra at a time") adds one back.
+    from rwref.cli import build_parser
+    from rwref.img2occ.cli import train_options
+    from rwref.img2occ.train import TrainOptions
+
+    def opts(*extra):
+        return train_options(build_parser().parse_args(
+            ["train", "img2occ", "--data", "d", "--out", "o", *extra]))
+
+    paper = opts("--paper-loss")
+    assert paper.class_weights == "none" and paper.encoder_steps == 0
+    assert (paper.depth_net_weight, paper.metric_depth_weight, paper.termination_weight,
+            paper.sem2d_weight, paper.free_space_weight) == (0.0,) * 5
+    assert paper.depth_weight == 1.0          # L_dep is Eq. 7's own term
+    default = opts()
+    assert default == TrainOptions()          # no option: the library's defaults
+    assert default.class_weights == "inv_sqrt" and default.encoder_steps is None
+    assert opts("--paper-loss", "--class-weights", "inv_sqrt").class_weights == "inv_sqrt"
+    assert opts("--paper-loss", "--encoder-steps", "1200").encoder_steps == 1200
+    one = opts("--paper-loss", "--termination-weight", "3")
+    assert one.termination_weight == 3.0 and one.depth_net_weight == 0.0
+    assert one.class_weights == "none" and one.encoder_steps == 0
+    assert opts("--class-weights", "none").class_weights == "none"

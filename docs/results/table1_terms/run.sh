@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Table 1, one extra term at a time (issue 19 item 5, docs/results.md): the tiny preset's
+# 300-step Img2Occ run with the paper's objective (Eq. 7 alone, --paper-loss) and with each
+# of rwref's extras added back alone, scored on val with the label rule
+# (`rwref eval learning-curve` with one point: train, calibrate, write labels, score).
+# Run from the repository root, alone (2 threads):
+#   bash docs/results/table1_terms/run.sh NAME SEED [DATA] [WORK]
+# NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default
+set -euo pipefail
+NAME=${1:?usage: run.sh NAME SEED [DATA] [WORK]}
+SEED=${2:?usage: run.sh NAME SEED [DATA] [WORK]}
+DATA=${3:-tiny_data/generated/tiny}
+WORK=${4:-/tmp/table1_terms}
+HERE=docs/results/table1_terms
+case "$NAME" in
+  paper)         FLAGS=(--paper-loss) ;;
+  class_weights) FLAGS=(--paper-loss --class-weights inv_sqrt) ;;
+  depth_net)     FLAGS=(--paper-loss --depth-net-weight 1) ;;
+  termination)   FLAGS=(--paper-loss --termination-weight 3) ;;
+  sem2d)         FLAGS=(--paper-loss --sem2d-weight 1) ;;
+  warmup)        FLAGS=(--paper-loss --encoder-steps 1200) ;;
+  default)       FLAGS=() ;;
+  *) echo "run.sh: unknown NAME $NAME" >&2; exit 2 ;;
+esac
+start=$(date +%s)
+.venv/bin/rwref eval learning-curve --data "$DATA" --preset tiny --out "$WORK/${NAME}_seed$SEED" \
+  --points 300 --steps 300 --seed "$SEED" --val-every 300 --val-samples 8 --no-progress \
+  "${FLAGS[@]}"
+cp "$WORK/${NAME}_seed$SEED/curve.json" "$HERE/${NAME}_seed$SEED.json"
+echo "$NAME seed $SEED: $(( $(date +%s) - start )) s on $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')" \
+  >> "$HERE/times.log"
