@@ -54,6 +54,8 @@ def register(subparsers) -> None:
     q.add_argument("--seconds", type=nonneg_float, default=None,
                    help="keep the live viewer up this long (default: until Ctrl-C)")
     q.set_defaults(func=run_view_occ)
+    from .panels_cli import register_panels
+    register_panels(sp)
 
 
 def _error(msg: str) -> int:
