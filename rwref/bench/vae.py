@@ -36,6 +36,8 @@ def add_arguments(parser) -> None:
                         help="time the tiny VQ-VAE iteration of commit REV against this "
                              "checkout, alternating subprocesses, same run")
     parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+    parser.add_argument("--gemm-floor", action="store_true",
+                        help="the tiny VQ-VAE iteration (B = 1) beside the time its GEMMs take alone")
     parser.add_argument("--trunk-options", action="store_true",
                         help="the tiny AM-VAE iteration with --encoder 3d and with --trunks "
                              "separate, each against the default 2d shared one, same run")
@@ -116,8 +118,26 @@ def bench_iteration(preset_name: str, variant: str, batch: int, repeats: int = 1
             "trunk_gflops": flops / trunk_s / 1e9, "params": model.num_params()}
 
 
+def gemm_floor(repeats: int = 5) -> dict:
+    """The tiny VQ-VAE iteration at B = 1 (the ``--against`` step) and its GEMMs alone."""
+    from ..amvae.model import SceneTokenizer
+    from ..amvae.tokenizer_config import TokenizerConfig
+    from ..config import get_preset
+    from .gemm_floor import step_gemms, time_gemms
+    r = bench_iteration("tiny", "vqvae", 1, repeats)
+    preset = get_preset("tiny")
+    model = SceneTokenizer(np.random.default_rng(0), TokenizerConfig.from_preset(preset), "vqvae")
+    _, cache = model.forward(_batch(preset, 1))
+    floor = time_gemms(step_gemms(cache), repeats)
+    return dict(floor, step_s=r["iter_s"])
+
+
 def run(args) -> int:
     repeats = max(1, args.repeats)
+    if args.gemm_floor:
+        from .world import print_gemm_floor
+        print_gemm_floor("vae tiny vqvae B=1", gemm_floor(max(repeats, 3)))
+        return 0
     if args.against:
         from .against import compare_against
         r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(repeats)),

@@ -32,6 +32,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--shapes", nargs="+", default=["tiny", "paperish"], choices=sorted(SHAPES))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="tiny shapes only, 1 repeat")
+    parser.add_argument("--gemm-floor", action="store_true",
+                        help="the tiny step beside the time its GEMMs take alone (gemm_floor.py)")
     parser.add_argument("--profile", action="store_true",
                         help="per-op table of one tiny step (forward and backward apart)")
     parser.add_argument("--against", metavar="REV",
@@ -160,7 +162,38 @@ def profile_rows(steps: int = 3, top: int = 18) -> list:
     return [(name, calls, sec, sec / total) for name, calls, sec in rows[:top]], total
 
 
+def gemm_floor(repeats: int = 5) -> dict:
+    """The tiny step (best of ``repeats``) and the GEMMs of one step timed alone."""
+    from ..world.losses import teacher_forcing
+    from ..world.train import loss_and_grads
+    from .gemm_floor import step_gemms, time_gemms
+    model, opt, batch = _setup(SHAPES["tiny"], "numba")
+
+    def step():
+        _, grads, _ = loss_and_grads(model, batch, 1.0)
+        opt.step(grads)
+    step_s = time_call(step, repeats=repeats, warmup=1).best_s
+    inp, _ = teacher_forcing(batch["indices"], batch["prev_disp"], batch["valid"])
+    _, cache = model.forward(inp["indices"], inp["prev_disp"])
+    floor = time_gemms(step_gemms(cache), repeats)
+    return dict(floor, step_s=step_s)
+
+
+def print_gemm_floor(label: str, r: dict) -> None:
+    """The rows of ``--gemm-floor`` (shared with ``rwref bench vae``)."""
+    print(format_row(f"{label} step", step_s=r["step_s"]))
+    print(format_row(f"{label} GEMMs alone", gemm_s=r["seconds"], gflop=r["flops"] / 1e9,
+                     gemm_gflops=r["flops"] / r["seconds"] / 1e9, shapes=r["distinct"]))
+    for what, sec in sorted(r["by_what"].items(), key=lambda kv: -kv[1]):
+        print(format_row(f"  {what}", gemm_s=sec))
+    print(format_row(f"{label} ratio", gemm_share=r["seconds"] / r["step_s"],
+                     step_over_floor=r["step_s"] / r["seconds"]))
+
+
 def run(args) -> int:
+    if args.gemm_floor:
+        print_gemm_floor("world tiny", gemm_floor(max(1, args.repeats)))
+        return 0
     if args.profile:
         rows, total = profile_rows()
         print(format_row("world step tiny profiled", step_s=total))
