@@ -23,10 +23,10 @@ from ..eval.occupancy_metrics import check_occupancy
 from .bev import bev_image
 from .section import side_image
 
-__all__ = ["occupancy_panels", "write_png"]
+__all__ = ["occupancy_panels", "write_png", "GAP", "TITLE_H"]
 
-_GAP = 6            # px between panels
-_TITLE_H = 22       # px of the title strip above each column
+GAP = 6             # px between panels (and before the first)
+TITLE_H = 22        # px of the title strip above each column: panels start at (TITLE_H, GAP)
 _BG = 255           # white background
 
 
@@ -88,16 +88,16 @@ def occupancy_panels(grids: dict, mask: np.ndarray | None = None, y_band=None,
     sides = [_scaled(side_image(o, y_band), scale * height_exaggeration, scale)
              for o in shown.values()]
     col_w = max(b.shape[1] for b in bevs)
-    height = _TITLE_H + bevs[0].shape[0] + _GAP + sides[0].shape[0] + _GAP
-    width = len(bevs) * col_w + (len(bevs) + 1) * _GAP
+    height = TITLE_H + bevs[0].shape[0] + GAP + sides[0].shape[0] + GAP
+    width = len(bevs) * col_w + (len(bevs) + 1) * GAP
     out = np.full((height, width, 3), _BG, np.uint8)
     for k, (title, bev, side) in enumerate(zip(shown, bevs, sides)):
-        x = _GAP + k * (col_w + _GAP)
-        _text(out, str(title), x, _TITLE_H - 7)
-        y = _TITLE_H
+        x = GAP + k * (col_w + GAP)
+        _text(out, str(title), x, TITLE_H - 7)
+        y = TITLE_H
         out[y:y + bev.shape[0], x:x + bev.shape[1]] = bev
         _frame(out, y, x, *bev.shape[:2])
-        y += bev.shape[0] + _GAP
+        y += bev.shape[0] + GAP
         out[y:y + side.shape[0], x:x + side.shape[1]] = side
         _frame(out, y, x, *side.shape[:2])
     present = sorted(set(np.unique(np.concatenate([o.ravel() for o in shown.values()])).tolist())

@@ -21,13 +21,13 @@ def test_panels_layout_and_mask():
     img = occupancy_panels({"gt": gt, "pred": pred}, scale=2, height_exaggeration=3)
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     # two columns of 5 * 2 px (the BEV's width is Y) plus three gaps
-    assert img.shape[1] == 2 * 10 + 3 * panels._GAP
+    assert img.shape[1] == 2 * 10 + 3 * panels.GAP
     # first column's BEV starts under the title strip: the ego's forward (+x) is up, so the
     # top-left pixel is voxel column (X - 1, Y - 1), road
-    y0, x0 = panels._TITLE_H, panels._GAP
+    y0, x0 = panels.TITLE_H, panels.GAP
     assert np.array_equal(img[y0, x0], OCC3D_PALETTE[11])
     # in the prediction's BEV the car at (x=1, y=1) is drawn at row X-1-1, column Y-1-1
-    x1 = x0 + 10 + panels._GAP
+    x1 = x0 + 10 + panels.GAP
     assert np.array_equal(img[y0 + 2 * 2, x1 + 3 * 2], OCC3D_PALETTE[4])
     # masked out, the car is free: the column is road again
     mask = np.ones(gt.shape, bool)
