@@ -46,6 +46,9 @@ def register_panels(sp) -> None:
     q.add_argument("--y-band", metavar="LO:HI", default=None,
                    help="side view through the voxel rows LO..HI-1 of y (default: all)")
     q.add_argument("--scale", type=int, default=3, help="pixels per voxel (default 3)")
+    q.add_argument("--json", metavar="OUT.json", default=None,
+                   help="also write what the picture shows: its columns and their files, the "
+                        "mask, the band, its size")
     q.add_argument("--preset", choices=sorted(PRESETS),
                    help="size preset of the grid (default: the preset whose grid shape matches)")
     q.set_defaults(func=run_view_panels)
@@ -79,8 +82,15 @@ def run_view_panels(args) -> int:
                 raise ValueError(f"{path}: prediction grid {p.semantics.shape} does not match "
                                  f"the ground truth {gt.semantics.shape} of {gt.path}")
             grids[name] = p.semantics
-        img = occupancy_panels(grids, mask=mask, y_band=_y_band(args.y_band), scale=args.scale)
+        band = _y_band(args.y_band)
+        img = occupancy_panels(grids, mask=mask, y_band=band, scale=args.scale)
         write_png(args.out, img)
+        if args.json:
+            from ..core.atomic import atomic_write_json
+            atomic_write_json(args.json, {
+                "columns": list(grids), "files": [args.path] + [p for _, p in preds],
+                "mask": args.mask, "y_band": list(band) if band else None,
+                "scale": args.scale, "size_hw": list(img.shape[:2])})
     except (ValueError, TypeError) as e:
         print(f"rwref view panels: error: {e}", file=sys.stderr)
         return 2

@@ -76,6 +76,15 @@ def test_view_panels_cli(tmp_path, capsys):
     assert main(["view", "panels", str(tmp_path / "gt.npz"), "--pred",
                  f"model={tmp_path / 'pred.npz'}", "--out", str(out), "--scale", "1"]) == 0
     assert out.is_file() and "wrote" in capsys.readouterr().out
+    meta_path = tmp_path / "v.json"
+    assert main(["view", "panels", str(tmp_path / "gt.npz"), "--pred",
+                 f"model={tmp_path / 'pred.npz'}", "--out", str(out), "--scale", "1",
+                 "--y-band", "90:110", "--json", str(meta_path)]) == 0
+    import cv2
+    import json
+    meta = json.loads(meta_path.read_text())
+    assert meta["columns"] == ["ground truth", "model"] and meta["y_band"] == [90, 110]
+    assert meta["size_hw"] == list(cv2.imread(str(out)).shape[:2])
     # bad input: a malformed --pred, an output that is an input, a missing mask
     assert main(["view", "panels", str(tmp_path / "gt.npz"), "--pred", "nopath",
                  "--out", str(out)]) == 2
