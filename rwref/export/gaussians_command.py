@@ -120,6 +120,7 @@ def load_sample_inputs(model, meta: dict, data_root, token: str):
     from ..config import get_preset
     from ..data.dataset import TinyDataset
     from ..img2occ.inputs import prepare_inputs
+    from ..img2occ.previous_frame import with_previous_frame
     root = os.fspath(data_root)
     _check_data(root)
     ds = TinyDataset(root, get_preset(meta["preset"]), "all")
@@ -130,6 +131,7 @@ def load_sample_inputs(model, meta: dict, data_root, token: str):
     i = hits[0]
     images, K, c2e = ds.cameras(i)
     inputs = prepare_inputs(model.spec, images, K, c2e, model.dtype)
+    inputs = with_previous_frame(inputs, ds, i, model.spec)     # stereo models
     return inputs, ds.ego_to_global(i), ds.index[i][0]
 
 

@@ -81,11 +81,13 @@ def calibrate_threshold(model, dataset, num_samples: int = 4, taus=CANDIDATES) -
     """(tau*, {tau: score}) averaged over ``num_samples`` evenly spaced samples."""
     from ..nn.activations import stable_sigmoid
     from .inputs import prepare_sample
+    from .previous_frame import with_previous_frame
     total = np.zeros(len(taus))
     n = min(num_samples, len(dataset))
     for k in np.linspace(0, len(dataset) - 1, n).astype(int):
         s = dataset[int(k)]
         inputs, targets = prepare_sample(s, model.spec, model.dtype)
+        inputs = with_previous_frame(inputs, dataset, int(k), model.spec)   # stereo models
         vout, _ = model.volume_forward(inputs)
         total += threshold_scores(stable_sigmoid(vout.density_logit.astype(np.float64)),
                                   vout.count > 0, model.spec.grid, inputs.geometry.Ks,

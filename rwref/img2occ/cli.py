@@ -3,6 +3,7 @@
     rwref train img2occ --data DIR --preset smoke|tiny|paper --out RUN_DIR [--steps N] [--seed S]
         [--lr LR] [--val-every K] [--val-samples M] [--class-weights none|inv_sqrt]
         [--multi-frame K] [--neighbour-weight W]   (Eq. 6-7 on keyframes t-K..t+K too)
+        [--stereo]   (the temporal stereo depth head: the previous keyframe's features too)
     rwref labels generate --checkpoint RUN_DIR/checkpoint.npz --data DIR --out DIR
         [--split all|train|val] [--threshold P] [--full-blocks]
     rwref eval occ --pred DIR --data DIR [--split val] [--grid occ3d|preset --preset P]
@@ -71,6 +72,10 @@ def add_img2occ_training_arguments(t, out_help: str) -> None:
                         "objects masked (Eq. 6-7; default 0: the current frame only)")
     t.add_argument("--neighbour-weight", type=nonneg_float, default=1.0, metavar="W",
                    help="weight of the neighbour keyframes' Eq. 6-7 term (with --multi-frame)")
+    t.add_argument("--stereo", action="store_true",
+                   help="temporal stereo depth: the depth head also sees the matching cost "
+                        "against the previous keyframe's features (stereo_head.py; a resumed "
+                        "run keeps its checkpoint's setting)")
     t.add_argument("--checkpoint-every", type=positive_int, default=25)
     t.add_argument("--no-progress", action="store_true")
 
@@ -165,7 +170,8 @@ def train_options(args):
                         val_samples=args.val_samples,
                         depth_weight=args.depth_weight, threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every,
-                        multi_frame=args.multi_frame, neighbour_weight=args.neighbour_weight)
+                        multi_frame=args.multi_frame, neighbour_weight=args.neighbour_weight,
+                        stereo=args.stereo)
     if args.paper_loss:
         # Eq. 7 exactly (on more cameras with --multi-frame, which is Eq. 7 there too)
         opts.class_weights = "none"

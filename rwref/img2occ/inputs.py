@@ -2,8 +2,11 @@
 
     inputs, targets = prepare_sample(sample, spec)      # sample: rwref.data.dataset.TinySample
 
-``Img2OccInputs``: the network input x (V, 5, H, W) and the sample's constant
-geometry (lifting coordinates, frustum masks, viewmats, ...). ``Img2OccTargets``:
+``Img2OccInputs``: the network input x (V, 5, H, W), the sample's constant
+geometry (lifting coordinates, frustum masks, viewmats, ...) and, for a stereo model
+(``ModelSpec.stereo``), the previous keyframe (``PreviousFrame``: its network input and
+the camera-to-camera poses; built from a data set by ``previous_frame.py``; None, the
+default, for a monocular model, which ignores it anyway). ``Img2OccTargets``:
 the sparse 2D labels (semantics with 255 = unlabelled, LiDAR camera-z depth with
 0 = none) and the mask of the pixels that supervise.
 
@@ -29,7 +32,7 @@ from .geometry import (backproject_pixels, camera_centres, gaussian_frustum, ima
                        voxel_centres)
 from .encoder import STRIDE
 
-__all__ = ["SampleGeometry", "Img2OccInputs", "Img2OccTargets", "build_geometry",
+__all__ = ["SampleGeometry", "PreviousFrame", "Img2OccInputs", "Img2OccTargets", "build_geometry",
            "prepare_inputs", "prepare_targets", "prepare_sample", "check_cameras",
            "load_2d_sample"]
 
@@ -49,9 +52,19 @@ class SampleGeometry(NamedTuple):
     image_hw: tuple
 
 
+class PreviousFrame(NamedTuple):
+    """The previous keyframe of a stereo model's input (``stereo_head.py``)."""
+    x_prev: np.ndarray            # (V, 5, H, W) its network input, as x
+    T_prev_from_cur: np.ndarray   # (V, 4, 4) float64, current camera v -> previous camera v
+    # (V, C, H/4, W/4) its context features, if already computed (the model then does not
+    # run the encoder on x_prev; they are a constant either way)
+    features: np.ndarray | None = None
+
+
 class Img2OccInputs(NamedTuple):
     x: np.ndarray             # (V, 5, H, W)
     geometry: SampleGeometry
+    previous: PreviousFrame | None = None   # the previous keyframe (stereo models only)
 
 
 class Img2OccTargets(NamedTuple):

@@ -55,6 +55,7 @@ from ..core.atomic import atomic_write_json, check_replaceable_dir, is_inside
 from .geometry import project_points, voxel_centres
 from .inputs import prepare_inputs
 from .predict import DEFAULT_THRESHOLD, predict_occupancy
+from .previous_frame import with_previous_frame
 from .run_files import load_img2occ, read_surface_layers, read_threshold
 from .surface_layers import apply_surface_layers
 
@@ -178,6 +179,7 @@ def _write_label_set(model, meta, ds, ann, thr, factor, layers, checkpoint, spli
         name, _, rec = ds.index[i]
         images, K, c2e = ds.cameras(i)
         inputs = prepare_inputs(model.spec, images, K, c2e, model.dtype)
+        inputs = with_previous_frame(inputs, ds, i, model.spec)     # stereo models
         pred, _ = predict_occupancy(model, inputs, thr)
         sem = to_occ3d_grid(pred, factor, layers)
         mask = camera_mask(K, c2e, model.spec.image_hw)

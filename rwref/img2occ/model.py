@@ -3,6 +3,9 @@
 The forward of one sample, end to end (Eq. numbers of DESIGN.md §2):
 
     [f, l]   = ImageEncoder(x)                  context (V, C, H/4, W/4), depth logits (V, D, ..)
+    (stereo models only, ``ModelSpec.stereo``; ``stereo_head.py``:
+     f'      = ImageEncoder(x_prev)[:C]         the previous keyframe's context, a constant
+     l       = l + Conv1x1(stereo_cost(f, f'; K / 4, T_prev_from_cur, bin centres)))
     q        = softmax(l) over the D depth bins (per feature pixel)
     vol      = lift(f, q; voxel centres, K, cam_to_ego)        (C + 1, X*Y*Z)      lifting.py
                (vol[C] = e, the depth evidence: the averaged probability of the voxel's depth)
@@ -33,7 +36,8 @@ the rendering cheaper as the network learns which voxels are free.
 Backward: ``render_backward`` per camera -> ``AnchorDecoder.backward`` ->
 scatter-add into the per-voxel cotangents of (density, sem, h) ->
 ``VoxelHead.backward`` -> ``lift_backward`` -> softmax^T (dl = q (dq - <q, dq>)) ->
-``ImageEncoder.backward``.
+(stereo: ``StereoDepthHead.backward``, dl into the 1x1 conv and, through the cost, into
+df; none into f') -> ``ImageEncoder.backward``.
 Every parameter gets its gradient from both loss terms (``docs/derivations/img2occ.md``).
 
 Non-differentiable points: those of the rasterizer (the alpha clamp and the
@@ -59,13 +63,14 @@ from ..splat.composite import ALPHA_MIN
 from ..splat.render import render, render_backward
 from .anchors import FREE_CHANNEL, NUM_CHANNELS, AnchorDecoder
 from .blocks import conv_module_backward
-from .encoder import ImageEncoder
+from .encoder import STRIDE, ImageEncoder
 from .geometry import NUM_POSITIONAL
 
 Z2_SCALE = 40.0     # m: the second-moment channel renders (z / Z2_SCALE)^2 (values ~1)
 EVIDENCE_EPS = 0.01  # the evidence prior's log(e + eps): -4.6 where no depth points here
 from .lifting import DepthBins, lift_backward, lift_forward
 from .multiframe import CameraGaussians
+from .stereo_head import StereoDepthHead, feature_intrinsics
 from .voxel_head import NUM_SEM_CLASSES, VoxelHead
 
 __all__ = ["ModelSpec", "Img2Occ", "VolumeOutputs", "RenderedMaps", "Z2_SCALE"]
@@ -85,6 +90,7 @@ class ModelSpec:
     depth_bins: int = 48          # D bins of the lifting's depth distribution
     depth_min: float = 1.0        # m, camera z of the first bin centre
     depth_max: float = 60.0       # m, camera z of the last bin centre
+    stereo: bool = False          # temporal stereo depth head (stereo_head.py)
 
     def __post_init__(self):
         for name in ("feat_channels", "vox_channels", "mlp_hidden", "num_cameras", "depth_bins"):
@@ -125,7 +131,8 @@ class ModelSpec:
 
     @classmethod
     def from_meta(cls, d: dict) -> "ModelSpec":
-        return spec_from_meta(cls, d, "img2occ model spec")
+        # checkpoints written before the stereo head existed are monocular
+        return spec_from_meta(cls, d, "img2occ model spec", legacy={"stereo": False})
 
 
 class VolumeOutputs(NamedTuple):
@@ -154,6 +161,7 @@ class _VolumeCache(NamedTuple):
     shape: tuple
     log_e: np.ndarray           # (X, Y, Z) log(evidence + EVIDENCE_EPS)
     sem2d: tuple                # Conv2dCache of the auxiliary 2D semantic head
+    stereo: tuple | None = None  # StereoHeadCache (stereo models only)
 
 
 class _CameraCache(NamedTuple):
@@ -171,7 +179,8 @@ class _ForwardCache(NamedTuple):
 
 
 class Img2Occ(Module):
-    """params under encoder., head., anchors. (see the sub-modules)."""
+    """params under encoder., head., anchors., sem2d., prior_gain and, with ``spec.stereo``,
+    stereo. (see the sub-modules)."""
 
     def __init__(self, rng: np.random.Generator, spec: ModelSpec, dtype=np.float32):
         super().__init__()
@@ -186,15 +195,24 @@ class Img2Occ(Module):
         self.add("sem2d", Conv2d(rng, spec.feat_channels, NUM_SEM_CLASSES, 1, dtype=dtype))
         self.background = np.zeros(NUM_CHANNELS, self.dtype)
         self.background[FREE_CHANNEL] = 1.0       # "free / sky" where nothing is hit
+        if spec.stereo:          # zero-initialised: draws nothing from rng, starts monocular
+            self.add("stereo", StereoDepthHead(spec.depth_bins, dtype))
 
     # ------------------------------------------------------------------ volume
-    def volume_forward(self, inputs):
-        """inputs: ``inputs.Img2OccInputs`` -> (VolumeOutputs, cache). Encoder, lifting, head."""
+    def volume_forward(self, inputs, backend: str = "numba"):
+        """inputs: ``inputs.Img2OccInputs`` -> (VolumeOutputs, cache). Encoder, (stereo
+        head,) lifting, head. ``backend`` picks the stereo cost's twin (stereo_head.py)."""
         geom = inputs.geometry
         X, Y, Z = self.spec.grid.shape
         enc, c_enc = self.encoder.forward(inputs.x)
         Cf = self.spec.feat_channels
-        probs = stable_softmax(enc[:, Cf:], axis=1)
+        logits, c_stereo = enc[:, Cf:], None
+        if self.spec.stereo:
+            feat_prev, T = self.previous_features(inputs)
+            logits, c_stereo = self.stereo.forward(
+                np.ascontiguousarray(enc[:, :Cf]), feat_prev, feature_intrinsics(geom.Ks), T,
+                self.spec.bins.centres(), logits, backend)
+        probs = stable_softmax(logits, axis=1)
         (vol, count), c_lift = lift_forward(np.ascontiguousarray(enc[:, :Cf]), probs,
                                             geom.coords, geom.in_front, geom.z, self.spec.bins)
         C = vol.shape[0]
@@ -209,8 +227,36 @@ class Img2Occ(Module):
         log_e = np.log(vol[C - 1].reshape(X, Y, Z) + EVIDENCE_EPS)
         dens = dens_head + self.params["prior_gain"][0] * log_e
         s2d, c_s2d = self.sem2d.forward(np.ascontiguousarray(enc[:, :Cf]))
-        out = VolumeOutputs(dens, sem, scl, feat, count.reshape(X, Y, Z), enc[:, Cf:], s2d)
-        return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z), log_e, c_s2d)
+        out = VolumeOutputs(dens, sem, scl, feat, count.reshape(X, Y, Z), logits, s2d)
+        return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z), log_e, c_s2d,
+                                 c_stereo)
+
+    def previous_features(self, inputs):
+        """A stereo model's previous keyframe: (context features f' (V, C, H/4, W/4),
+        T_prev_from_cur (V, 4, 4)), checked. f' = the encoder on x_prev, forward only (its
+        cache is dropped: f' is a constant), unless ``inputs.previous.features`` holds them."""
+        prev = getattr(inputs, "previous", None)
+        if prev is None:
+            raise ValueError("inputs.previous: this is a stereo model (spec.stereo), it needs the "
+                             "previous keyframe's images and poses (inputs.PreviousFrame; from a "
+                             "data set: previous_frame.with_previous_frame)")
+        x = inputs.x
+        dims = check_array("x_prev (inputs.previous)", prev.x_prev, x.shape)
+        if prev.x_prev.dtype != x.dtype:
+            raise ValueError(f"x_prev (inputs.previous): dtype {prev.x_prev.dtype} differs from "
+                             f"x's {x.dtype}")
+        check_array("T_prev_from_cur (inputs.previous)", prev.T_prev_from_cur,
+                    (x.shape[0], 4, 4), dims)
+        Cf = self.spec.feat_channels
+        if prev.features is not None:
+            hw = tuple(n // STRIDE for n in x.shape[2:])
+            check_array("features (inputs.previous)", prev.features, (x.shape[0], Cf) + hw)
+            if prev.features.dtype != x.dtype:
+                raise ValueError(f"features (inputs.previous): dtype {prev.features.dtype} "
+                                 f"differs from x's {x.dtype}")
+            return prev.features, prev.T_prev_from_cur
+        enc_prev, _ = self.encoder.forward(prev.x_prev)
+        return np.ascontiguousarray(enc_prev[:, :Cf]), prev.T_prev_from_cur
 
     def volume_backward(self, ddensity, dsem, dscale, dfeatures, cache: _VolumeCache,
                         ddepth_logits=None, dsem2d=None) -> dict:
@@ -236,6 +282,11 @@ class Img2Occ(Module):
         d, g = conv_module_backward(self.sem2d, dsem2d, cache.sem2d)
         grads.update(prefix_grads("sem2d", g))
         dctx = dctx + d["dx"]
+        if cache.stereo is not None:      # l = l_mono + conv(cost(f, f')): dl_mono = dl
+            d, g = self.stereo.backward(dlogits, cache.stereo)
+            grads.update(prefix_grads("stereo", g))
+            dctx = dctx + d["dfeat_cur"]
+            dlogits = d["dmono_logits"]
         _, g = self.encoder.backward(np.concatenate([dctx, dlogits], axis=1),
                                      cache.encoder, need_dx=False)
         grads.update(prefix_grads("encoder", g))
@@ -252,7 +303,7 @@ class Img2Occ(Module):
         (z its camera depth, a constant), i.e. the second moment of the ray
         termination depth sum_i w_i z_i^2 (for ``auxiliary_losses.termination_loss_forward``).
         """
-        vout, vcache = self.volume_forward(inputs)
+        vout, vcache = self.volume_forward(inputs, backend)
         geom = inputs.geometry
         dt = vout.density_logit.dtype
         per_anchor = self.per_anchor(vout)

@@ -86,6 +86,7 @@ from .voxel_head import NUM_SEM_CLASSES
 
 __all__ = ["CameraGaussians", "NeighbourViews", "NeighbourTargets", "Neighbours",
            "MultiFrameOutputs", "MultiFrameCache", "neighbour_indices", "neighbour_views",
+           "cameras_in_frame_t",
            "box_corners", "box_pixel_mask", "neighbour_targets", "stack_views", "stack_neighbours",
            "dynamic_boxes", "load_neighbours", "multiframe_loss_forward",
            "multiframe_loss_backward", "VoxelCotangents", "NeighbourTermCache",
@@ -185,12 +186,19 @@ def neighbour_views(spec, K, cam_to_ego, ego_to_global_t, ego_to_global_s,
     check_rigid(f"ego_to_global ({what})", ego_to_global_s)
     for v in range(dims["V"]):
         check_rigid(f"cam_to_ego ({what}, camera {v})", cam_to_ego[v])
-    t_from_s = compose(invert_transform(ego_to_global_t), ego_to_global_s)
-    c2e_t = np.stack([compose(t_from_s, c) for c in cam_to_ego])
+    c2e_t = cameras_in_frame_t(cam_to_ego, ego_to_global_t, ego_to_global_s)
     centres = voxel_centres(spec.grid).reshape(-1, 3)
     return NeighbourViews(viewmats_from_cam_to_ego(c2e_t), K, c2e_t, camera_centres(c2e_t),
                           gaussian_frustum(centres, c2e_t, K, spec.image_hw),
                           np.full(dims["V"], int(offset), np.int64), tuple(spec.image_hw))
+
+
+def cameras_in_frame_t(cam_to_ego_s, ego_to_global_t, ego_to_global_s) -> np.ndarray:
+    """(V, 4, 4) camera -> ego_t transforms E_t^-1 E_s C_{s,u} of frame s's cameras
+    C_s (V, 4, 4) (camera -> ego_s), given both ego -> global poses (module docstring).
+    Unchecked: ``neighbour_views`` and ``previous_frame.py`` check their inputs."""
+    t_from_s = compose(invert_transform(ego_to_global_t), ego_to_global_s)
+    return np.stack([compose(t_from_s, c) for c in np.asarray(cam_to_ego_s, np.float64)])
 
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ height shading, with sky elsewhere, plus a little noise.
 
     scene = make_toy_scene(np.random.default_rng(0))
     inputs, targets = toy_inputs(scene, spec, dtype=np.float64)
+    inputs = inputs._replace(previous=toy_previous_frame(0, spec))   # a stereo spec's input
 
 Everything is plain NumPy and deterministic given the generator.
 """
@@ -24,7 +25,8 @@ from ..data.classes import FREE, OCC3D_PALETTE
 from .inputs import prepare_inputs, prepare_targets
 from .model import ModelSpec
 
-__all__ = ["ToyScene", "make_toy_scene", "toy_spec", "toy_inputs", "toy_rig", "toy_model"]
+__all__ = ["ToyScene", "make_toy_scene", "toy_spec", "toy_inputs", "toy_rig", "toy_model",
+           "toy_previous_frame"]
 
 
 class ToyScene(NamedTuple):
@@ -161,6 +163,21 @@ def toy_inputs(scene: ToyScene, spec: ModelSpec, dtype=np.float64):
     inputs = prepare_inputs(spec, scene.images, scene.K, scene.cam_to_ego, dtype)
     targets = prepare_targets(spec, scene.sem2d, scene.depth2d, scene.K, scene.cam_to_ego, dtype)
     return inputs, targets
+
+
+def toy_previous_frame(seed: int, spec: ModelSpec, yaw_step_deg: float = -6.0,
+                       yaw0_deg: float = 180.0, dtype=np.float64):
+    """The previous keyframe of the toy scene of ``seed`` (``inputs.PreviousFrame``): the
+    same occupancy (the generator of the same seed; the rig draws nothing) seen by the
+    camera ring of ``yaw0_deg`` turned by ``yaw_step_deg``, a static ego (E_t = E_s = I).
+    Its images carry their own noise. T_prev_from_cur from ``previous_frame.camera_motion``."""
+    from .geometry import image_tensor
+    from .inputs import PreviousFrame
+    from .previous_frame import camera_motion
+    _, c2e_cur = toy_rig(spec, yaw0_deg=yaw0_deg)
+    prev = make_toy_scene(np.random.default_rng(seed), spec, yaw0_deg=yaw0_deg + yaw_step_deg)
+    T = camera_motion(c2e_cur, prev.cam_to_ego, np.eye(4), np.eye(4))
+    return PreviousFrame(image_tensor(prev.images, dtype), T)
 
 
 def toy_model(seed: int, spec: ModelSpec | None = None, yaw0_deg: float | None = None):

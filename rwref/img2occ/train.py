@@ -16,7 +16,11 @@ all six cameras, and take the default objective
 ``rwref train img2occ --paper-loss``). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
 the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
 their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
-(``multiframe.py``; K = 0, the default, is the current frame alone). Then
+(``multiframe.py``; K = 0, the default, is the current frame alone). With ``stereo``
+(``rwref train img2occ --stereo``) the model is the stereo one (``ModelSpec.stereo``,
+``stereo_head.py``): every sample's inputs, in training, validation and calibration,
+carry its previous keyframe (``previous_frame.py``); a resumed run keeps the stereo
+setting of its checkpoint's spec (``run_spec``). Then
 backward to every parameter, clip the global gradient norm to 1, AdamW (weight decay
 on conv / linear weights) with a cosine schedule and a short warm-up
 (``config.IMG2OCC_SCHEDULE``). ``rwref.nn.training.TrainLoop`` does the progress bar,
@@ -50,7 +54,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -61,6 +65,7 @@ from ..core.checkpoint import load_checkpoint
 from ..nn.optim import AdamW, decays_weight
 from ..nn.training import TrainLoop
 from .inputs import IGNORE, prepare_sample
+from .previous_frame import with_previous_frame
 from .model import Img2Occ, ModelSpec
 from .objective import Img2OccObjective
 from .multiframe import load_neighbours
@@ -72,7 +77,7 @@ from .run_files import (CALIBRATION_NAME, CHECKPOINT_NAME, METRICS_NAME, MODEL_T
                         read_threshold)
 
 __all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "write_calibration", "options_from_meta", "objective_from_options"]
+           "write_calibration", "options_from_meta", "objective_from_options", "run_spec"]
 
 
 @dataclass
@@ -98,10 +103,12 @@ class TrainOptions:
     # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only
     multi_frame: int = 0
     neighbour_weight: float = 1.0    # weight of L_nb, the neighbour keyframes' term
+    # the temporal stereo depth head (ModelSpec.stereo, stereo_head.py): a model option
+    stereo: bool = False
 
 
 # The fields a run's meta may lack (older runs) and the value those runs trained with.
-_OLD_RUN_VALUES = {"multi_frame": 0, "neighbour_weight": 1.0}
+_OLD_RUN_VALUES = {"multi_frame": 0, "neighbour_weight": 1.0, "stereo": False}
 
 
 def options_from_meta(meta: dict) -> TrainOptions:
@@ -132,12 +139,28 @@ def class_weights_from_labels(dataset, max_samples: int = 32, num_channels: int 
     return np.clip(w, 0.25, 4.0) * present
 
 
+def run_spec(preset, opts: TrainOptions, old_meta: dict | None = None):
+    """(ModelSpec, TrainOptions) of a run: the preset's sizes and ``opts.stereo``. Resuming
+    (``old_meta``: the checkpoint's meta), the checkpoint's spec decides ``stereo`` (a meta
+    written before the field existed: monocular), and the options returned say so; asking
+    for ``stereo`` on a monocular checkpoint is a ValueError (the model would change)."""
+    stereo = bool(opts.stereo)
+    if old_meta is not None:
+        old = bool((old_meta.get("spec") or {}).get("stereo", False))
+        if stereo and not old:
+            raise ValueError("the checkpoint holds a monocular run (stereo=False), this run "
+                             "asks for --stereo; use another --out folder")
+        stereo = old
+    return ModelSpec.from_preset(preset, stereo=stereo), replace(opts, stereo=stereo)
+
+
 def validate(model: Img2Occ, dataset, indices, threshold: float) -> dict:
     """Occ3D mIoU at the preset grid (mask_camera) over ``indices`` of ``dataset``."""
     conf = ConfusionMatrix()
     for i in indices:
         s = dataset[int(i)]
         inputs, _ = prepare_sample(s, model.spec, model.dtype)
+        inputs = with_previous_frame(inputs, dataset, int(i), model.spec)
         pred, _ = predict_occupancy(model, inputs, threshold)
         conf.update(s.occ, pred, s.mask_camera)
     miou, ious = occ3d_miou(conf.conf)
@@ -194,9 +217,9 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
     if len(train) == 0:
         raise ValueError(f"{data_root}: the train split has no samples")
-    spec = ModelSpec.from_preset(preset)
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, CHECKPOINT_NAME)
+    old = None
     if os.path.isfile(ckpt):               # a clear message before the shape comparison
         _, _, old = load_checkpoint(ckpt)
         for key, want in (("model", MODEL_TAG), ("preset", preset_name)):
@@ -210,6 +233,13 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
                 raise ValueError(f"{ckpt} holds a run with {key}={getattr(old_opts, key)!r}, "
                                  f"this run has {key}={getattr(opt_, key)!r}; use another "
                                  f"--out folder")
+    asked_stereo = bool(opt_.stereo)
+    try:
+        spec, opt_ = run_spec(preset, opt_, old)
+    except ValueError as exc:
+        raise ValueError(f"{ckpt}: {exc}") from None
+    if opt_.stereo and not asked_stereo and progress:
+        log(f"{ckpt} holds a stereo run: resuming it with the stereo depth head")
 
     model = Img2Occ(np.random.default_rng(opt_.seed), spec, np.float32)
     weights = (class_weights_from_labels(train).astype(np.float32)
@@ -242,6 +272,7 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         t0 = time.perf_counter()
         i = int(rng.integers(len(train)))
         inputs, targets = prepare_sample(train[i], spec, model.dtype)
+        inputs = with_previous_frame(inputs, train, i, spec)
         neighbours = (load_neighbours(train, i, spec, opt_.multi_frame, model.dtype)
                       if opt_.multi_frame else None)
         values, _, maps, cache = objective.run(inputs, targets, neighbours)

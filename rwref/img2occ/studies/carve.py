@@ -110,6 +110,7 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     from ...data.occ3d import read_annotations, read_labels_npz
     from ...eval.occupancy_metrics import ConfusionMatrix, occ3d_miou
     from ..inputs import load_2d_sample, prepare_inputs
+    from ..previous_frame import with_previous_frame
     from ..labels import occ3d_factor, run_threshold, to_occ3d_grid
     from ..predict import occupancy_from_volume
     from ..run_files import load_img2occ, read_surface_layers
@@ -129,7 +130,9 @@ def source_study(checkpoint, data_root, split: str = "val", progress: bool = Tru
     for i in tqdm(range(len(ds)), desc="carve", disable=not progress):
         name, _, rec = ds.index[i]
         images, K, c2e, targets = load_2d_sample(model.spec, ds, i, model.dtype)
-        (vout, maps), _ = model.forward(prepare_inputs(model.spec, images, K, c2e, model.dtype))
+        inputs = with_previous_frame(prepare_inputs(model.spec, images, K, c2e, model.dtype),
+                                     ds, i, model.spec)          # stereo models
+        (vout, maps), _ = model.forward(inputs)
         r_depth, l_depth = _rendered_depth(maps), targets.depth.astype(np.float64)
         r_cls = np.argmax(maps.semantic[..., :NUM_CLASSES], axis=-1)   # the free channel aside
         l_cls = targets.labels

@@ -86,7 +86,7 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
     """
     from ..evaluate import evaluate_occ
     from ..labels import generate_labels
-    from ..train import TrainOptions, train_img2occ
+    from ..train import TrainOptions, options_from_meta, train_img2occ
     points = parse_points(",".join(str(p) for p in points))
     steps = points[-1] if steps is None else int(steps)
     if steps < points[-1]:
@@ -101,7 +101,10 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
     if os.path.isfile(curve_path):
         with open(curve_path) as f:
             old = json.load(f)
-        if old.get("options") != curve["options"] or old.get("split") != split:
+        # a curve begun before an option existed holds the value that option defaults to
+        old_opts = (asdict(options_from_meta(old)) if isinstance(old.get("options"), dict)
+                    else None)
+        if old_opts != curve["options"] or old.get("split") != split:
             raise ValueError(f"{curve_path} holds a curve with other options or split; "
                              f"use another --out folder")
         curve = old

@@ -76,6 +76,27 @@ def test_resume_keeps_finished_points_without_training(curve_run, smoke_data, mo
         assert json.load(f) == curve
 
 
+def test_a_curve_begun_before_an_option_existed_resumes(curve_run, smoke_data, tmp_path,
+                                                         monkeypatch):
+    # curve.json of an older version lacks the newer options (here --stereo): they count
+    # with the value they default to, which is what that curve trained with
+    import shutil
+    out, curve = curve_run
+    copy = tmp_path / "older"
+    shutil.copytree(out, copy)
+    with open(copy / CURVE_NAME) as f:
+        c = json.load(f)
+    del c["options"]["stereo"]
+    with open(copy / CURVE_NAME, "w") as f:
+        json.dump(c, f)
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished curve trained again")
+    monkeypatch.setattr(train_module, "train_img2occ", no_training)
+    again = learning_curve(smoke_data, "smoke", copy, [2, 4], OPTIONS, "val", progress=False)
+    assert again["points"] == curve["points"]
+
+
 def test_refuses_other_options_and_a_lost_snapshot(curve_run, smoke_data, tmp_path):
     out, _ = curve_run
     other = TrainOptions(**{**OPTIONS.__dict__, "seed": 1})
