@@ -13,9 +13,11 @@
     multiframe.py Eq. 6-7 on the neighbouring keyframes' cameras (multi-frame 2D labels)
     objective.py  the training loss: Eq. 7 and the auxiliary terms as a list of named,
                   weighted terms, forward and backward
-    stereo_cost.py the temporal stereo matching cost (BEVStereo4D's idea; fast/ has its twin),
-                  an op with its gradcheck: not yet an input of the depth head
+    stereo_cost.py the temporal stereo matching cost (BEVStereo4D's idea; fast/ has its twin)
+    stereo_head.py the opt-in stereo depth head: l_mono + a zero-initialised 1x1 conv of that
+                  cost against the previous keyframe's features (ModelSpec.stereo, --stereo)
     inputs.py     sample -> inputs and 2D targets (with checks)
+    previous_frame.py the previous keyframe of a stereo model's inputs, and its pose
     train.py      training with validation and exact resume (rwref.nn.training.TrainLoop)
     run_files.py  the run folder: file names, the checkpoint loader, the calibration readers
     calibrate.py  the occupancy threshold from 2D labels
