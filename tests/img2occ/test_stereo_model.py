@@ -20,7 +20,6 @@ from _margins import forward_margins
 from _rigid import rigid
 from rwref.core.checkpoint import save_checkpoint
 from rwref.img2occ.encoder import STRIDE
-from rwref.img2occ.inputs import PreviousFrame
 from rwref.img2occ.lifting import DepthBins
 from rwref.img2occ.model import Img2Occ, ModelSpec
 from rwref.img2occ.objective import Img2OccObjective
