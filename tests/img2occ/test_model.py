@@ -13,13 +13,12 @@ _conftest = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_conftest)
 GRADCHECK_SEED, toy_model = _conftest.GRADCHECK_SEED, _conftest.toy_model
 
-from _margins import forward_margins
+from _every_parameter import gradcheck_every_parameter
 from rwref.img2occ.anchors import FREE_CHANNEL
 from rwref.img2occ.inputs import prepare_inputs, prepare_targets
 from rwref.img2occ.model import ModelSpec
 from rwref.img2occ.objective import Img2OccObjective
 from rwref.img2occ.toy import make_toy_scene, toy_spec
-from rwref.nn.gradcheck import gradcheck_module
 
 
 def test_rendered_semantics_are_probabilities(toy):
@@ -95,30 +94,5 @@ def test_end_to_end_gradcheck_on_every_parameter():
     depth, ray termination, 2D semantics), back through
     rendering (Eq. 1-5), anchors, head, lifting and encoder to every parameter, float64,
     every entry."""
-    import numba
     spec, model, inputs, targets = toy_model(GRADCHECK_SEED)
-    m = forward_margins(model, inputs, targets)
-    # far (relative to a 1e-5 step) from every discontinuity the loss can see
-    assert m["pairs"] > 5000
-    assert min(m["skip"], m["clamp"], m["stop"], m["live"]) > 1e-3, m
-    assert m["radius"] > 1e-3, m
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)          # tiny images: threads only add overhead
-    try:
-        obj = Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
-                               depth_net_weight=0.6, metric_depth_weight=0.4,
-                               termination_weight=0.7, sem2d_weight=0.5,
-                               free_space_weight=0.9)
-        values, _, maps, _ = obj.run(inputs, targets)
-        assert min(values.dn, values.md, values.term, values.s2d, values.fs) > 0   # all in play
-        err = np.abs(maps.depth - targets.depth)[targets.mask] / targets.depth[targets.mask]
-        assert err.min() > 1e-3                            # away from L_md's kink
-        rep = gradcheck_module(obj, {"inputs": inputs, "targets": targets}, wrt_inputs=[],
-                               tol="model")
-    finally:
-        numba.set_num_threads(old)
-    assert rep.passed, str(rep)
-    assert {r.name for r in rep.inputs} == set(model.params)
-    # every parameter really gets a gradient (no dead branch)
-    for r in rep.inputs:
-        assert abs(r.analytic) > 0 or r.max_abs == 0, r.name
+    gradcheck_every_parameter(model, inputs, targets)

@@ -16,7 +16,7 @@ _conftest = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_conftest)
 GRADCHECK_SEED, toy_model = _conftest.GRADCHECK_SEED, _conftest.toy_model
 
-from _margins import forward_margins
+from _every_parameter import gradcheck_every_parameter
 from _rigid import rigid
 from rwref.core.checkpoint import save_checkpoint
 from rwref.img2occ.encoder import STRIDE
@@ -69,34 +69,13 @@ def test_stereo_model_gradcheck_on_every_parameter():
     current features), float64. The previous keyframe's features are computed once and held
     fixed: that is the stop-gradient's definition (a finite difference of the encoder's
     parameters would otherwise move them too)."""
-    import numba
     spec, model, inputs, targets = _stereo_toy()
     inputs = _frozen(model, inputs)
-    m = forward_margins(model, inputs, targets)
-    assert m["pairs"] > 5000
-    assert min(m["skip"], m["clamp"], m["stop"], m["live"]) > 1e-3, m
-    assert m["radius"] > 1e-3, m
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        obj = Img2OccObjective(model, class_weights=np.linspace(0.5, 2.0, 18), depth_weight=0.8,
-                               depth_net_weight=0.6, metric_depth_weight=0.4,
-                               termination_weight=0.7, sem2d_weight=0.5,
-                               free_space_weight=0.9)
-        values, _, maps, cache = obj.run(inputs, targets)
+
+    def the_warp_leaves_and_enters_the_images(values, maps, cache):
         valid = cache.model.volume.stereo.cost_values != 0
-        assert 0.2 < valid.mean() < 0.9            # the warp leaves and enters the images
-        assert min(values.dn, values.md, values.term, values.s2d, values.fs) > 0
-        err = np.abs(maps.depth - targets.depth)[targets.mask] / targets.depth[targets.mask]
-        assert err.min() > 1e-3
-        rep = gradcheck_module(obj, {"inputs": inputs, "targets": targets}, wrt_inputs=[],
-                               tol="model")
-    finally:
-        numba.set_num_threads(old)
-    assert rep.passed, str(rep)
-    assert {r.name for r in rep.inputs} == set(model.params)
-    for r in rep.inputs:
-        assert abs(r.analytic) > 0 or r.max_abs == 0, r.name
+        assert 0.2 < valid.mean() < 0.9
+    gradcheck_every_parameter(model, inputs, targets, the_warp_leaves_and_enters_the_images)
 
 
 def _head_case(rng, V=2, C=3, Hf=4, Wf=5, D=4):
