@@ -5,7 +5,7 @@
 # (`rwref eval learning-curve` with one point: train, calibrate, write labels, score).
 # Run from the repository root, alone (2 threads):
 #   bash docs/results/table1_terms/run.sh NAME SEED [DATA] [WORK]
-# NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default
+# NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default | helpful
 set -euo pipefail
 NAME=${1:?usage: run.sh NAME SEED [DATA] [WORK]}
 SEED=${2:?usage: run.sh NAME SEED [DATA] [WORK]}
@@ -20,6 +20,8 @@ case "$NAME" in
   sem2d)         FLAGS=(--paper-loss --sem2d-weight 1) ;;
   warmup)        FLAGS=(--paper-loss --encoder-steps 1200) ;;
   default)       FLAGS=() ;;
+  # the extras that helped one at a time, together: a candidate default
+  helpful)       FLAGS=(--paper-loss --class-weights inv_sqrt --sem2d-weight 1 --encoder-steps 1200) ;;
   *) echo "run.sh: unknown NAME $NAME" >&2; exit 2 ;;
 esac
 start=$(date +%s)

@@ -4,7 +4,7 @@
 
 Reads NAME_seedS.json (``rwref eval learning-curve`` curves with one point, written by
 run.sh) and prints, per setting, the val mIoU of each seed (label rule, Occ3D mIoU
-inside mask_camera), their mean, the change against the paper's objective, the geometry
+inside mask_camera), their mean, the change against the paper's objective (paired by seed), the geometry
 IoU, the calibrated threshold and car / driveable-surface IoU.
 """
 
@@ -13,11 +13,13 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["paper", "class_weights", "depth_net", "termination", "sem2d", "warmup", "default"]
+ORDER = ["paper", "class_weights", "depth_net", "termination", "sem2d", "warmup", "default",
+         "helpful"]
 LABEL = {"paper": "Eq. 7 alone (`--paper-loss`)", "class_weights": "+ class weights (inv_sqrt)",
          "depth_net": "+ L_dn (weight 1)", "termination": "+ L_term (weight 3)",
          "sem2d": "+ L_s2d (weight 1)", "warmup": "+ encoder warm-up (1200 steps)",
-         "default": "all of them (the default)"}
+         "default": "all of them (the default)",
+         "helpful": "class weights + L_s2d + warm-up (no L_dn, no L_term)"}
 CAR, ROAD = 4, 11
 
 
@@ -47,7 +49,9 @@ def main() -> int:
         thr = "/".join(f"{r[s]['threshold']:g}" for s in sorted(r))
         car = sum(p["iou_per_class"][CAR] for p in r.values()) / len(r)
         road = sum(p["iou_per_class"][ROAD] for p in r.values()) / len(r)
-        delta = "—" if name == "paper" else f"{100 * (mean[name] - mean['paper']):+.2f}"
+        # paired by seed: the seeds both this setting and Eq. 7 alone were run with
+        both = sorted(set(r) & set(runs["paper"]))
+        delta = "—" if name == "paper" else (f"{100 * sum(r[s]['miou'] - runs['paper'][s]['miou'] for s in both) / len(both):+.2f}" if both else "?")
         print(f"| {LABEL[name]} | {seeds} | {100 * mean[name]:.2f} | {delta} | {100 * geo:.2f} "
               f"| {thr} | {100 * car:.2f} | {100 * road:.2f} |")
     return 0
