@@ -17,8 +17,10 @@ MODULES = {
     "cases_world_ops": ("temporal_attention_block", "attention_kernel_masked", "world_loss"),
     "cases_img2occ_eq7": ("img2occ_eq7",),
     "cases_img2occ_multiframe": ("img2occ_multiframe",),
+    "cases_stereo": ("stereo_cost",),
 }
 NAMES = [n for names in MODULES.values() for n in names]
+NOT_A_PAPER_EQUATION = {"stereo_cost"}
 _RUNS: dict = {}
 
 
@@ -76,7 +78,9 @@ def test_keys_follow_the_v2_scheme(name):
     assert has_grads == (name in _module(name).FORWARD)
     if has_grads:
         assert any(key_kind(k) == "cotangent" for k in a)
-    assert case.eqs and case.description and "*" in case.float32
+    # stereo_cost is BEVStereo4D's op, which the paper names but does not write out
+    assert (case.eqs or name in NOT_A_PAPER_EQUATION) and case.description
+    assert "*" in case.float32
 
 
 def _loss(forward, a):
@@ -246,3 +250,19 @@ def test_float32_run_meets_the_case_tolerances(name):
     if name != "air_mask_split_merge":
         assert any(np.asarray(b[k]).dtype == np.float32 for k in b
                    if key_kind(k) in ("intermediate", "output", "grad.input", "grad.param"))
+
+
+def test_stereo_cost_margin_and_conventions():
+    from rwref.reference.cases_stereo import H, W, validity_margin
+    a = _arrays("stereo_cost")
+    coords, valid = a["intermediate.01.coords"], a["intermediate.02.valid"] > 0.5
+    assert validity_margin(coords, coords[..., 0] > -1) > 0.09
+    assert 0.5 < valid.mean() < 0.95                   # the warp leaves and enters the map
+    u, v = coords[..., 0], coords[..., 1]
+    assert np.array_equal(valid, (u >= 0.5) & (u <= W - 0.5) & (v >= 0.5) & (v <= H - 0.5))
+    # invalid samples cost 0; a valid one is the channel mean of f_cur times the warped f_prev
+    cost, f_cur = a["output.cost"], a["input.feat_cur"]
+    assert (cost[~valid] == 0).all()
+    vv, d, i, j = np.argwhere(valid)[7]
+    warped = a["intermediate.03.warped"][vv, d, i * W + j]
+    assert np.isclose(cost[vv, d, i, j], (f_cur[vv, :, i, j] * warped).mean(), rtol=1e-12)
