@@ -80,9 +80,12 @@ def occupancy_panels(grids: dict, mask: np.ndarray | None = None, y_band=None,
         shown[title] = occ
     if mask is not None:
         mask = np.asarray(mask)
-        if mask.shape != shape or mask.dtype != bool:
-            raise ValueError(f"mask: expected a bool array of shape {shape}, got "
-                             f"{mask.dtype} {mask.shape}")
+        # Occ3D stores its masks as uint8 0/1: take those, refuse anything else
+        if mask.shape != shape or not (mask.dtype == bool or (
+                mask.dtype.kind in "iu" and np.isin(mask, (0, 1)).all())):
+            raise ValueError(f"mask: expected a bool (or 0/1 integer) array of shape {shape}, "
+                             f"got {mask.dtype} {mask.shape}")
+        mask = mask.astype(bool)
         shown = {t: np.where(mask, occ, FREE).astype(np.uint8) for t, occ in shown.items()}
     bevs = [_scaled(bev_image(o), scale, scale) for o in shown.values()]
     sides = [_scaled(side_image(o, y_band), scale * height_exaggeration, scale)

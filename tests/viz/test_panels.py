@@ -44,7 +44,12 @@ def test_panels_bad_input():
     with pytest.raises(ValueError, match="pred"):
         occupancy_panels({"gt": gt, "pred": pred[:, :4]})
     with pytest.raises(ValueError, match="mask"):
-        occupancy_panels({"gt": gt}, mask=np.ones(gt.shape, np.uint8))
+        occupancy_panels({"gt": gt}, mask=np.full(gt.shape, 2, np.uint8))
+    with pytest.raises(ValueError, match="mask"):
+        occupancy_panels({"gt": gt}, mask=np.ones(gt.shape[:2], bool))
+    # Occ3D's uint8 0/1 masks are taken as they are stored
+    as_uint8 = occupancy_panels({"gt": gt}, mask=np.ones(gt.shape, np.uint8))
+    assert np.array_equal(as_uint8, occupancy_panels({"gt": gt}, mask=np.ones(gt.shape, bool)))
     with pytest.raises(ValueError, match="scale"):
         occupancy_panels({"gt": gt}, scale=0)
 
