@@ -206,14 +206,15 @@ class Img2Occ(Module):
         X, Y, Z = self.spec.grid.shape
         enc, c_enc = self.encoder.forward(inputs.x)
         Cf = self.spec.feat_channels
+        ctx = np.ascontiguousarray(enc[:, :Cf])     # the context features, one copy for all users
         logits, c_stereo = enc[:, Cf:], None
         if self.spec.stereo:
             feat_prev, T = self.previous_features(inputs)
             logits, c_stereo = self.stereo.forward(
-                np.ascontiguousarray(enc[:, :Cf]), feat_prev, feature_intrinsics(geom.Ks), T,
-                self.spec.bins.centres(), logits, backend)
+                ctx, feat_prev, feature_intrinsics(geom.Ks), T, self.spec.bins.centres(), logits,
+                backend)
         probs = stable_softmax(logits, axis=1)
-        (vol, count), c_lift = lift_forward(np.ascontiguousarray(enc[:, :Cf]), probs,
+        (vol, count), c_lift = lift_forward(ctx, probs,
                                             geom.coords, geom.in_front, geom.z, self.spec.bins)
         C = vol.shape[0]
         if vol.shape[1] != X * Y * Z:
@@ -226,7 +227,7 @@ class Img2Occ(Module):
         # the depth-evidence prior: density_logit = head + gamma log(e + eps)
         log_e = np.log(vol[C - 1].reshape(X, Y, Z) + EVIDENCE_EPS)
         dens = dens_head + self.params["prior_gain"][0] * log_e
-        s2d, c_s2d = self.sem2d.forward(np.ascontiguousarray(enc[:, :Cf]))
+        s2d, c_s2d = self.sem2d.forward(ctx)
         out = VolumeOutputs(dens, sem, scl, feat, count.reshape(X, Y, Z), logits, s2d)
         return out, _VolumeCache(c_enc, probs, c_lift, c_head, (C, X, Y, Z), log_e, c_s2d,
                                  c_stereo)
