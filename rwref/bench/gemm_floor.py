@@ -30,7 +30,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Gemm", "step_gemms", "time_gemms"]
+from .common import format_row
+
+__all__ = ["Gemm", "step_gemms", "time_gemms", "print_gemm_floor"]
 
 
 class Gemm(NamedTuple):
@@ -121,3 +123,15 @@ def time_gemms(gemms, repeats: int = 5) -> dict:
     return {"seconds": sum(n * best[g] for g, n in counts.items()),
             "flops": sum(g.flops for g in gemms), "by_what": dict(by_what),
             "distinct": len(counts)}
+
+
+def print_gemm_floor(label: str, r: dict) -> None:
+    """The rows of ``rwref bench world|vae --gemm-floor`` for ``r``, a step time plus
+    :func:`time_gemms`'s result."""
+    print(format_row(f"{label} step", step_s=r["step_s"]))
+    print(format_row(f"{label} GEMMs alone", gemm_s=r["seconds"], gflop=r["flops"] / 1e9,
+                     gemm_gflops=r["flops"] / r["seconds"] / 1e9, shapes=r["distinct"]))
+    for what, sec in sorted(r["by_what"].items(), key=lambda kv: -kv[1]):
+        print(format_row(f"  {what}", gemm_s=sec))
+    print(format_row(f"{label} ratio", gemm_share=r["seconds"] / r["step_s"],
+                     step_over_floor=r["step_s"] / r["seconds"]))

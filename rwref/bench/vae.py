@@ -135,7 +135,7 @@ def gemm_floor(repeats: int = 5) -> dict:
 def run(args) -> int:
     repeats = max(1, args.repeats)
     if args.gemm_floor:
-        from .world import print_gemm_floor
+        from .gemm_floor import print_gemm_floor
         print_gemm_floor("vae tiny vqvae B=1", gemm_floor(max(repeats, 3)))
         return 0
     if args.against:

@@ -179,19 +179,9 @@ def gemm_floor(repeats: int = 5) -> dict:
     return dict(floor, step_s=step_s)
 
 
-def print_gemm_floor(label: str, r: dict) -> None:
-    """The rows of ``--gemm-floor`` (shared with ``rwref bench vae``)."""
-    print(format_row(f"{label} step", step_s=r["step_s"]))
-    print(format_row(f"{label} GEMMs alone", gemm_s=r["seconds"], gflop=r["flops"] / 1e9,
-                     gemm_gflops=r["flops"] / r["seconds"] / 1e9, shapes=r["distinct"]))
-    for what, sec in sorted(r["by_what"].items(), key=lambda kv: -kv[1]):
-        print(format_row(f"  {what}", gemm_s=sec))
-    print(format_row(f"{label} ratio", gemm_share=r["seconds"] / r["step_s"],
-                     step_over_floor=r["step_s"] / r["seconds"]))
-
-
 def run(args) -> int:
     if args.gemm_floor:
+        from .gemm_floor import print_gemm_floor
         print_gemm_floor("world tiny", gemm_floor(max(1, args.repeats)))
         return 0
     if args.profile:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..img2occ.stereo_cost import stereo_cost_backward, stereo_cost_forward, stereo_warp_coords
-from .registry import case_arrays, register
+from .registry import case_arrays, case_group, register
 
 __all__ = ["RERUN", "FORWARD", "validity_margin"]
 
@@ -66,9 +66,6 @@ def validity_margin(coords: np.ndarray, in_front: np.ndarray) -> float:
                      np.abs(v - 0.5).min(), np.abs(v - (H - 0.5)).min()))
 
 
-def _keep(a: dict, kind: str) -> dict:
-    return {k[len(kind) + 1:]: v for k, v in a.items() if k.startswith(kind + ".")}
-
 
 def _case(a: dict, dtype=np.float64) -> dict:
     f_cur = np.asarray(a["input.feat_cur"], dtype)
@@ -79,7 +76,7 @@ def _case(a: dict, dtype=np.float64) -> dict:
     g = stereo_cost_backward(np.asarray(a["cotangent.cost"], dtype), cache)
     coords, _ = stereo_warp_coords(K, T, depths, H, W)
     return case_arrays(
-        inputs=_keep(a, "input"), cotangents=_keep(a, "cotangent"),
+        inputs=case_group(a, "input"), cotangents=case_group(a, "cotangent"),
         intermediates=[("coords", coords), ("valid", valid.astype(np.float64)),
                        ("warped", cache.warped)],
         outputs={"cost": cost}, grad_inputs={"feat_cur": g.dfeat_cur, "feat_prev": g.dfeat_prev})

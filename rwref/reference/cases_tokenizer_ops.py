@@ -58,7 +58,7 @@ from ..amvae.air_mask import merge_air, non_air_indicator, split_air
 from ..amvae.grouped_vq import FrozenVQ, grouped_vq_backward, grouped_vq_forward, split_groups
 from ..data.classes import FREE
 
-from .registry import case_arrays, register
+from .registry import case_arrays, case_group, register
 
 __all__ = ["argmin_margin", "argmax_margin", "RERUN", "FORWARD"]
 
@@ -83,9 +83,6 @@ def argmax_margin(logits: np.ndarray) -> float:
     return float((top[..., -1] - top[..., -2]).min())
 
 
-def _keep(a: dict, kind: str) -> dict:
-    return {k[len(kind) + 1:]: v for k, v in a.items() if k.startswith(kind + ".")}
-
 
 def _vq(a: dict, dtype, frozen: FrozenVQ | None = None):
     books = {name: np.asarray(a[f"param.{name}"], dtype) for name in BOOKS}
@@ -99,7 +96,7 @@ def _vq_case(a: dict, dtype=np.float64) -> dict:
     dist2 = np.stack([((cache.v[:, i, ..., None, :] - np.asarray(a[f"param.{n}"], dtype)) ** 2)
                       .sum(-1) for i, n in enumerate(BOOKS)], axis=1)
     return case_arrays(
-        inputs=_keep(a, "input"), params=_keep(a, "param"), cotangents=_keep(a, "cotangent"),
+        inputs=case_group(a, "input"), params=case_group(a, "param"), cotangents=case_group(a, "cotangent"),
         intermediates=[("v", cache.v), ("dist2", dist2),
                        ("indices", cache.indices.astype(np.float64)), ("q_grouped", cache.q),
                        ("loss_codebook", cache.terms[:, 0]),
@@ -143,7 +140,7 @@ def _air_case(a: dict, dtype=np.float64) -> dict:
     nair_pred = np.argmax(nair[..., :FREE], axis=-1)     # classes 0..16 (FREE is the last)
     f64 = lambda x: np.asarray(x, np.float64)            # noqa: E731
     return case_arrays(
-        inputs=_keep(a, "input"),
+        inputs=case_group(a, "input"),
         intermediates=[("indicator", f64(non_air_indicator(occ))), ("o_air", f64(o_air)),
                        ("o_nair", f64(o_nair)), ("air_mask", f64(air_pred == 1)),
                        ("nair_argmax", f64(nair_pred))],

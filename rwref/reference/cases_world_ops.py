@@ -70,21 +70,18 @@ from ..world.fast.temporal_attention_numba import (temporal_attention_backward,
                                                        temporal_attention_forward)
 from ..world.losses import world_loss_backward, world_loss_forward
 
-from .registry import case_arrays, register
+from .registry import case_arrays, case_group, register
 
 __all__ = ["RERUN", "FORWARD"]
 
 S, T, C, HEADS, FFN_MULT = 3, 5, 8, 2, 2
 
 
-def _keep(a: dict, kind: str) -> dict:
-    return {k[len(kind) + 1:]: v for k, v in a.items() if k.startswith(kind + ".")}
-
 
 def _block(a: dict, dtype) -> TemporalBlock:
     block = TemporalBlock(np.random.default_rng(0), C, HEADS, FFN_MULT, kernel="numba",
                           dtype=dtype)
-    for name, value in _keep(a, "param").items():
+    for name, value in case_group(a, "param").items():
         block.params[name] = np.asarray(value, dtype)
     return block
 
@@ -104,7 +101,7 @@ def _block_case(a: dict, dtype=np.float64) -> dict:
     q, k, v = (split_heads(np.ascontiguousarray(qkv[..., i * C:(i + 1) * C]), HEADS)
                for i in range(3))
     return case_arrays(
-        inputs={"x": a["input.x"]}, params=_keep(a, "param"), cotangents={"y": a["cotangent.y"]},
+        inputs={"x": a["input.x"]}, params=case_group(a, "param"), cotangents={"y": a["cotangent.y"]},
         intermediates=[("ln1", n1), ("qkv", qkv),
                        ("q", q), ("k", k), ("v", v), ("P", ac.attn.P),
                        ("attn_merged", o), ("attn_out", attn_out), ("h", h), ("ln2", n2),
@@ -144,7 +141,7 @@ def _kernel_case(a: dict, dtype=np.float64) -> dict:
     g = temporal_attention_backward(np.asarray(a["cotangent.out"], dtype), cache)
     Tn = q.shape[2]
     return case_arrays(
-        inputs=_keep(a, "input"), cotangents=_keep(a, "cotangent"),
+        inputs=case_group(a, "input"), cotangents=case_group(a, "cotangent"),
         intermediates=[("scores", (q @ np.swapaxes(k, -1, -2)) * cache.scale),
                        ("allowed", np.tri(Tn, Tn)), ("P", cache.P)],
         outputs={"out": out}, grad_inputs={"q": g.dq, "k": g.dk, "v": g.dv})
@@ -184,7 +181,7 @@ def _world_loss_case(a: dict, dtype=np.float64) -> dict:
     dist = np.sqrt(((np.asarray(a["input.disp"], dtype)
                      - np.asarray(a["input.target_disp"], dtype)) ** 2).sum(-1))
     return case_arrays(
-        inputs=_keep(a, "input"), cotangents=_keep(a, "cotangent"),
+        inputs=case_group(a, "input"), cotangents=case_group(a, "cotangent"),
         intermediates=[("probs", probs), ("keep", cache.keep.astype(np.float64)),
                        ("distance", dist)],
         outputs={"loss": np.array(parts.total), "loss_tokens": np.array(parts.tokens),

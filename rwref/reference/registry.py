@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Case", "register", "all_cases", "case_arrays", "key_kind", "KEY_KINDS",
+__all__ = ["Case", "register", "all_cases", "case_arrays", "case_group", "key_kind", "KEY_KINDS",
            "FLOAT32_DEFAULT"]
 
 # In pipeline order: the order keys are listed and compared in.
@@ -85,6 +85,12 @@ def case_arrays(inputs: dict | None = None, params: dict | None = None,
     for k, (name, value) in enumerate(items, start=1):
         out[f"intermediate.{k:0{width}d}.{name}"] = np.asarray(value)
     return out
+
+
+def case_group(arrays: dict, kind: str) -> dict:
+    """The arrays of one kind, keys without their prefix: ``case_group(a, "input")`` ->
+    {"x": a["input.x"], ...} (how a case's rerun hook reads its stored inputs back)."""
+    return {k[len(kind) + 1:]: v for k, v in arrays.items() if k.startswith(kind + ".")}
 
 
 def _validate(name: str, arrays: dict) -> None:
