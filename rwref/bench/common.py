@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Timing", "time_call", "peak_traced_mb", "peak_rss_mb", "matmul_gflops",
-           "set_numba_threads", "format_row", "cpu_description", "machine_header"]
+           "set_numba_threads", "format_row", "cpu_description", "machine_header", "profile_step",
+           "print_profile"]
 
 # The vector extensions that decide how fast the kernels and BLAS run, as /proc/cpuinfo
 # names them.
@@ -128,3 +129,36 @@ def machine_header(yardstick: bool = True) -> str:
 
 def cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def profile_step(step, steps: int = 3, top: int = 18):
+    """cProfile's own time per function over ``steps`` calls of ``step`` (after one warm-up).
+
+    Returns ([(function, calls per step, seconds per step, share of the step)] for the
+    ``top`` functions by own time, the mean step time). Own time means a function's time
+    without its callees, so ``linear_forward`` and ``linear_backward`` are separate rows and
+    the shares add up to at most 1.
+    """
+    import cProfile
+    import pstats
+    step()
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    for _ in range(steps):
+        step()
+    prof.disable()
+    total = (time.perf_counter() - t0) / steps
+    rows = []
+    for (path, _line, fn), (_, calls, own, _, _) in pstats.Stats(prof).stats.items():
+        where = path.split("rwref/")[-1] if "rwref/" in path else ""
+        rows.append((f"{where}:{fn}" if where else fn, calls / steps, own / steps))
+    rows.sort(key=lambda r: -r[2])
+    return [(name, calls, sec, sec / total) for name, calls, sec in rows[:top]], total
+
+
+def print_profile(label: str, rows, total: float) -> None:
+    """The table of ``profile_step``, one function per line."""
+    print(format_row(label, step_s=total))
+    for name, calls, sec, share in rows:
+        print(f"  {name:<58} calls={calls:<6.0f} ms={sec * 1e3:8.2f}  share={share:6.1%}")

@@ -24,6 +24,13 @@ own; the traced peak (tracemalloc: NumPy buffers) is printed too. The ratio
 line divides ray marching by splatting. At ``paper`` the ray marcher would need
 ~20 GB, so it runs on a band of image rows and its numbers are scaled to the
 full images (linear in the number of rays; the line says "extrapolated").
+
+``--profile``: cProfile's own time per function over tiny training steps (forward, the
+objective of ``TrainOptions()``, backward and AdamW), as a share of the step.
+``--against REV``: that tiny step of this checkout against the commit REV, timed in
+alternating subprocesses (``against.py``), both with the same objective (Eq. 7 +
+L_dn + L_term + L_s2d at their weights of 393f970, no class weights) on the same
+random batch, so the ratio is the code's, not the objective's.
 """
 
 from __future__ import annotations
@@ -36,10 +43,10 @@ import tracemalloc
 
 import numpy as np
 
-from .common import format_row, matmul_gflops
+from .common import format_row, matmul_gflops, print_profile, profile_step
 
 __all__ = ["add_arguments", "run", "volume_scene", "random_batch", "splat_volume", "raymarch_volume",
-           "measure"]
+           "measure", "tiny_step", "against_snippet"]
 
 
 def add_arguments(parser) -> None:
@@ -50,6 +57,57 @@ def add_arguments(parser) -> None:
                         help="what to time at the paper preset")
     parser.add_argument("--samples", type=int, default=96, help="ray-marching samples per ray")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--profile", action="store_true",
+                        help="per-function table of the tiny training step (cProfile own time)")
+    parser.add_argument("--against", metavar="REV",
+                        help="time the tiny training step of commit REV beside this checkout's")
+    parser.add_argument("--rounds", type=int, default=3, help="alternations for --against")
+    parser.add_argument("--repeats", type=int, default=3, help="timed steps per --against run")
+
+
+def tiny_step(seed: int = 0):
+    """One tiny Img2Occ training step on a random batch: forward, a pinned objective
+    (Eq. 7 + L_dn + L_term + L_s2d at the default weights of 393f970, no class weights,
+    so the step does not change with TrainOptions' defaults), backward, AdamW.
+    Returns the step as a callable. ``--against`` runs this function's source in both
+    trees, so it imports by absolute names that an older tree has too."""
+    import numpy as np
+    from rwref.bench.img2occ import random_batch
+    from rwref.config import get_preset
+    from rwref.img2occ.model import Img2Occ
+    from rwref.img2occ.train import TrainOptions, objective_from_options
+    from rwref.nn.optim import AdamW
+    spec, inputs, targets = random_batch(get_preset("tiny"), np.random.default_rng(seed))
+    model = Img2Occ(np.random.default_rng(seed), spec)
+    opts = TrainOptions(depth_net_weight=1.0, termination_weight=3.0, sem2d_weight=1.0)
+    objective = objective_from_options(model, opts)
+    optimizer = AdamW(model.params, lr=1e-4)
+
+    def step():
+        _, _, _, cache = objective.run(inputs, targets)
+        _, grads = objective.backward(1.0, cache)
+        optimizer.step(grads)
+    return step
+
+
+# The timing program of --against: the source of tiny_step (above) and a best-of loop.
+STEP_SNIPPET = """
+import json, time
+TINY_STEP
+step = tiny_step()
+step(); step()
+best = float("inf")
+for _ in range(REPEATS):
+    t0 = time.perf_counter(); step(); best = min(best, time.perf_counter() - t0)
+print(json.dumps({"step_s": best}))
+"""
+
+
+def against_snippet(repeats: int) -> str:
+    """STEP_SNIPPET with tiny_step's source pasted in: the same step code in both trees."""
+    import inspect
+    return (STEP_SNIPPET.replace("TINY_STEP", inspect.getsource(tiny_step))
+            .replace("REPEATS", str(max(1, repeats))))
 
 
 def _rss_mb() -> float:
@@ -259,6 +317,17 @@ def _warm_up_numba() -> None:
 
 def run(args) -> int:
     from ..config import get_preset
+    if args.profile:
+        print_profile("img2occ step tiny profiled", *profile_step(tiny_step(args.seed), steps=3,
+                                                                   top=24))
+        return 0
+    if args.against:
+        from .against import compare_against
+        r = compare_against(args.against, against_snippet(args.repeats), rounds=max(1, args.rounds))
+        print(format_row(f"img2occ step tiny [{args.against}]", step_s=r["old_s"]))
+        print(format_row("img2occ step tiny [this checkout]", step_s=r["new_s"]))
+        print(format_row(f"img2occ step tiny ratio vs {args.against}", old_over_new=r["speedup"]))
+        return 0
     presets = ["tiny"] if args.quick else [p.strip() for p in args.presets.split(",") if p.strip()]
     samples = 64 if args.quick else args.samples
     print(format_row("machine", matmul_f32_gflops=matmul_gflops(1024 if args.quick else 2048,

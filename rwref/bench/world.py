@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from .common import format_row, peak_traced_mb, time_call
+from .common import format_row, peak_traced_mb, print_profile, profile_step, time_call
 
 SHAPES = {
     "tiny": dict(hw=25, dim=64, heads=4, blocks=2, scales=2, K=128, D=16, batch=2),
@@ -134,32 +134,15 @@ def measure(name: str, kernel: str, repeats: int) -> dict:
             "peak_mb": peak_traced_mb(step), "params": model.num_params()}
 
 
-def profile_rows(steps: int = 3, top: int = 18) -> list:
+def profile_rows(steps: int = 3, top: int = 18):
     """[(function, calls per step, seconds per step, share of the step)] for the tiny step."""
-    import cProfile
-    import pstats
-
     from ..world.train import loss_and_grads
     model, opt, batch = _setup(SHAPES["tiny"], "numba")
 
     def step():
         _, grads, _ = loss_and_grads(model, batch, 1.0)
         opt.step(grads)
-    step()
-    prof = cProfile.Profile()
-    t0 = time.perf_counter()
-    prof.enable()
-    for _ in range(steps):
-        step()
-    prof.disable()
-    total = (time.perf_counter() - t0) / steps
-    stats = pstats.Stats(prof).stats
-    rows = []
-    for (path, line, fn), (_, calls, own, _, _) in stats.items():
-        where = path.split("rwref/")[-1] if "rwref/" in path else ""
-        rows.append((f"{where}:{fn}" if where else fn, calls / steps, own / steps))
-    rows.sort(key=lambda r: -r[2])
-    return [(name, calls, sec, sec / total) for name, calls, sec in rows[:top]], total
+    return profile_step(step, steps, top)
 
 
 def gemm_floor(repeats: int = 5) -> dict:
@@ -185,10 +168,7 @@ def run(args) -> int:
         print_gemm_floor("world tiny", gemm_floor(max(1, args.repeats)))
         return 0
     if args.profile:
-        rows, total = profile_rows()
-        print(format_row("world step tiny profiled", step_s=total))
-        for name, calls, sec, share in rows:
-            print(f"  {name:<58} calls={calls:<6.0f} ms={sec * 1e3:8.2f}  share={share:6.1%}")
+        print_profile("world step tiny profiled", *profile_rows())
         return 0
     if args.against:
         from .against import compare_against

@@ -80,3 +80,29 @@ def test_world_snippet_imports_in_the_issue_22_base(tmp_path):
     assert any("loss_and_grads" in line for line in imports)
     probe = "\n".join(imports + ['print(json.dumps({"step_s": 1.0}))'])
     assert time_in_tree(tree, probe) == 1.0
+
+
+def test_img2occ_step_source_runs_its_imports_in_the_issue_22_base(tmp_path):
+    # --against pastes tiny_step's source into both trees: its imports and the pinned
+    # TrainOptions fields must exist in the older tree too
+    import ast
+    import inspect
+    import subprocess
+
+    from rwref.bench.against import REPO
+    from rwref.bench.img2occ import against_snippet, tiny_step
+    known = subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", ISSUE_22_BASE + "^{commit}"],
+                           capture_output=True)
+    if known.returncode != 0:
+        pytest.skip(f"this checkout's git history does not hold {ISSUE_22_BASE}")
+    source = inspect.getsource(tiny_step)
+    assert source in against_snippet(1)
+    func = ast.parse(source).body[0]
+    imports = [ast.unparse(n) for n in func.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert any("objective_from_options" in line for line in imports)
+    probe = "\n".join(["import json"] + imports + [
+        "TrainOptions(depth_net_weight=1.0, termination_weight=3.0, sem2d_weight=1.0)",
+        "random_batch, Img2Occ, AdamW, get_preset",
+        'print(json.dumps({"step_s": 1.0}))'])
+    tree = export_revision(ISSUE_22_BASE, tmp_path)
+    assert time_in_tree(tree, probe) == 1.0

@@ -68,3 +68,31 @@ def test_a_parent_on_openmp_threads_gets_a_clear_error():
     if r.stdout.startswith("skip"):
         pytest.skip(r.stdout.strip())      # TBB or workqueue: forking is not refused
     assert "fresh process" in r.stdout, r.stdout
+
+
+def test_tiny_step_trains_every_parameter_and_stays_finite():
+    # the step --profile and --against time is a real training step: AdamW moves the weights
+    # (two steps: the view MLP's second layer starts at zero, so its first layer's bias gets
+    # a gradient from the second step on)
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent("""
+        import gc
+        import numpy as np
+        from rwref.bench import img2occ
+        from rwref.img2occ.model import Img2Occ
+        seen = []
+        init = Img2Occ.__init__
+        def spy(self, *a, **k):
+            init(self, *a, **k)
+            seen.append(self)
+        Img2Occ.__init__ = spy
+        step = img2occ.tiny_step()
+        model = seen[0]
+        before = {k: v.copy() for k, v in model.params.items()}
+        step(); step()
+        moved = sum(not np.array_equal(before[k], v) for k, v in model.params.items())
+        assert all(np.isfinite(v).all() for v in model.params.values())
+        print(moved, len(before))
+    """)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    moved, total = map(int, r.stdout.split())
+    assert total > 10 and moved == total

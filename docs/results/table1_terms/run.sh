@@ -5,7 +5,8 @@
 # (`rwref eval learning-curve` with one point: train, calibrate, write labels, score).
 # Run from the repository root, alone (2 threads):
 #   bash docs/results/table1_terms/run.sh NAME SEED [DATA] [WORK]
-# NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default | helpful
+# NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default | helpful |
+#       no_term | no_term_mf1 | no_term_mf2
 set -euo pipefail
 NAME=${1:?usage: run.sh NAME SEED [DATA] [WORK]}
 SEED=${2:?usage: run.sh NAME SEED [DATA] [WORK]}
@@ -22,6 +23,11 @@ case "$NAME" in
   default)       FLAGS=() ;;
   # the extras that helped one at a time, together: a candidate default
   helpful)       FLAGS=(--paper-loss --class-weights inv_sqrt --sem2d-weight 1 --encoder-steps 1200) ;;
+  # the default without the one extra that hurt on every seed (L_term), and that objective
+  # on the cameras of the keyframes t-K..t+K too (multi-frame 2D labels, issue 19 item 2)
+  no_term)       FLAGS=(--termination-weight 0) ;;
+  no_term_mf1)   FLAGS=(--termination-weight 0 --multi-frame 1) ;;
+  no_term_mf2)   FLAGS=(--termination-weight 0 --multi-frame 2) ;;
   *) echo "run.sh: unknown NAME $NAME" >&2; exit 2 ;;
 esac
 start=$(date +%s)
