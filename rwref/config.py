@@ -90,6 +90,9 @@ class Img2OccConfig:
     lr: float = 3e-3
     batch_samples: int = 1
     encoder_steps: int = 1200  # the 2D warm-up of the image encoder (img2occ/pretrain.py)
+    # multi-frame 2D labels (img2occ/multiframe.py): Eq. 6-7 also on the cameras of the
+    # keyframes t-K .. t+K. K = 2 by measurement (docs/results.md, Table 1 one extra at a time)
+    multi_frame: int = 2
 
 
 @dataclass(frozen=True)
@@ -142,7 +145,7 @@ PRESETS: dict[str, Preset] = {
         data=DataConfig(num_scenes=2, keyframes_per_scene=14, val_scenes=1, test_scenes=0,
                         lidar_beams=16, lidar_azimuth_steps=256),
         img2occ=Img2OccConfig(feat_channels=8, vox_channels=8, mlp_hidden=8, steps=20,
-                              encoder_steps=10),
+                              encoder_steps=10, multi_frame=0),  # smoke: the current frame only
         vae=VAEConfig(embed_dim=4, channels=(16, 16), downsample=2, code_dim=8,
                       codebook_size=32, steps=20),
         world=WorldConfig(dim=16, heads=2, blocks_per_scale=1, num_scales=2, steps=20),

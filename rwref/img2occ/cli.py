@@ -66,10 +66,11 @@ def add_img2occ_training_arguments(t, out_help: str) -> None:
     t.add_argument("--encoder-steps", type=nonneg_int, default=None,
                    help="2D warm-up steps of the image encoder before the end-to-end training "
                         "(default: the preset's; 0 = none)")
-    t.add_argument("--multi-frame", type=nonneg_int, default=0, metavar="K",
+    t.add_argument("--multi-frame", type=nonneg_int, default=None, metavar="K",
                    help="also render the Gaussians into the cameras of the keyframes t-K..t+K "
                         "of the scene and supervise them with those frames' 2D labels, moving "
-                        "objects masked (Eq. 6-7; default 0: the current frame only)")
+                        "objects masked (Eq. 6-7; default: the preset's, 2 at tiny, 0 at smoke; "
+                        "0: the current frame only)")
     t.add_argument("--neighbour-weight", type=nonneg_float, default=1.0, metavar="W",
                    help="weight of the neighbour keyframes' Eq. 6-7 term (with --multi-frame)")
     t.add_argument("--stereo", action="store_true",

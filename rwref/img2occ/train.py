@@ -9,14 +9,16 @@ warms up alone for ``encoder_steps`` steps on the 2D terms L_dn + L_s2d
 One step: draw a training sample with the run's ``np.random.Generator``, render
 all six cameras, and take the default objective
 
-    L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 3 L_term + 1 L_s2d   (rwref's auxiliary
-        terms on the same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt")
+    L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 1 L_s2d   (rwref's auxiliary terms on the
+        same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt"; L_term
+        is off by default: it hurt in docs/results.md's one-extra-at-a-time table)
 
 (every auxiliary weight 0, class_weights "none" and encoder_steps 0 is Eq. 7 alone:
 ``rwref train img2occ --paper-loss``). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
 the cameras of the keyframes t-K .. t+K of its scene and scored with Eq. 6-7 against
 their own 2D labels, moving objects masked: + ``neighbour_weight`` L_nb
-(``multiframe.py``; K = 0, the default, is the current frame alone). With ``stereo``
+(``multiframe.py``; K is the preset's by default: 2 at tiny and paper, 0 at smoke,
+where K = 0 is the current frame alone). With ``stereo``
 (``rwref train img2occ --stereo``) the model is the stereo one (``ModelSpec.stereo``,
 ``stereo_head.py``): every sample's inputs, in training, validation and calibration,
 carry its previous keyframe (``previous_frame.py``); a resumed run keeps the stereo
@@ -93,15 +95,16 @@ class TrainOptions:
     # rwref's auxiliary terms (auxiliary_losses.py); all 0 (and class_weights "none") = Eq. 7 alone
     depth_net_weight: float = 1.0    # L_dn, the lifting's depth distribution
     metric_depth_weight: float = 0.0  # L_md, the rendered depth's relative error
-    termination_weight: float = 3.0   # L_term, the spread of the ray termination
+    termination_weight: float = 0.0   # L_term, the spread of the ray termination (off: it hurt)
     sem2d_weight: float = 1.0        # L_s2d, 2D semantics of the image features
     free_space_weight: float = 0.0   # L_fs, the mean opacity of the seen voxels
     encoder_steps: int | None = None  # 2D warm-up of the encoder (pretrain.py); None: preset's
     weight_decay: float = 0.01
     warmup: int = IMG2OCC_SCHEDULE.warmup_min   # warm-up steps of the cosine schedule
     threshold: float | None = None   # None: calibrate it from 2D labels (calibrate.py)
-    # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only
-    multi_frame: int = 0
+    # Eq. 6-7 on the keyframes t-K .. t+K too (multiframe.py); 0 = the current frame only,
+    # None = the preset's (2 at tiny and paper, 0 at smoke)
+    multi_frame: int | None = None
     neighbour_weight: float = 1.0    # weight of L_nb, the neighbour keyframes' term
     # the temporal stereo depth head (ModelSpec.stereo, stereo_head.py): a model option
     stereo: bool = False
@@ -204,6 +207,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     from ..data.dataset import TinyDataset
     opt_ = options or TrainOptions()
     preset = get_preset(preset_name)
+    if opt_.multi_frame is None:           # the run's meta records the K it trained with
+        opt_ = replace(opt_, multi_frame=preset.img2occ.multi_frame)
     steps = preset.img2occ.steps if opt_.steps is None else int(opt_.steps)
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")

@@ -324,7 +324,10 @@ def test_training_options_flags_and_old_meta(tmp_path):
     assert (opts.multi_frame, opts.neighbour_weight, opts.sem2d_weight) == (2, 0.5, 0.0)
     default = train_options(build_parser().parse_args(["train", "img2occ", "--data", "d",
                                                        "--out", "o"]))
-    assert (default.multi_frame, default.neighbour_weight) == (0, 1.0)
+    assert (default.multi_frame, default.neighbour_weight) == (None, 1.0)   # the preset's K
+    from rwref.config import get_preset
+    assert get_preset("tiny").img2occ.multi_frame == 2 == get_preset("paper").img2occ.multi_frame
+    assert get_preset("smoke").img2occ.multi_frame == 0
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "img2occ", "--data", "d", "--out", "o",
                                    "--multi-frame", "-1"])

@@ -39,6 +39,8 @@ def test_resume_continues_exactly(smoke_data, tmp_path):
     for k in pa:
         np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
     assert ma["rng"] == mb["rng"]
+    # K = None in the options is the preset's K, and the meta records the K trained with
+    assert ma["options"]["multi_frame"] == mb["options"]["multi_frame"] == 0
 
 
 def test_train_cli_and_bad_input(smoke_data, tmp_path, capsys):

@@ -14,18 +14,22 @@ DATA=${3:-tiny_data/generated/tiny}
 WORK=${4:-/tmp/table1_terms}
 HERE=docs/results/table1_terms
 case "$NAME" in
-  paper)         FLAGS=(--paper-loss) ;;
-  class_weights) FLAGS=(--paper-loss --class-weights inv_sqrt) ;;
-  depth_net)     FLAGS=(--paper-loss --depth-net-weight 1) ;;
-  termination)   FLAGS=(--paper-loss --termination-weight 3) ;;
-  sem2d)         FLAGS=(--paper-loss --sem2d-weight 1) ;;
-  warmup)        FLAGS=(--paper-loss --encoder-steps 1200) ;;
-  default)       FLAGS=() ;;
+  # every row names its multi-frame K and its L_term weight, so that it means the same
+  # whatever the library's defaults are (since the K = 2, no-L_term default: K = 0 here
+  # is the current frame alone, as every row but the last two was run)
+  paper)         FLAGS=(--paper-loss --multi-frame 0) ;;
+  class_weights) FLAGS=(--paper-loss --multi-frame 0 --class-weights inv_sqrt) ;;
+  depth_net)     FLAGS=(--paper-loss --multi-frame 0 --depth-net-weight 1) ;;
+  termination)   FLAGS=(--paper-loss --multi-frame 0 --termination-weight 3) ;;
+  sem2d)         FLAGS=(--paper-loss --multi-frame 0 --sem2d-weight 1) ;;
+  warmup)        FLAGS=(--paper-loss --multi-frame 0 --encoder-steps 1200) ;;
+  # all the extras: the default objective before L_term was turned off
+  default)       FLAGS=(--multi-frame 0 --termination-weight 3) ;;
   # the extras that helped one at a time, together: a candidate default
-  helpful)       FLAGS=(--paper-loss --class-weights inv_sqrt --sem2d-weight 1 --encoder-steps 1200) ;;
+  helpful)       FLAGS=(--paper-loss --multi-frame 0 --class-weights inv_sqrt --sem2d-weight 1 --encoder-steps 1200) ;;
   # the default without the one extra that hurt on every seed (L_term), and that objective
   # on the cameras of the keyframes t-K..t+K too (multi-frame 2D labels, issue 19 item 2)
-  no_term)       FLAGS=(--termination-weight 0) ;;
+  no_term)       FLAGS=(--termination-weight 0 --multi-frame 0) ;;
   no_term_mf1)   FLAGS=(--termination-weight 0 --multi-frame 1) ;;
   no_term_mf2)   FLAGS=(--termination-weight 0 --multi-frame 2) ;;
   *) echo "run.sh: unknown NAME $NAME" >&2; exit 2 ;;
