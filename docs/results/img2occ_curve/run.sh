@@ -2,7 +2,10 @@
 # The Img2Occ learning curve of docs/results.md (Table 1): the tiny preset's default
 # training, one run of 3000 end-to-end steps per seed, scored on val with the label rule
 # at 300, 1000, 2000 and 3000 steps (POINTS=300,1000 stops the run early, on the same
-# schedule). Run from the repository root, alone (2 threads):
+# schedule). The committed curve_seed*.json are of the old default: no multi-frame labels,
+# L_term on (K = 0, L_term weight 3: the "options" in each file); run today, the
+# script measures the current default (K = 2, no L_term). Run from the repository root,
+# alone (2 threads):
 #   bash docs/results/img2occ_curve/run.sh SEED [DATA] [WORK]
 set -euo pipefail
 SEED=${1:?usage: run.sh SEED [DATA] [WORK]}

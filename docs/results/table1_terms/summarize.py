@@ -18,11 +18,11 @@ ORDER = ["paper", "class_weights", "depth_net", "termination", "sem2d", "warmup"
 LABEL = {"paper": "Eq. 7 alone (`--paper-loss`)", "class_weights": "+ class weights (inv_sqrt)",
          "depth_net": "+ L_dn (weight 1)", "termination": "+ L_term (weight 3)",
          "sem2d": "+ L_s2d (weight 1)", "warmup": "+ encoder warm-up (1200 steps)",
-         "default": "all of them (the default)",
+         "default": "all of them (the old default, K = 0)",
          "helpful": "class weights + L_s2d + warm-up (no L_dn, no L_term)",
-         "no_term": "the default without L_term",
-         "no_term_mf1": "the default without L_term, multi-frame K = 1",
-         "no_term_mf2": "the default without L_term, multi-frame K = 2"}
+         "no_term": "all but L_term (K = 0)",
+         "no_term_mf1": "all but L_term, multi-frame K = 1",
+         "no_term_mf2": "**all but L_term, multi-frame K = 2 (the default)**"}
 CAR, ROAD = 4, 11
 
 
