@@ -7,16 +7,19 @@
 # script measures the current default (K = 2, no L_term). Run from the repository root,
 # alone (2 threads):
 #   bash docs/results/img2occ_curve/run.sh SEED [DATA] [WORK]
+# TAG=k2_ names the files curve_k2_seedS.json (the curve of today's default, K = 2);
+# without TAG they are curve_seedS.json, the old default's files.
 set -euo pipefail
 SEED=${1:?usage: run.sh SEED [DATA] [WORK]}
 DATA=${2:-tiny_data/generated/tiny}
 WORK=${3:-/tmp/img2occ_curve}
 HERE=docs/results/img2occ_curve
+TAG=${TAG:-}
 start=$(date +%s)
-.venv/bin/rwref eval learning-curve --data "$DATA" --preset tiny --out "$WORK/seed$SEED" \
+.venv/bin/rwref eval learning-curve --data "$DATA" --preset tiny --out "$WORK/${TAG}seed$SEED" \
   --points "${POINTS:-300,1000,2000,3000}" --steps 3000 --seed "$SEED" --val-every 500 \
   --val-samples 8 --no-progress
-cp "$WORK/seed$SEED/curve.json" "$HERE/curve_seed$SEED.json"
-cp "$WORK/seed$SEED/run/val_history.json" "$HERE/val_history_seed$SEED.json"
-echo "seed $SEED: $(( $(date +%s) - start )) s on $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')" \
+cp "$WORK/${TAG}seed$SEED/curve.json" "$HERE/curve_${TAG}seed$SEED.json"
+cp "$WORK/${TAG}seed$SEED/run/val_history.json" "$HERE/val_history_${TAG}seed$SEED.json"
+echo "${TAG}seed $SEED: $(( $(date +%s) - start )) s on $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')" \
   >> "$HERE/times.log"
