@@ -43,7 +43,7 @@ import tracemalloc
 
 import numpy as np
 
-from .common import format_row, matmul_gflops, print_profile, profile_step
+from .common import format_row, matmul_gflops, peak_rss_mb, print_profile, profile_step
 
 __all__ = ["add_arguments", "run", "volume_scene", "random_batch", "splat_volume", "raymarch_volume",
            "measure", "tiny_step", "against_snippet"]
@@ -320,6 +320,7 @@ def run(args) -> int:
     if args.profile:
         print_profile("img2occ step tiny profiled", *profile_step(tiny_step(args.seed), steps=3,
                                                                    top=24))
+        print(format_row("img2occ step tiny, this process", peak_rss_mb=peak_rss_mb()))
         return 0
     if args.against:
         from .against import compare_against
