@@ -89,7 +89,9 @@ def project_points(points: np.ndarray, cam_to_ego: np.ndarray, K: np.ndarray):
     V = _check_rig(cam_to_ego, K)
     check_array("points", points, ("N", 3))
     E = viewmats_from_cam_to_ego(cam_to_ego)
-    pc = np.einsum("vij,nj->vni", E[:, :3, :3], points) + E[:, None, :3, 3]
+    # p_cam = R p + t for every camera; a batched matmul, 17x faster than the same einsum
+    # for the 24 neighbour cameras x 80k voxels of a multi-frame step (docs/performance.md)
+    pc = points @ E[:, :3, :3].transpose(0, 2, 1) + E[:, None, :3, 3]
     z = pc[..., 2]
     ok = z > 1e-9
     zs = np.where(ok, z, 1.0)
