@@ -25,12 +25,13 @@ line divides ray marching by splatting. At ``paper`` the ray marcher would need
 ~20 GB, so it runs on a band of image rows and its numbers are scaled to the
 full images (linear in the number of rays; the line says "extrapolated").
 
-``--profile``: cProfile's own time per function over tiny training steps (forward, the
-objective of ``TrainOptions()``, backward and AdamW), as a share of the step.
-``--against REV``: that tiny step of this checkout against the commit REV, timed in
-alternating subprocesses (``against.py``), both with the same objective (Eq. 7 +
-L_dn + L_term + L_s2d at their weights of 393f970, no class weights) on the same
-random batch, so the ratio is the code's, not the objective's.
+``--profile``: cProfile's own time per function over the tiny training step of
+``tiny_step`` (forward, a pinned objective: Eq. 7 + L_dn + L_term + L_s2d at their weights
+of 393f970, no class weights; backward and AdamW), as a share of the step.
+``--against REV``: the same step of this checkout against the commit REV, timed in
+alternating subprocesses (``against.py``) on the same random batch, so the ratio is the
+code's, not the objective's. Both time the six current cameras only; the multi-frame step
+the default trains is profiled by docs/results/img2occ_profile/profile_multiframe.py.
 """
 
 from __future__ import annotations
