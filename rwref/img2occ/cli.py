@@ -3,6 +3,7 @@
     rwref train img2occ --data DIR --preset smoke|tiny|paper --out RUN_DIR [--steps N] [--seed S]
         [--lr LR] [--val-every K] [--val-samples M] [--class-weights none|inv_sqrt]
         [--multi-frame K] [--neighbour-weight W]   (Eq. 6-7 on keyframes t-K..t+K too)
+        [--neighbour-metric-depth-weight W]   (L_md on those cameras too)
         [--stereo]   (the temporal stereo depth head: the previous keyframe's features too)
     rwref labels generate --checkpoint RUN_DIR/checkpoint.npz --data DIR --out DIR
         [--split all|train|val] [--threshold P] [--full-blocks]
@@ -73,6 +74,9 @@ def add_img2occ_training_arguments(t, out_help: str) -> None:
                         "0: the current frame only)")
     t.add_argument("--neighbour-weight", type=nonneg_float, default=1.0, metavar="W",
                    help="weight of the neighbour keyframes' Eq. 6-7 term (with --multi-frame)")
+    t.add_argument("--neighbour-metric-depth-weight", type=nonneg_float, default=0.0,
+                   metavar="W", help="weight of L_md on the neighbour keyframes' cameras "
+                   "(inside their term, with --multi-frame; 0 = off)")
     t.add_argument("--stereo", action="store_true",
                    help="temporal stereo depth: the depth head also sees the matching cost "
                         "against the previous keyframe's features (stereo_head.py; a resumed "
@@ -172,6 +176,7 @@ def train_options(args):
                         depth_weight=args.depth_weight, threshold=args.threshold,
                         checkpoint_every=args.checkpoint_every,
                         multi_frame=args.multi_frame, neighbour_weight=args.neighbour_weight,
+                        neighbour_metric_depth_weight=args.neighbour_metric_depth_weight,
                         stereo=args.stereo)
     if args.paper_loss:
         # Eq. 7 exactly (on more cameras with --multi-frame, which is Eq. 7 there too)

@@ -28,7 +28,17 @@ neighbour image, averaged over the images with >= 2 supervising pixels
 (``losses.img2occ_loss_forward``, the current frame's own functions). Training adds
 it with a weight: L = L_i2o(t) + neighbour_weight L_nb.
 
-Backward: (dS', dD') = ``img2occ_loss_backward``(dL_nb) and, per neighbour camera,
+Optionally (not in the paper; off by default, ``metric_depth_weight`` here, the
+trainer's ``neighbour_metric_depth_weight``) the scale-aware depth term of the current
+frame, ``auxiliary_losses.metric_depth_loss_forward``, on the neighbour cameras too:
+
+    L_nb += metric_depth_weight L_md(D', d', m'),   L_md = (1/n) sum |D' - d'| / d'
+
+Eq. 6 is blind to the depth's scale; the neighbours see frame t's Gaussians from
+other places, so a wrong scale shows there as a wrong depth at every pixel.
+
+Backward: (dS', dD') = ``img2occ_loss_backward``(dL_nb) (plus, with L_md,
+metric_depth_weight dL_nb sign(D' - d') / (n d') added to dD') and, per neighbour camera,
 ``render_backward``(dS'_u, dD'_u, dA'_u = 0) -> (dmu, dq, dsigma, do_u, ds_u) of that
 camera's Gaussians (a Gaussian seen by several cameras collects each one's share in
 the model's scatter-add). No second renderer: every camera goes through
@@ -79,6 +89,8 @@ from ..data.classes import DYNAMIC_CLASSES, OCC3D_CLASSES, RAW_TO_MERGED_NAME
 from ..data.transforms import check_rigid, compose, invert_transform
 from ..core.checks import check_array, check_shape
 from ..splat.render import render, render_backward
+from .auxiliary_losses import (MetricDepthCache, metric_depth_loss_backward,
+                               metric_depth_loss_forward)
 from .geometry import camera_centres, gaussian_frustum, viewmats_from_cam_to_ego, voxel_centres
 from .inputs import IGNORE, prepare_targets
 from .losses import LossValues, img2occ_loss_backward, img2occ_loss_forward
@@ -140,6 +152,8 @@ class MultiFrameOutputs(NamedTuple):
 class MultiFrameCache(NamedTuple):
     renders: tuple           # V' RenderCache, one per neighbour camera
     loss: tuple              # Img2OccLossCache
+    metric: MetricDepthCache | None = None   # L_md's, when metric_depth_weight > 0
+    metric_depth_weight: float = 0.0
 
 
 class VoxelCotangents(NamedTuple):
@@ -331,9 +345,13 @@ def load_neighbours(dataset, i: int, spec, k: int, dtype=np.float32) -> Neighbou
 # ---------------------------------------------------------------------------- the op
 def multiframe_loss_forward(gaussians: Sequence[CameraGaussians], views: NeighbourViews,
                             targets: NeighbourTargets, background, class_weights=None,
-                            depth_weight: float = 1.0, backend: str = "numba"):
-    """L_nb: Eq. 6-7 on the neighbour cameras. ``gaussians``: one CameraGaussians per
-    neighbour camera; background (C,). -> (MultiFrameOutputs, MultiFrameCache)."""
+                            depth_weight: float = 1.0, backend: str = "numba",
+                            metric_depth_weight: float = 0.0):
+    """L_nb: Eq. 6-7 on the neighbour cameras (+ metric_depth_weight L_md, module
+    docstring). ``gaussians``: one CameraGaussians per neighbour camera; background (C,).
+    -> (MultiFrameOutputs, MultiFrameCache); values.md is L_md (0 when it is off)."""
+    if not metric_depth_weight >= 0:
+        raise ValueError(f"metric_depth_weight: expected a weight >= 0, got {metric_depth_weight!r}")
     dims = check_array("views.viewmats", views.viewmats, ("V", 4, 4))
     check_array("views.Ks", views.Ks, ("V", 3, 3), dims)
     V = dims["V"]
@@ -357,14 +375,20 @@ def multiframe_loss_forward(gaussians: Sequence[CameraGaussians], views: Neighbo
     semantic, depth, alpha = (np.concatenate([o[k] for o in outs]) for k in range(3))
     values, lcache = img2occ_loss_forward(semantic, depth, targets.labels, targets.depth,
                                           targets.mask, class_weights, depth_weight)
+    mcache = None
+    if metric_depth_weight:
+        md, mcache = metric_depth_loss_forward(depth, targets.depth, targets.mask)
+        values = values._replace(total=values.total + metric_depth_weight * md, md=md)
     return (MultiFrameOutputs(values, semantic, depth, alpha),
-            MultiFrameCache(tuple(caches), lcache))
+            MultiFrameCache(tuple(caches), lcache, mcache, float(metric_depth_weight)))
 
 
 def multiframe_loss_backward(dloss, cache: MultiFrameCache) -> tuple:
     """-> one ``RenderGrads`` (dmeans, dquats, dscales, dopacities, dcolors) per neighbour
     camera, in the shapes of its CameraGaussians."""
     dsem, ddep = img2occ_loss_backward(dloss, cache.loss)
+    if cache.metric is not None:
+        ddep = ddep + metric_depth_loss_backward(dloss * cache.metric_depth_weight, cache.metric)
     grads = []
     for u, rcache in enumerate(cache.renders):
         g = render_backward(dsem[u:u + 1], ddep[u:u + 1], np.zeros_like(ddep[u:u + 1]), rcache)
@@ -374,7 +398,8 @@ def multiframe_loss_backward(dloss, cache: MultiFrameCache) -> tuple:
 
 # ---------------------------------------------------------------------------- in the model
 def neighbour_term_forward(model, vout, centres, neighbours: Neighbours, class_weights=None,
-                           depth_weight: float = 1.0, backend: str = "numba"):
+                           depth_weight: float = 1.0, backend: str = "numba",
+                           metric_depth_weight: float = 0.0):
     """L_nb of an Img2Occ forward: frame t's volume outputs ``vout`` decoded for each
     neighbour camera (``Img2Occ.decode_camera``: its frustum's anchors, its camera centre
     for the view-dependent attributes), then ``multiframe_loss_forward``. centres (N, 3)
@@ -390,7 +415,8 @@ def neighbour_term_forward(model, vout, centres, neighbours: Neighbours, class_w
     decoded = [model.decode_camera(per_anchor, centres, views.frustum[u], views.cam_centres[u])
                for u in range(dims["V"])]
     out, cache = multiframe_loss_forward([g for g, _ in decoded], views, neighbours.targets,
-                                         model.background, class_weights, depth_weight, backend)
+                                         model.background, class_weights, depth_weight, backend,
+                                         metric_depth_weight)
     return out.values, NeighbourTermCache(tuple(c for _, c in decoded), cache,
                                           (N, per_anchor[3].shape[1]), per_anchor[0].dtype)
 

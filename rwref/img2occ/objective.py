@@ -10,7 +10,8 @@
     s2d   sem2d_weight         L_s2d, 2D semantics of the image features      rwref.nn.cross_entropy
     fs    free_space_weight    L_fs, the mean opacity of the seen voxels      auxiliary_losses.py
     nb    neighbour_weight     L_nb, Eq. 6-7 on the neighbour keyframes'      multiframe.py
-                               cameras (only when ``neighbours`` are given)
+                               cameras (only when ``neighbours`` are given),
+                               + neighbour_metric_depth_weight L_md on them
 
 A term of weight 0 is skipped: neither evaluated nor differentiated, and its
 ``LossValues`` field stays 0. Every auxiliary weight 0 (and no class weights) is the
@@ -151,9 +152,10 @@ def _free_space_backward(g, cache):
     return {"ddensity": free_space_loss_backward(g, cache)}
 
 
-def _neighbour_forward(t: TermInputs, class_weights, depth_weight, backend):
+def _neighbour_forward(t: TermInputs, class_weights, depth_weight, backend, metric_depth_weight):
     values, cache = neighbour_term_forward(t.model, t.vout, t.inputs.geometry.centres,
-                                           t.neighbours, class_weights, depth_weight, backend)
+                                           t.neighbours, class_weights, depth_weight, backend,
+                                           metric_depth_weight)
     return values.total, {"nb": values.total}, cache
 
 
@@ -165,7 +167,7 @@ def objective_terms(model: Img2Occ, class_weights=None, depth_weight: float = 1.
                     depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
                     termination_weight: float = 0.0, sem2d_weight: float = 0.0,
                     free_space_weight: float = 0.0, neighbour_weight: float = 1.0,
-                    backend: str = "numba") -> tuple:
+                    backend: str = "numba", neighbour_metric_depth_weight: float = 0.0) -> tuple:
     """The objective's terms in the order they are added (module docstring), weight-0
     terms included. ``class_weights`` (18,) or None weigh L_sem, L_s2d and L_nb's L_sem."""
     return (
@@ -181,7 +183,8 @@ def objective_terms(model: Img2Occ, class_weights=None, depth_weight: float = 1.
         LossTerm("fs", float(free_space_weight), _free_space_forward, _free_space_backward),
         LossTerm("nb", float(neighbour_weight),
                  partial(_neighbour_forward, class_weights=class_weights,
-                         depth_weight=depth_weight, backend=backend),
+                         depth_weight=depth_weight, backend=backend,
+                         metric_depth_weight=float(neighbour_metric_depth_weight)),
                  partial(_neighbour_backward, model), neighbours=True),
     )
 
@@ -204,6 +207,7 @@ class Img2OccObjective:
     L = L_sem + depth_weight L_dep (Eq. 7) + depth_net_weight L_dn
         + metric_depth_weight L_md + termination_weight L_term + sem2d_weight L_s2d
         + free_space_weight L_fs + neighbour_weight L_nb
+    (L_nb includes neighbour_metric_depth_weight L_md on the neighbour cameras)
     as the list ``self.terms`` (``objective_terms``; module docstring). All auxiliary
     weights 0 = the paper's loss alone; L_nb counts only when ``neighbours`` are given.
     forward(inputs, targets, neighbours=None) -> (L, cache); backward(dL, cache) -> ({}, grads).
@@ -214,13 +218,14 @@ class Img2OccObjective:
                  depth_net_weight: float = 0.0, metric_depth_weight: float = 0.0,
                  termination_weight: float = 0.0, sem2d_weight: float = 0.0,
                  backend: str = "numba", free_space_weight: float = 0.0,
-                 neighbour_weight: float = 1.0):
+                 neighbour_weight: float = 1.0, neighbour_metric_depth_weight: float = 0.0):
         self.model = model
         self.params = model.params
         self.backend = backend
         self.terms = objective_terms(model, class_weights, depth_weight, depth_net_weight,
                                      metric_depth_weight, termination_weight, sem2d_weight,
-                                     free_space_weight, neighbour_weight, backend)
+                                     free_space_weight, neighbour_weight, backend,
+                                     neighbour_metric_depth_weight)
 
     def run(self, inputs, targets, neighbours=None):
         """-> (LossValues, VolumeOutputs, RenderedMaps, ObjectiveCache). ``neighbours``: a

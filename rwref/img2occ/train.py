@@ -106,12 +106,14 @@ class TrainOptions:
     # None = the preset's (2 at tiny and paper, 0 at smoke)
     multi_frame: int | None = None
     neighbour_weight: float = 1.0    # weight of L_nb, the neighbour keyframes' term
+    neighbour_metric_depth_weight: float = 0.0   # L_md on the neighbour cameras too (in L_nb)
     # the temporal stereo depth head (ModelSpec.stereo, stereo_head.py): a model option
     stereo: bool = False
 
 
 # The fields a run's meta may lack (older runs) and the value those runs trained with.
-_OLD_RUN_VALUES = {"multi_frame": 0, "neighbour_weight": 1.0, "stereo": False}
+_OLD_RUN_VALUES = {"multi_frame": 0, "neighbour_weight": 1.0, "stereo": False,
+                   "neighbour_metric_depth_weight": 0.0}
 
 
 def options_from_meta(meta: dict) -> TrainOptions:
@@ -193,7 +195,8 @@ def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=Non
     return Img2OccObjective(model, class_weights, opts.depth_weight, opts.depth_net_weight,
                             opts.metric_depth_weight, opts.termination_weight, opts.sem2d_weight,
                             free_space_weight=opts.free_space_weight,
-                            neighbour_weight=opts.neighbour_weight)
+                            neighbour_weight=opts.neighbour_weight,
+                            neighbour_metric_depth_weight=opts.neighbour_metric_depth_weight)
 
 
 def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | None = None,
@@ -216,8 +219,9 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
         raise ValueError(f"class_weights: expected 'none' or 'inv_sqrt', got {opt_.class_weights!r}")
     if int(opt_.multi_frame) != opt_.multi_frame or opt_.multi_frame < 0:
         raise ValueError(f"multi_frame: expected an integer K >= 0, got {opt_.multi_frame!r}")
-    if not opt_.neighbour_weight >= 0:
-        raise ValueError(f"neighbour_weight: expected a weight >= 0, got {opt_.neighbour_weight!r}")
+    for name in ("neighbour_weight", "neighbour_metric_depth_weight"):
+        if not getattr(opt_, name) >= 0:
+            raise ValueError(f"{name}: expected a weight >= 0, got {getattr(opt_, name)!r}")
     train = train_set if train_set is not None else TinyDataset(data_root, preset, "train")
     val = val_set if val_set is not None else TinyDataset(data_root, preset, "val")
     if len(train) == 0:
@@ -232,7 +236,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
                 raise ValueError(f"{ckpt} holds a run with {key}={old.get(key)!r}, this run has "
                                  f"{key}={want!r}; use another --out folder")
         old_opts = options_from_meta(old)      # the objective must not change on resume
-        keys = ("multi_frame", "neighbour_weight") if opt_.multi_frame else ("multi_frame",)
+        keys = (("multi_frame", "neighbour_weight", "neighbour_metric_depth_weight")
+                if opt_.multi_frame else ("multi_frame",))
         for key in keys:
             if getattr(old_opts, key) != getattr(opt_, key):
                 raise ValueError(f"{ckpt} holds a run with {key}={getattr(old_opts, key)!r}, "

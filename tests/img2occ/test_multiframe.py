@@ -105,17 +105,25 @@ def gradcheck_scene():
     raise RuntimeError("gradcheck_scene: no scene with margins found")
 
 
-def test_gradcheck_of_the_multiframe_loss_on_the_gaussians():
-    """Eq. 6-7 on two neighbour cameras, back through render() to the means, rotations,
-    scales and the per-camera opacities and colours; float64, every entry."""
+@pytest.mark.parametrize("metric_depth_weight", [0.0, 0.6])
+def test_gradcheck_of_the_multiframe_loss_on_the_gaussians(metric_depth_weight):
+    """Eq. 6-7 on two neighbour cameras (and with L_md on them too), back through render()
+    to the means, rotations, scales and the per-camera opacities and colours; float64,
+    every entry."""
     g, views, targets = gradcheck_scene()
     weights = np.array([0.5, 1.5, 1.0, 2.0])
+    if metric_depth_weight:   # L_md's kink |D - d| = 0 is far from every supervising pixel
+        out, _ = multiframe_loss_forward(render_cameras(g, views), views, targets, BACKGROUND,
+                                         backend="numpy")
+        rel = np.abs(out.depth - targets.depth)[targets.mask] / targets.depth[targets.mask]
+        assert rel.min() > 1e-3
 
     def forward(means, quats, scales, opacities, colors):
         cams = render_cameras(dict(means=means, quats=quats, scales=scales, opacities=opacities,
                                    colors=colors), views)
         out, cache = multiframe_loss_forward(cams, views, targets, BACKGROUND, weights, 0.7,
-                                             backend="numpy")
+                                             backend="numpy",
+                                             metric_depth_weight=metric_depth_weight)
         return np.float64(out.values.total), cache
 
     def backward(dloss, cache):
@@ -130,6 +138,26 @@ def test_gradcheck_of_the_multiframe_loss_on_the_gaussians():
     rep = assert_gradcheck(forward, backward, g, rng=np.random.default_rng(0))
     assert {r.name for r in rep.inputs} == set(g)
     assert all(r.max_abs > 0 or abs(r.analytic) > 0 for r in rep.inputs)
+
+
+def test_the_neighbour_metric_depth_term_adds_the_mean_relative_depth_error():
+    """values.total with L_md = Eq. 6-7's total + w (1/n) sum |D' - d'| / d', by hand over
+    the supervising pixels of both neighbour cameras; values.md is that mean; a negative
+    weight is refused by name."""
+    g, views, targets = gradcheck_scene()
+    cams = render_cameras(g, views)
+    plain, _ = multiframe_loss_forward(cams, views, targets, BACKGROUND, backend="numpy")
+    with_md, _ = multiframe_loss_forward(cams, views, targets, BACKGROUND, backend="numpy",
+                                         metric_depth_weight=0.6)
+    m = targets.mask
+    by_hand = np.mean(np.abs(plain.depth[m] - targets.depth[m]) / targets.depth[m])
+    assert plain.values.md == 0.0
+    assert with_md.values.md == pytest.approx(by_hand, rel=1e-12)
+    assert with_md.values.total == pytest.approx(plain.values.total + 0.6 * by_hand, rel=1e-12)
+    assert (with_md.values.sem, with_md.values.dep) == (plain.values.sem, plain.values.dep)
+    with pytest.raises(ValueError, match="metric_depth_weight"):
+        multiframe_loss_forward(cams, views, targets, BACKGROUND, backend="numpy",
+                                metric_depth_weight=-1.0)
 
 
 def test_the_pose_direction_puts_the_blob_where_the_neighbour_camera_sees_it():
@@ -192,6 +220,17 @@ def test_identity_motion_makes_the_neighbour_term_the_current_frame_term():
     assert set(g0) == set(g1) == set(model.params)
     for k in g0:
         np.testing.assert_allclose(g1[k], 1.5 * g0[k], rtol=1e-9, atol=1e-13, err_msg=k)
+    # L_md on the neighbours (weight 0.3) is the current frame's L_md (weight 0.3) there
+    md_t = Img2OccObjective(model, metric_depth_weight=0.3, **kw)
+    md_nb = Img2OccObjective(model, neighbour_weight=0.5, neighbour_metric_depth_weight=0.3, **kw)
+    v2, _, _, c2 = md_t.run(inputs, targets)
+    v3, _, _, c3 = md_nb.run(inputs, targets, neighbours)
+    assert v2.md > 0 and v3.md == 0.0                    # L_md of frame t is off in md_nb
+    assert v3.nb == pytest.approx(v2.total, rel=1e-13)
+    assert v3.total == pytest.approx(v0.total + 0.5 * v2.total, rel=1e-13)
+    g2, g3 = md_t.backward(1.0, c2)[1], md_nb.backward(1.0, c3)[1]
+    for k in g0:
+        np.testing.assert_allclose(g3[k], g0[k] + 0.5 * g2[k], rtol=1e-9, atol=1e-13, err_msg=k)
 
 
 def test_projected_boxes_mask_the_pixels_a_hand_projection_gives():
@@ -322,6 +361,10 @@ def test_training_options_flags_and_old_meta(tmp_path):
                                       "--paper-loss"])
     opts = train_options(args)
     assert (opts.multi_frame, opts.neighbour_weight, opts.sem2d_weight) == (2, 0.5, 0.0)
+    assert opts.neighbour_metric_depth_weight == 0.0
+    md = train_options(build_parser().parse_args(["train", "img2occ", "--data", "d", "--out",
+                                                  "o", "--neighbour-metric-depth-weight", "0.3"]))
+    assert md.neighbour_metric_depth_weight == 0.3
     default = train_options(build_parser().parse_args(["train", "img2occ", "--data", "d",
                                                        "--out", "o"]))
     assert (default.multi_frame, default.neighbour_weight) == (None, 1.0)   # the preset's K
@@ -335,10 +378,14 @@ def test_training_options_flags_and_old_meta(tmp_path):
     old = {"options": {"seed": 3, "depth_weight": 0.5, "a_field_from_the_future": 1}}
     o = options_from_meta(old)
     assert (o.multi_frame, o.neighbour_weight, o.seed, o.depth_weight) == (0, 1.0, 3, 0.5)
+    assert o.neighbour_metric_depth_weight == 0.0
     assert options_from_meta({"options": {"multi_frame": 2}}).multi_frame == 2
     with pytest.raises(ValueError, match="multi_frame"):
         train_img2occ(tmp_path, "smoke", tmp_path / "run", TrainOptions(multi_frame=-1),
                       progress=False)
+    with pytest.raises(ValueError, match="neighbour_metric_depth_weight"):
+        train_img2occ(tmp_path, "smoke", tmp_path / "run",
+                      TrainOptions(neighbour_metric_depth_weight=-0.5), progress=False)
     if not os.path.isdir(SMOKE):
         return
     # resuming a run of the old kind (no multi_frame in its meta) with K = 1 is refused
