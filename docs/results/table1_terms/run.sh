@@ -6,7 +6,7 @@
 # Run from the repository root, alone (2 threads):
 #   bash docs/results/table1_terms/run.sh NAME SEED [DATA] [WORK]
 # NAME: paper | class_weights | depth_net | termination | sem2d | warmup | default | helpful |
-#       no_term | no_term_mf1 | no_term_mf2 | no_term_mf2_md
+#       no_term | no_term_mf1 | no_term_mf2 | no_term_mf2_md | no_term_mf2_md_all
 set -euo pipefail
 NAME=${1:?usage: run.sh NAME SEED [DATA] [WORK]}
 SEED=${2:?usage: run.sh NAME SEED [DATA] [WORK]}
@@ -35,6 +35,9 @@ case "$NAME" in
   # today's default plus the scale-aware depth term L_md (weight 1): Eq. 6 is a Pearson
   # term, blind to the depth's scale, and the default's rendered depth is 20-24 % off
   no_term_mf2_md) FLAGS=(--termination-weight 0 --multi-frame 2 --metric-depth-weight 1) ;;
+  # ... and L_md on the neighbours' cameras too (inside L_nb)
+  no_term_mf2_md_all) FLAGS=(--termination-weight 0 --multi-frame 2 --metric-depth-weight 1
+                             --neighbour-metric-depth-weight 1) ;;
   *) echo "run.sh: unknown NAME $NAME" >&2; exit 2 ;;
 esac
 start=$(date +%s)
