@@ -8,6 +8,11 @@ there), times ``repeats`` steps and prints the best; the ratio is old best / new
 
 The step is named by a snippet both trees can run: it must print one JSON line
 {"step_s": ...}. The snippets live with their benchmarks (``world.py``, ``vae.py``).
+``time_in_tree`` appends one more line to every snippet, which prints the process's
+peak RSS (VmHWM of /proc/self/status: the high-water mark of this program's own memory
+since its exec; getrusage's ru_maxrss would also count the forked parent's pages), so
+each side's peak memory is its own whatever the snippet; ``compare_against`` reports
+the largest over the rounds.
 """
 
 from __future__ import annotations
@@ -42,24 +47,39 @@ def export_revision(rev: str, dest: Path) -> Path:
     return dest / "tree"
 
 
-def time_in_tree(tree: Path, snippet: str, timeout_s: float = 900) -> float:
-    """Run ``snippet`` with rwref imported from ``tree``; return its step_s."""
+# Appended to every snippet: the peak resident memory of the process that ran it, in MB
+# (the "VmHWM:   123456 kB" line).
+_PEAK_RSS_LINE = ('\nimport json as _json\n'
+                  '_hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM:")]\n'
+                  'print(_json.dumps({"peak_rss_mb": float(_hwm[0].split()[1]) / 1024.0}))\n')
+
+
+def time_in_tree(tree: Path, snippet: str, timeout_s: float = 900) -> dict:
+    """Run ``snippet`` with rwref imported from ``tree``; return {"step_s": its step_s,
+    "peak_rss_mb": the process's peak RSS}."""
     env = dict(os.environ, PYTHONPATH=str(tree), PYTHONDONTWRITEBYTECODE="1")
-    proc = subprocess.run([sys.executable, "-c", snippet], cwd=str(tree), env=env,
-                          capture_output=True, text=True, timeout=timeout_s)
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    if proc.returncode != 0 or not lines:
+    proc = subprocess.run([sys.executable, "-c", snippet + _PEAK_RSS_LINE], cwd=str(tree),
+                          env=env, capture_output=True, text=True, timeout=timeout_s)
+    found = {}
+    for line in proc.stdout.splitlines():
+        if line.startswith("{"):
+            found.update(json.loads(line))
+    if proc.returncode != 0 or "step_s" not in found or "peak_rss_mb" not in found:
         raise SystemExit(f"bench --against: the step failed in {tree}:\n{proc.stderr[-2000:]}")
-    return float(json.loads(lines[-1])["step_s"])
+    return {"step_s": float(found["step_s"]), "peak_rss_mb": float(found["peak_rss_mb"])}
 
 
 def compare_against(rev: str, snippet: str, rounds: int = 3) -> dict:
-    """Best step time of REV and of this checkout, alternating ``rounds`` times each."""
+    """Best step time and largest peak RSS of REV and of this checkout, alternating
+    ``rounds`` times each."""
     with tempfile.TemporaryDirectory(prefix="rwref-against-") as tmp:
         old_tree = export_revision(rev, Path(tmp))
         old, new = [], []
         for _ in range(rounds):
             old.append(time_in_tree(old_tree, snippet))
             new.append(time_in_tree(REPO, snippet))
-    return {"old_s": min(old), "new_s": min(new), "speedup": min(old) / min(new),
-            "old_all": old, "new_all": new}
+    old_s, new_s = (min(r["step_s"] for r in runs) for runs in (old, new))
+    return {"old_s": old_s, "new_s": new_s, "speedup": old_s / new_s,
+            "old_peak_rss_mb": max(r["peak_rss_mb"] for r in old),
+            "new_peak_rss_mb": max(r["peak_rss_mb"] for r in new),
+            "old_all": [r["step_s"] for r in old], "new_all": [r["step_s"] for r in new]}

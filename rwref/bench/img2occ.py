@@ -326,8 +326,10 @@ def run(args) -> int:
     if args.against:
         from .against import compare_against
         r = compare_against(args.against, against_snippet(args.repeats), rounds=max(1, args.rounds))
-        print(format_row(f"img2occ step tiny [{args.against}]", step_s=r["old_s"]))
-        print(format_row("img2occ step tiny [this checkout]", step_s=r["new_s"]))
+        print(format_row(f"img2occ step tiny [{args.against}]", step_s=r["old_s"],
+                         peak_rss_mb=r["old_peak_rss_mb"]))
+        print(format_row("img2occ step tiny [this checkout]", step_s=r["new_s"],
+                         peak_rss_mb=r["new_peak_rss_mb"]))
         print(format_row(f"img2occ step tiny ratio vs {args.against}", old_over_new=r["speedup"]))
         return 0
     presets = ["tiny"] if args.quick else [p.strip() for p in args.presets.split(",") if p.strip()]

@@ -370,8 +370,10 @@ def run(args) -> int:
         snippet = STEP_SNIPPET.replace("REPEATS", str(max(1, args.repeats)))
         r = compare_against(args.against, snippet, rounds=max(1, args.rounds))
         label = "(b) voxels render fwd+bwd, 6 cameras"
-        print(format_row(f"{label} [{args.against}]", step_s=r["old_s"]))
-        print(format_row(f"{label} [this checkout]", step_s=r["new_s"]))
+        print(format_row(f"{label} [{args.against}]", step_s=r["old_s"],
+                         peak_rss_mb=r["old_peak_rss_mb"]))
+        print(format_row(f"{label} [this checkout]", step_s=r["new_s"],
+                         peak_rss_mb=r["new_peak_rss_mb"]))
         print(format_row(f"{label} ratio vs {args.against}", old_over_new=r["speedup"]))
         return 0
     rng = np.random.default_rng(args.seed)

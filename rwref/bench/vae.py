@@ -142,8 +142,10 @@ def run(args) -> int:
         from .against import compare_against
         r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(repeats)),
                             rounds=max(1, args.rounds))
-        print(format_row(f"vae tiny vqvae B=1 train iter [{args.against}]", iter_s=r["old_s"]))
-        print(format_row("vae tiny vqvae B=1 train iter [this checkout]", iter_s=r["new_s"]))
+        print(format_row(f"vae tiny vqvae B=1 train iter [{args.against}]", iter_s=r["old_s"],
+                         peak_rss_mb=r["old_peak_rss_mb"]))
+        print(format_row("vae tiny vqvae B=1 train iter [this checkout]", iter_s=r["new_s"],
+                         peak_rss_mb=r["new_peak_rss_mb"]))
         print(format_row(f"vae tiny vqvae ratio vs {args.against}", old_over_new=r["speedup"]))
         return 0
     if args.trunk_options:

@@ -15,13 +15,25 @@ print(json.dumps({"step_s": 1.0 if os.getcwd() in rwref.__file__ else 99.0}))
 def test_each_tree_imports_its_own_rwref(tmp_path):
     tree = export_revision("HEAD", tmp_path)
     assert (tree / "rwref" / "__init__.py").is_file()
-    assert time_in_tree(tree, SNIPPET) == 1.0
+    assert time_in_tree(tree, SNIPPET)["step_s"] == 1.0
+
+
+def test_each_side_reports_its_own_peak_rss(tmp_path):
+    # a snippet that holds 200 MB at its peak: its process's peak RSS, not this one's
+    tree = export_revision("HEAD", tmp_path)
+    big = ("import numpy as np\nx = np.ones(25_000_000)\n"
+           "print('{\"step_s\": 1.0}')\n")
+    small = time_in_tree(tree, "print('{\"step_s\": 1.0}')")["peak_rss_mb"]
+    held = time_in_tree(tree, big)["peak_rss_mb"]
+    assert 1.0 < small < 150.0
+    assert held - small > 180.0
 
 
 def test_compare_against_head_reports_both_sides():
     r = compare_against("HEAD", SNIPPET, rounds=2)
     assert r["old_s"] == 1.0 and r["new_s"] == 1.0 and r["speedup"] == 1.0
     assert len(r["old_all"]) == 2 and len(r["new_all"]) == 2
+    assert r["old_peak_rss_mb"] > 1.0 and r["new_peak_rss_mb"] > 1.0
 
 
 def test_unknown_revision_is_named(tmp_path):
@@ -79,7 +91,7 @@ def test_world_snippet_imports_in_the_issue_22_base(tmp_path):
     imports = [ast.unparse(n) for n in body if isinstance(n, (ast.Import, ast.ImportFrom, ast.Try))]
     assert any("loss_and_grads" in line for line in imports)
     probe = "\n".join(imports + ['print(json.dumps({"step_s": 1.0}))'])
-    assert time_in_tree(tree, probe) == 1.0
+    assert time_in_tree(tree, probe)["step_s"] == 1.0
 
 
 def test_img2occ_step_source_runs_its_imports_in_the_issue_22_base(tmp_path):
@@ -105,4 +117,4 @@ def test_img2occ_step_source_runs_its_imports_in_the_issue_22_base(tmp_path):
         "random_batch, Img2Occ, AdamW, get_preset",
         'print(json.dumps({"step_s": 1.0}))'])
     tree = export_revision(ISSUE_22_BASE, tmp_path)
-    assert time_in_tree(tree, probe) == 1.0
+    assert time_in_tree(tree, probe)["step_s"] == 1.0
