@@ -78,8 +78,9 @@ from .predict import predict_occupancy
 from .run_files import (CALIBRATION_NAME, CHECKPOINT_NAME, METRICS_NAME, MODEL_TAG, VAL_NAME,
                         read_threshold)
 
-__all__ = ["TrainOptions", "train_img2occ", "class_weights_from_labels", "validate",
-           "write_calibration", "options_from_meta", "objective_from_options", "run_spec"]
+__all__ = ["TrainOptions", "train_img2occ", "prepare_step_inputs", "class_weights_from_labels",
+           "validate", "write_calibration", "options_from_meta", "objective_from_options",
+           "run_spec"]
 
 
 @dataclass
@@ -190,6 +191,16 @@ def write_calibration(model: Img2Occ, train, out_dir, step: int,
                        "surface_layers": layers})
 
 
+def prepare_step_inputs(dataset, i: int, spec, multi_frame: int, dtype):
+    """What one training step of sample i reads: (Img2OccInputs with the previous keyframe
+    when the model has the stereo head, Img2OccTargets, the neighbours t-K .. t+K or None
+    at K = 0)."""
+    inputs, targets = prepare_sample(dataset[i], spec, dtype)
+    inputs = with_previous_frame(inputs, dataset, i, spec)
+    neighbours = load_neighbours(dataset, i, spec, multi_frame, dtype) if multi_frame else None
+    return inputs, targets, neighbours
+
+
 def objective_from_options(model: Img2Occ, opts: TrainOptions, class_weights=None):
     """The training objective of ``opts`` (class weights passed in, or none)."""
     return Img2OccObjective(model, class_weights, opts.depth_weight, opts.depth_net_weight,
@@ -281,10 +292,8 @@ def train_img2occ(data_root, preset_name: str, out_dir, options: TrainOptions | 
     def step_fn(step, rng):
         t0 = time.perf_counter()
         i = int(rng.integers(len(train)))
-        inputs, targets = prepare_sample(train[i], spec, model.dtype)
-        inputs = with_previous_frame(inputs, train, i, spec)
-        neighbours = (load_neighbours(train, i, spec, opt_.multi_frame, model.dtype)
-                      if opt_.multi_frame else None)
+        inputs, targets, neighbours = prepare_step_inputs(train, i, spec, opt_.multi_frame,
+                                                          model.dtype)
         values, _, maps, cache = objective.run(inputs, targets, neighbours)
         _, grads = objective.backward(1.0, cache)
         timing["steps"] += 1

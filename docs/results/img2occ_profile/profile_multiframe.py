@@ -19,11 +19,9 @@ import numpy as np  # noqa: E402  (after the process settings, as every rwref co
 from rwref.bench.common import machine_header, print_profile, profile_step  # noqa: E402
 from rwref.config import get_preset  # noqa: E402
 from rwref.data.dataset import TinyDataset  # noqa: E402
-from rwref.img2occ.inputs import prepare_sample  # noqa: E402
 from rwref.img2occ.model import Img2Occ, ModelSpec  # noqa: E402
-from rwref.img2occ.multiframe import load_neighbours  # noqa: E402
-from rwref.img2occ.previous_frame import with_previous_frame  # noqa: E402
-from rwref.img2occ.train import TrainOptions, objective_from_options  # noqa: E402
+from rwref.img2occ.train import (TrainOptions, objective_from_options,  # noqa: E402
+                                 prepare_step_inputs)
 
 
 def main(data: str = "tiny_data/generated/tiny") -> None:
@@ -37,10 +35,7 @@ def main(data: str = "tiny_data/generated/tiny") -> None:
 
     def step():
         i = int(rng.integers(len(train)))
-        inputs, targets = prepare_sample(train[i], spec, model.dtype)
-        inputs = with_previous_frame(inputs, train, i, spec)
-        _, _, _, cache = objective.run(inputs, targets, load_neighbours(train, i, spec, k,
-                                                                         model.dtype))
+        _, _, _, cache = objective.run(*prepare_step_inputs(train, i, spec, k, model.dtype))
         objective.backward(1.0, cache)
     print(machine_header())
     print_profile(f"img2occ tiny step, K = {k}, real sample", *profile_step(step, steps=3, top=25))
