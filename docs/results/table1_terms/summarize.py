@@ -14,7 +14,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ORDER = ["paper", "class_weights", "depth_net", "termination", "sem2d", "warmup", "default",
-         "helpful", "no_term", "no_term_mf1", "no_term_mf2"]
+         "helpful", "no_term", "no_term_mf1", "no_term_mf2", "no_term_mf2_md",
+         "no_term_mf2_md_all"]
 LABEL = {"paper": "Eq. 7 alone (`--paper-loss`)", "class_weights": "+ class weights (inv_sqrt)",
          "depth_net": "+ L_dn (weight 1)", "termination": "+ L_term (weight 3)",
          "sem2d": "+ L_s2d (weight 1)", "warmup": "+ encoder warm-up (1200 steps)",
@@ -22,7 +23,9 @@ LABEL = {"paper": "Eq. 7 alone (`--paper-loss`)", "class_weights": "+ class weig
          "helpful": "class weights + L_s2d + warm-up (no L_dn, no L_term)",
          "no_term": "all but L_term (K = 0)",
          "no_term_mf1": "all but L_term, multi-frame K = 1",
-         "no_term_mf2": "**all but L_term, multi-frame K = 2 (the default)**"}
+         "no_term_mf2": "**all but L_term, multi-frame K = 2 (the default)**",
+         "no_term_mf2_md": "the default + L_md (weight 1) on frame t",
+         "no_term_mf2_md_all": "the default + L_md (weight 1) on frame t and the neighbours"}
 CAR, ROAD = 4, 11
 
 
