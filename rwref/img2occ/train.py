@@ -9,9 +9,10 @@ warms up alone for ``encoder_steps`` steps on the 2D terms L_dn + L_s2d
 One step: draw a training sample with the run's ``np.random.Generator``, render
 all six cameras, and take the default objective
 
-    L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 1 L_s2d   (rwref's auxiliary terms on the
-        same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt"; L_term
-        is off by default: it hurt in docs/results.md's one-extra-at-a-time table)
+    L = L_sem + L_dep (Eq. 6-7)  +  1 L_dn + 1 L_md + 1 L_s2d   (rwref's auxiliary terms
+        on the same 2D labels, ``auxiliary_losses.py``; L_sem class-weighted "inv_sqrt";
+        L_term is off by default: it hurt in docs/results.md's one-extra-at-a-time table;
+        L_md, the scale-aware depth term, is on: Eq. 6 is blind to the depth's scale)
 
 (every auxiliary weight 0, class_weights "none" and encoder_steps 0 is Eq. 7 alone:
 ``rwref train img2occ --paper-loss``). With ``multi_frame`` K > 0 the Gaussians of the sample are also rendered into
@@ -95,7 +96,7 @@ class TrainOptions:
     depth_weight: float = 1.0        # L_dep of Eq. 7
     # rwref's auxiliary terms (auxiliary_losses.py); all 0 (and class_weights "none") = Eq. 7 alone
     depth_net_weight: float = 1.0    # L_dn, the lifting's depth distribution
-    metric_depth_weight: float = 0.0  # L_md, the rendered depth's relative error
+    metric_depth_weight: float = 1.0  # L_md, the rendered depth's relative error (frame t)
     termination_weight: float = 0.0   # L_term, the spread of the ray termination (off: it hurt)
     sem2d_weight: float = 1.0        # L_s2d, 2D semantics of the image features
     free_space_weight: float = 0.0   # L_fs, the mean opacity of the seen voxels

@@ -18,7 +18,7 @@ TAG=${TAG:-}
 start=$(date +%s)
 .venv/bin/rwref eval learning-curve --data "$DATA" --preset tiny --out "$WORK/${TAG}seed$SEED" \
   --points "${POINTS:-300,1000,2000,3000}" --steps 3000 --seed "$SEED" --val-every 500 \
-  --val-samples 8 --no-progress
+  --val-samples 8 --no-progress ${FLAGS:-}
 cp "$WORK/${TAG}seed$SEED/curve.json" "$HERE/curve_${TAG}seed$SEED.json"
 cp "$WORK/${TAG}seed$SEED/run/val_history.json" "$HERE/val_history_${TAG}seed$SEED.json"
 echo "${TAG}seed $SEED: $(( $(date +%s) - start )) s on $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')" \

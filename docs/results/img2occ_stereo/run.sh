@@ -15,7 +15,7 @@ test -f "$MONO/step_00300/checkpoint.npz" || { echo "run.sh: no $MONO/step_00300
 start=$(date +%s)
 .venv/bin/rwref eval learning-curve --data "$DATA" --preset tiny --out "$WORK/stereo_seed$SEED" \
   --points 300 --steps 300 --seed "$SEED" --val-every 300 --val-samples 8 --no-progress --stereo \
-  --multi-frame 0 --termination-weight 3   # the old default, as table1_terms's `default` row
+  --multi-frame 0 --termination-weight 3 --metric-depth-weight 0   # table1_terms's `default` row
 cp "$WORK/stereo_seed$SEED/curve.json" "$HERE/stereo_seed$SEED.json"
 echo "stereo seed $SEED: $(( $(date +%s) - start )) s on $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')" \
   >> "$HERE/times.log"

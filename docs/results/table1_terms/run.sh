@@ -14,9 +14,9 @@ DATA=${3:-tiny_data/generated/tiny}
 WORK=${4:-/tmp/table1_terms}
 HERE=docs/results/table1_terms
 case "$NAME" in
-  # every row names its multi-frame K and its L_term weight, so that it means the same
-  # whatever the library's defaults are (since the K = 2, no-L_term default: K = 0 here
-  # is the current frame alone, as every row but the last two was run)
+  # every row names its multi-frame K and its L_term and L_md weights, so that it means the
+  # same whatever the library's defaults are (K = 0 here is the current frame alone, as every
+  # row before the multi-frame ones was run; --paper-loss sets every extra to 0)
   paper)         FLAGS=(--paper-loss --multi-frame 0) ;;
   class_weights) FLAGS=(--paper-loss --multi-frame 0 --class-weights inv_sqrt) ;;
   depth_net)     FLAGS=(--paper-loss --multi-frame 0 --depth-net-weight 1) ;;
@@ -24,14 +24,14 @@ case "$NAME" in
   sem2d)         FLAGS=(--paper-loss --multi-frame 0 --sem2d-weight 1) ;;
   warmup)        FLAGS=(--paper-loss --multi-frame 0 --encoder-steps 1200) ;;
   # all the extras: the default objective before L_term was turned off
-  default)       FLAGS=(--multi-frame 0 --termination-weight 3) ;;
+  default)       FLAGS=(--multi-frame 0 --termination-weight 3 --metric-depth-weight 0) ;;
   # the extras that helped one at a time, together: a candidate default
   helpful)       FLAGS=(--paper-loss --multi-frame 0 --class-weights inv_sqrt --sem2d-weight 1 --encoder-steps 1200) ;;
   # the default without the one extra that hurt on every seed (L_term), and that objective
   # on the cameras of the keyframes t-K..t+K too (multi-frame 2D labels, issue 19 item 2)
-  no_term)       FLAGS=(--termination-weight 0 --multi-frame 0) ;;
-  no_term_mf1)   FLAGS=(--termination-weight 0 --multi-frame 1) ;;
-  no_term_mf2)   FLAGS=(--termination-weight 0 --multi-frame 2) ;;
+  no_term)       FLAGS=(--termination-weight 0 --multi-frame 0 --metric-depth-weight 0) ;;
+  no_term_mf1)   FLAGS=(--termination-weight 0 --multi-frame 1 --metric-depth-weight 0) ;;
+  no_term_mf2)   FLAGS=(--termination-weight 0 --multi-frame 2 --metric-depth-weight 0) ;;
   # today's default plus the scale-aware depth term L_md (weight 1): Eq. 6 is a Pearson
   # term, blind to the depth's scale, and the default's rendered depth is 20-24 % off
   no_term_mf2_md) FLAGS=(--termination-weight 0 --multi-frame 2 --metric-depth-weight 1) ;;
