@@ -23,9 +23,9 @@ LABEL = {"paper": "Eq. 7 alone (`--paper-loss`)", "class_weights": "+ class weig
          "helpful": "class weights + L_s2d + warm-up (no L_dn, no L_term)",
          "no_term": "all but L_term (K = 0)",
          "no_term_mf1": "all but L_term, multi-frame K = 1",
-         "no_term_mf2": "**all but L_term, multi-frame K = 2 (the default)**",
-         "no_term_mf2_md": "the default + L_md (weight 1) on frame t",
-         "no_term_mf2_md_all": "the default + L_md (weight 1) on frame t and the neighbours"}
+         "no_term_mf2": "all but L_term, multi-frame K = 2",
+         "no_term_mf2_md": "**all but L_term, K = 2, + L_md (weight 1) on frame t (the default)**",
+         "no_term_mf2_md_all": "all but L_term, K = 2, + L_md on frame t and the neighbours"}
 CAR, ROAD = 4, 11
 
 
