@@ -2,13 +2,14 @@
 # The Img2Occ learning curve of docs/results.md (Table 1): the tiny preset's default
 # training, one run of 3000 end-to-end steps per seed, scored on val with the label rule
 # at 300, 1000, 2000 and 3000 steps (POINTS=300,1000 stops the run early, on the same
-# schedule). The committed curve_seed*.json are of the old default: no multi-frame labels,
-# L_term on (K = 0, L_term weight 3: the "options" in each file); run today, the
-# script measures the current default (K = 2, no L_term). Run from the repository root,
-# alone (2 threads):
+# schedule; FLAGS="..." adds training options). Run as it is, the script measures today's
+# default; each committed file's "options" say what it trained:
+#   curve_seedS.json       the old default: frame t alone, L_term on
+#                          (FLAGS="--multi-frame 0 --termination-weight 3 --metric-depth-weight 0")
+#   curve_k2_seedS.json    K = 2, no L_term (TAG=k2_ FLAGS="--metric-depth-weight 0")
+#   curve_k2md_seedS.json  today's default: K = 2, no L_term, L_md on frame t (TAG=k2md_)
+# Run from the repository root, alone (2 threads):
 #   bash docs/results/img2occ_curve/run.sh SEED [DATA] [WORK]
-# TAG=k2_ names the files curve_k2_seedS.json (the curve of today's default, K = 2);
-# without TAG they are curve_seedS.json, the old default's files.
 set -euo pipefail
 SEED=${1:?usage: run.sh SEED [DATA] [WORK]}
 DATA=${2:-tiny_data/generated/tiny}

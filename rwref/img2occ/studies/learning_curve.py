@@ -75,6 +75,14 @@ def _snapshot(run_checkpoint, snap_dir, data_root, preset, threshold) -> str:
     return target
 
 
+def _resolved(opts, preset):
+    """``opts`` with multi_frame None (the preset's K) replaced by that K, so that the curve
+    records the K it trained with, as the run's meta does."""
+    if opts.multi_frame is None:
+        opts = replace(opts, multi_frame=preset.img2occ.multi_frame)
+    return opts
+
+
 def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
                    split: str = "val", progress: bool = True, log=print,
                    steps: int | None = None) -> dict:
@@ -91,8 +99,8 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
     steps = points[-1] if steps is None else int(steps)
     if steps < points[-1]:
         raise ValueError(f"--steps {steps} lies before the last of --points ({points[-1]})")
-    opts = replace(options or TrainOptions(), steps=steps)
     preset = get_preset(preset_name)
+    opts = _resolved(replace(options or TrainOptions(), steps=steps), preset)
     out_dir = os.fspath(out_dir)
     run_dir = os.path.join(out_dir, "run")
     run_ckpt = os.path.join(run_dir, CHECKPOINT_NAME)
@@ -102,8 +110,8 @@ def learning_curve(data_root, preset_name: str, out_dir, points, options=None,
         with open(curve_path) as f:
             old = json.load(f)
         # a curve begun before an option existed holds the value that option defaults to
-        old_opts = (asdict(options_from_meta(old)) if isinstance(old.get("options"), dict)
-                    else None)
+        old_opts = (asdict(_resolved(options_from_meta(old), preset))
+                    if isinstance(old.get("options"), dict) else None)
         if old_opts != curve["options"] or old.get("split") != split:
             raise ValueError(f"{curve_path} holds a curve with other options or split; "
                              f"use another --out folder")

@@ -58,6 +58,8 @@ def test_last_point_is_the_uninterrupted_run(curve_run, smoke_data, tmp_path):
 def test_points_are_scored_label_rule_values(curve_run):
     _, curve = curve_run
     assert sorted(curve["points"], key=int) == ["2", "4"]
+    # OPTIONS leaves multi_frame to the preset: the curve records the K it trained with
+    assert OPTIONS.multi_frame is None and curve["options"]["multi_frame"] == 0
     for p in curve["points"].values():
         assert 0.0 <= p["miou"] <= 1.0 and 0.0 <= p["iou_geometry"] <= 1.0
         assert len(p["iou_per_class"]) == 18 and p["samples"] == 3
@@ -79,7 +81,8 @@ def test_resume_keeps_finished_points_without_training(curve_run, smoke_data, mo
 def test_a_curve_begun_before_an_option_existed_resumes(curve_run, smoke_data, tmp_path,
                                                          monkeypatch):
     # curve.json of an older version lacks the newer options (here --stereo): they count
-    # with the value they default to, which is what that curve trained with
+    # with the value they default to, which is what that curve trained with; and an older
+    # version recorded multi_frame None (the preset's K) where this one records the K
     import shutil
     out, curve = curve_run
     copy = tmp_path / "older"
@@ -87,6 +90,7 @@ def test_a_curve_begun_before_an_option_existed_resumes(curve_run, smoke_data, t
     with open(copy / CURVE_NAME) as f:
         c = json.load(f)
     del c["options"]["stereo"]
+    c["options"]["multi_frame"] = None
     with open(copy / CURVE_NAME, "w") as f:
         json.dump(c, f)
 
