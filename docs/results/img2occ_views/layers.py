@@ -9,7 +9,6 @@ score and chooses nothing. Run from the repository root:
 PRED_DIR holds gts/<scene>/<token>/labels.npz (`rwref labels generate --out PRED_DIR`).
 """
 
-import json
 import os
 import sys
 
