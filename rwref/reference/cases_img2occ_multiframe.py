@@ -35,6 +35,19 @@ outputs 8e-8 / 1.7e-7, intermediates 3.5e-6 / 3.3e-6 (depths of 6-9 m), gradient
 1.3e-5 / 4.2e-7; tolerances output.* (1e-6, 1e-6), intermediate.* (2e-5, 1e-5), grad.*
 (6e-5, 2e-6), each passed with >= 4x headroom.
 
+Case "img2occ_multiframe_md" is the same scene (its own seed) with the optional
+scale-aware depth term on the neighbour cameras (``metric_depth_weight``, rwref's extra,
+off by default in training):
+
+    L_nb = L_sem + lambda L_dep + mu L_md,   L_md = (1/n) sum_p |D_p - d_p| / d_p
+
+over the supervising pixels of both cameras, pooled (D the rendered depth, not / A). Its
+margin: every supervising pixel >= 1e-3 relative from L_md's kink D = d. Pitfall: a
+per-camera mean of L_md -> output.loss_md. It stores input.metric_depth_weight (mu) and
+output.loss_md besides the keys below. Its float32 rerun, measured as below: outputs
+8.6e-8 / 4.8e-8, intermediates 8.1e-6 / 1.1e-6, gradients 1.3e-5 / 1.9e-7, under the same
+tolerances with >= 2.4x headroom.
+
 Stored: input.K (1, 3, 3), input.cam_to_ego (1, 4, 4), input.ego_to_global_t (4, 4),
 input.ego_to_global_s (2, 4, 4) (frames t-1, t+1), input.means (5, 3), input.quats (5, 4)
 (w, x, y, z), input.scales (5, 3), input.opacities (2, 5), input.colors (2, 5, 4),
@@ -58,7 +71,7 @@ from ..splat.projection import project_forward
 from .cases_render import MIN_MARGIN, pair_margins, projection_margins
 from .registry import case_arrays, register
 
-__all__ = ["RERUN", "FORWARD", "multiframe_margins"]
+__all__ = ["RERUN", "FORWARD", "multiframe_margins", "metric_depth_margin"]
 
 H, W, FX = 16, 20, 16.0
 IGNORE = 255
@@ -96,9 +109,10 @@ def _forward_parts(a: dict, dtype):
     mask = a["input.mask"] > 0.5
     targets = NeighbourTargets(a["input.labels"].astype(np.int64), f("input.depth"), mask,
                                np.zeros_like(mask))
+    mu = float(a.get("input.metric_depth_weight", 0.0))     # only the _md case stores it
     out, cache = multiframe_loss_forward(cams, views, targets, f("input.background"),
                                          f("input.class_weights"), float(a["input.depth_weight"]),
-                                         backend="numpy")
+                                         backend="numpy", metric_depth_weight=mu)
     return views, out, cache
 
 
@@ -110,10 +124,13 @@ def _case(a: dict, dtype=np.float64) -> dict:
         inter += [(f"cam{u}.semantic", out.semantic[u]), (f"cam{u}.depth", out.depth[u]),
                   (f"cam{u}.alpha", out.alpha[u])]
     keep = lambda k: {n[len(k) + 1:]: v for n, v in a.items() if n.startswith(k + ".")}  # noqa: E731
+    outputs = {"loss": np.float64(out.values.total), "loss_sem": np.float64(out.values.sem),
+               "loss_dep": np.float64(out.values.dep)}
+    if "input.metric_depth_weight" in a:
+        outputs["loss_md"] = np.float64(out.values.md)
     return case_arrays(
         inputs=keep("input"), cotangents=keep("cotangent"), intermediates=inter,
-        outputs={"loss": np.float64(out.values.total), "loss_sem": np.float64(out.values.sem),
-                 "loss_dep": np.float64(out.values.dep)},
+        outputs=outputs,
         grad_inputs={"means": sum(g.dmeans for g in grads),
                      "quats": sum(g.dquats for g in grads),
                      "scales": sum(g.dscales for g in grads),
@@ -148,7 +165,14 @@ def multiframe_margins(a: dict) -> dict:
     return res
 
 
-def _scene(rng) -> dict:
+def metric_depth_margin(a: dict) -> float:
+    """The smallest |D - d| / d over the supervising pixels (L_md's kink is D = d)."""
+    _, out, _ = _forward_parts(a, np.float64)
+    m = a["input.mask"] > 0.5
+    return float((np.abs(out.depth[m] - a["input.depth"][m]) / a["input.depth"][m]).min())
+
+
+def _scene(rng, metric_depth_weight=None) -> dict:
     K, c2e = _camera()
     e2g_t, e2g_s = _poses()
     base = {"input.K": K, "input.cam_to_ego": c2e, "input.ego_to_global_t": e2g_t,
@@ -171,13 +195,16 @@ def _scene(rng) -> dict:
                   "input.depth_weight": np.array(DEPTH_WEIGHT),
                   "input.width": np.array(float(W)), "input.height": np.array(float(H)),
                   "cotangent.loss": np.array(1.0)})
+        if metric_depth_weight is not None:
+            a["input.metric_depth_weight"] = np.array(float(metric_depth_weight))
         _, out, _ = _forward_parts(a, np.float64)
         mask = out.alpha > 0.25
         a["input.mask"] = mask.astype(np.float64)
         a["input.labels"] = np.where(mask, rng.integers(0, 3, mask.shape), IGNORE).astype(np.float64)
         a["input.depth"] = np.where(mask, out.depth / np.maximum(out.alpha, 1e-9)
                                     * rng.uniform(0.9, 1.1, mask.shape), 0.0)
-        if mask.sum(axis=(1, 2)).min() >= 10 and multiframe_margins(a)["ok"]:
+        if (mask.sum(axis=(1, 2)).min() >= 10 and multiframe_margins(a)["ok"]
+                and (metric_depth_weight is None or metric_depth_margin(a) >= MIN_MARGIN)):
             return a
     raise RuntimeError("img2occ_multiframe: no scene with the margins found")
 
@@ -192,7 +219,16 @@ def img2occ_multiframe_case(rng):
     return _case(_scene(rng))
 
 
+@register("img2occ_multiframe_md", eqs=[6, 7], seed=672,
+          float32={"*": (2e-5, 1e-5), "output.*": (1e-6, 1e-6), "intermediate.*": (2e-5, 1e-5),
+                   "grad.*": (6e-5, 2e-6)})
+def img2occ_multiframe_md_case(rng):
+    """The img2occ_multiframe case with the scale-aware depth term L_md (weight 0.6) on the
+    neighbour cameras too: the loss pooled over both cameras and its gradients."""
+    return _case(_scene(rng, metric_depth_weight=0.6))
+
+
 # RERUN[case](arrays, dtype): the case recomputed from its stored arrays in dtype;
 # FORWARD[case](arrays) -> {"loss"}: what the cotangent pairs with (finite differences).
-RERUN = {"img2occ_multiframe": _case}
-FORWARD = {"img2occ_multiframe": _forward}
+RERUN = {"img2occ_multiframe": _case, "img2occ_multiframe_md": _case}
+FORWARD = {"img2occ_multiframe": _forward, "img2occ_multiframe_md": _forward}

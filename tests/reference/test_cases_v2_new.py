@@ -16,7 +16,7 @@ MODULES = {
     "cases_tokenizer_ops": ("vq_quantizer", "air_mask_split_merge"),
     "cases_world_ops": ("temporal_attention_block", "attention_kernel_masked", "world_loss"),
     "cases_img2occ_eq7": ("img2occ_eq7",),
-    "cases_img2occ_multiframe": ("img2occ_multiframe",),
+    "cases_img2occ_multiframe": ("img2occ_multiframe", "img2occ_multiframe_md"),
     "cases_stereo": ("stereo_cost",),
 }
 NAMES = [n for names in MODULES.values() for n in names]
@@ -266,3 +266,21 @@ def test_stereo_cost_margin_and_conventions():
     vv, d, i, j = np.argwhere(valid)[7]
     warped = a["intermediate.03.warped"][vv, d, i * W + j]
     assert np.isclose(cost[vv, d, i, j], (f_cur[vv, :, i, j] * warped).mean(), rtol=1e-12)
+
+
+def test_img2occ_multiframe_md_adds_the_pooled_relative_depth_error():
+    """loss = (the same scene's Eq. 6-7) + mu mean_p |D_p - d_p| / d_p over both cameras'
+    supervising pixels, pooled (by hand from the stored per-camera depths), and every
+    supervising pixel keeps its margin from L_md's kink."""
+    from rwref.reference.cases_img2occ_multiframe import MIN_MARGIN, RERUN, metric_depth_margin
+    a = _arrays("img2occ_multiframe_md")
+    mu = float(a["input.metric_depth_weight"])
+    assert mu == 0.6 and metric_depth_margin(a) >= MIN_MARGIN
+    m = a["input.mask"] > 0.5
+    depth = np.stack([a["intermediate.03.cam0.depth"], a["intermediate.06.cam1.depth"]])
+    by_hand = np.mean(np.abs(depth[m] - a["input.depth"][m]) / a["input.depth"][m])
+    assert np.isclose(a["output.loss_md"], by_hand, rtol=1e-12)
+    plain = RERUN["img2occ_multiframe"]({k: v for k, v in a.items()
+                                         if k != "input.metric_depth_weight"}, np.float64)
+    assert np.isclose(a["output.loss"], plain["output.loss"] + mu * by_hand, rtol=1e-12)
+    assert a["output.loss_sem"] == plain["output.loss_sem"]
