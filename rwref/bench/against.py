@@ -25,7 +25,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
-__all__ = ["export_revision", "time_in_tree", "compare_against"]
+__all__ = ["export_revision", "time_in_tree", "compare_against", "print_comparison"]
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -83,3 +83,14 @@ def compare_against(rev: str, snippet: str, rounds: int = 3) -> dict:
             "old_peak_rss_mb": max(r["peak_rss_mb"] for r in old),
             "new_peak_rss_mb": max(r["peak_rss_mb"] for r in new),
             "old_all": [r["step_s"] for r in old], "new_all": [r["step_s"] for r in new]}
+
+
+def print_comparison(label: str, rev: str, r: dict, time_key: str = "step_s") -> None:
+    """The three rows every ``--against`` bench prints from ``compare_against``'s result:
+    REV's best time and peak RSS, this checkout's, and the ratio old / new."""
+    from .common import format_row
+    print(format_row(f"{label} [{rev}]", **{time_key: r["old_s"]},
+                     peak_rss_mb=r["old_peak_rss_mb"]))
+    print(format_row(f"{label} [this checkout]", **{time_key: r["new_s"]},
+                     peak_rss_mb=r["new_peak_rss_mb"]))
+    print(format_row(f"{label} ratio vs {rev}", old_over_new=r["speedup"]))

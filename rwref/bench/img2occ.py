@@ -324,13 +324,9 @@ def run(args) -> int:
         print(format_row("img2occ step tiny, this process", peak_rss_mb=peak_rss_mb()))
         return 0
     if args.against:
-        from .against import compare_against
+        from .against import compare_against, print_comparison
         r = compare_against(args.against, against_snippet(args.repeats), rounds=max(1, args.rounds))
-        print(format_row(f"img2occ step tiny [{args.against}]", step_s=r["old_s"],
-                         peak_rss_mb=r["old_peak_rss_mb"]))
-        print(format_row("img2occ step tiny [this checkout]", step_s=r["new_s"],
-                         peak_rss_mb=r["new_peak_rss_mb"]))
-        print(format_row(f"img2occ step tiny ratio vs {args.against}", old_over_new=r["speedup"]))
+        print_comparison("img2occ step tiny", args.against, r)
         return 0
     presets = ["tiny"] if args.quick else [p.strip() for p in args.presets.split(",") if p.strip()]
     samples = 64 if args.quick else args.samples

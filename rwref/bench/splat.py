@@ -366,15 +366,10 @@ def _bench_ratio(gaussians, viewmats, Ks, full_size, crop, background, repeats):
 def run(args) -> int:
     import numba
     if args.against:
-        from .against import compare_against
+        from .against import compare_against, print_comparison
         snippet = STEP_SNIPPET.replace("REPEATS", str(max(1, args.repeats)))
         r = compare_against(args.against, snippet, rounds=max(1, args.rounds))
-        label = "(b) voxels render fwd+bwd, 6 cameras"
-        print(format_row(f"{label} [{args.against}]", step_s=r["old_s"],
-                         peak_rss_mb=r["old_peak_rss_mb"]))
-        print(format_row(f"{label} [this checkout]", step_s=r["new_s"],
-                         peak_rss_mb=r["new_peak_rss_mb"]))
-        print(format_row(f"{label} ratio vs {args.against}", old_over_new=r["speedup"]))
+        print_comparison("(b) voxels render fwd+bwd, 6 cameras", args.against, r)
         return 0
     rng = np.random.default_rng(args.seed)
     dtype = np.dtype(args.dtype)

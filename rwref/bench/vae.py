@@ -139,14 +139,10 @@ def run(args) -> int:
         print_gemm_floor("vae tiny vqvae B=1", gemm_floor(max(repeats, 3)))
         return 0
     if args.against:
-        from .against import compare_against
+        from .against import compare_against, print_comparison
         r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(repeats)),
                             rounds=max(1, args.rounds))
-        print(format_row(f"vae tiny vqvae B=1 train iter [{args.against}]", iter_s=r["old_s"],
-                         peak_rss_mb=r["old_peak_rss_mb"]))
-        print(format_row("vae tiny vqvae B=1 train iter [this checkout]", iter_s=r["new_s"],
-                         peak_rss_mb=r["new_peak_rss_mb"]))
-        print(format_row(f"vae tiny vqvae ratio vs {args.against}", old_over_new=r["speedup"]))
+        print_comparison("vae tiny vqvae B=1 train iter", args.against, r, time_key="iter_s")
         return 0
     if args.trunk_options:
         base = bench_iteration("tiny", "amvae", 2, repeats)

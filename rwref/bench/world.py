@@ -171,14 +171,10 @@ def run(args) -> int:
         print_profile("world step tiny profiled", *profile_rows())
         return 0
     if args.against:
-        from .against import compare_against
+        from .against import compare_against, print_comparison
         r = compare_against(args.against, STEP_SNIPPET.replace("REPEATS", str(max(1, args.repeats))),
                             rounds=max(1, args.rounds))
-        print(format_row(f"world step tiny [{args.against}]", step_s=r["old_s"],
-                         peak_rss_mb=r["old_peak_rss_mb"]))
-        print(format_row("world step tiny [this checkout]", step_s=r["new_s"],
-                         peak_rss_mb=r["new_peak_rss_mb"]))
-        print(format_row(f"world step tiny ratio vs {args.against}", old_over_new=r["speedup"]))
+        print_comparison("world step tiny", args.against, r)
         return 0
     shapes = ["tiny"] if args.quick else args.shapes
     repeats = 1 if args.quick else args.repeats

@@ -77,6 +77,9 @@ H, W, FX = 16, 20, 16.0
 IGNORE = 255
 CLASS_WEIGHTS = np.array([0.5, 1.5, 1.0, 2.0])
 DEPTH_WEIGHT = 0.7
+# both cases' float32 tolerances (module docstring: measured headroom)
+FLOAT32 = {"*": (2e-5, 1e-5), "output.*": (1e-6, 1e-6), "intermediate.*": (2e-5, 1e-5),
+           "grad.*": (6e-5, 2e-6)}
 
 
 def _camera():
@@ -209,9 +212,7 @@ def _scene(rng, metric_depth_weight=None) -> dict:
     raise RuntimeError("img2occ_multiframe: no scene with the margins found")
 
 
-@register("img2occ_multiframe", eqs=[6, 7], seed=671,
-          float32={"*": (2e-5, 1e-5), "output.*": (1e-6, 1e-6), "intermediate.*": (2e-5, 1e-5),
-                   "grad.*": (6e-5, 2e-6)})
+@register("img2occ_multiframe", eqs=[6, 7], seed=671, float32=FLOAT32)
 def img2occ_multiframe_case(rng):
     """Eq. 6-7 on the cameras of keyframes t-1 and t+1: the poses composed into viewmats,
     5 Gaussians rendered into both (per-camera opacities and colours), the loss pooled over
@@ -219,9 +220,7 @@ def img2occ_multiframe_case(rng):
     return _case(_scene(rng))
 
 
-@register("img2occ_multiframe_md", eqs=[6, 7], seed=672,
-          float32={"*": (2e-5, 1e-5), "output.*": (1e-6, 1e-6), "intermediate.*": (2e-5, 1e-5),
-                   "grad.*": (6e-5, 2e-6)})
+@register("img2occ_multiframe_md", eqs=[6, 7], seed=672, float32=FLOAT32)
 def img2occ_multiframe_md_case(rng):
     """The img2occ_multiframe case with the scale-aware depth term L_md (weight 0.6) on the
     neighbour cameras too: the loss pooled over both cameras and its gradients."""

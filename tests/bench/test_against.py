@@ -118,3 +118,14 @@ def test_img2occ_step_source_runs_its_imports_in_the_issue_22_base(tmp_path):
         'print(json.dumps({"step_s": 1.0}))'])
     tree = export_revision(ISSUE_22_BASE, tmp_path)
     assert time_in_tree(tree, probe)["step_s"] == 1.0
+
+
+def test_print_comparison_prints_both_sides_and_the_ratio(capsys):
+    from rwref.bench.against import print_comparison
+    r = {"old_s": 1.5, "new_s": 0.5, "speedup": 3.0, "old_peak_rss_mb": 120.0,
+         "new_peak_rss_mb": 80.0}
+    print_comparison("tiny step", "abc123", r, time_key="iter_s")
+    old, new, ratio = capsys.readouterr().out.splitlines()
+    assert old.startswith("tiny step [abc123]") and "iter_s=1.5" in old and "peak_rss_mb=120" in old
+    assert "[this checkout]" in new and "iter_s=0.5" in new and "peak_rss_mb=80" in new
+    assert ratio.startswith("tiny step ratio vs abc123") and "old_over_new=3" in ratio
